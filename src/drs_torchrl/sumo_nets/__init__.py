@@ -1,0 +1,1 @@
+"""Placeholder: this room is being built (see docs/design.md)."""
