@@ -1,0 +1,101 @@
+"""GraphEncoder: information reaches the ego, padding never leaks, ego output is invariant to non-ego order."""
+
+import pytest
+import torch
+
+from drs_torchrl.contract import NODE_FEATURES
+from drs_torchrl.modules.gcn import GraphEncoder, normalized_adjacency
+
+
+def _graph(batch=(3, 2), n_real=5, n_pad=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    n = n_real + n_pad
+    nodes = torch.randn(*batch, n, NODE_FEATURES, generator=g)
+    nodes[..., n_real:, :] = 0.0
+    mask = torch.zeros(*batch, n, dtype=torch.bool)
+    mask[..., :n_real] = True
+    adj = (torch.rand(*batch, n, n, generator=g) < 0.6).float()
+    adj = torch.maximum(adj, adj.transpose(-1, -2))
+    adj[..., n_real:, :] = 0
+    adj[..., :, n_real:] = 0
+    return nodes, adj, mask
+
+
+def test_shapes_and_leading_dims():
+    enc = GraphEncoder()
+    nodes, adj, mask = _graph(batch=(4, 3, 2))
+    out = enc(nodes, adj, mask)
+    assert out.shape == (4, 3, 2, 128) and enc.out_features == 128
+    enc2 = GraphEncoder(hidden_sizes=(8,), out_features=5)
+    assert enc2(nodes[0, 0, 0], adj[0, 0, 0], mask[0, 0, 0]).shape == (5,)
+
+
+def test_normalized_adjacency_matches_formula():
+    nodes, adj, mask = _graph(batch=(), n_real=4, n_pad=2)
+    a_hat = normalized_adjacency(adj, mask)
+    a = adj[:4, :4].clone()
+    a.fill_diagonal_(0)
+    a = a + torch.eye(4)
+    d = a.sum(-1).rsqrt()
+    ref = d[:, None] * a * d[None, :]
+    torch.testing.assert_close(a_hat[:4, :4], ref)
+    torch.testing.assert_close(a_hat[4:, 4:], torch.eye(2))
+    assert a_hat[:4, 4:].abs().sum() == 0 and a_hat[4:, :4].abs().sum() == 0
+
+
+@pytest.mark.parametrize("direction", ["ego_row", "ego_col"])
+def test_background_vehicle_reaches_ego(direction):
+    """A BV linked to the ego in either direction (or 2 hops away) gets a non-zero gradient at the ego output."""
+    torch.manual_seed(0)
+    enc = GraphEncoder()
+    n = 6
+    nodes = torch.randn(n, NODE_FEATURES, requires_grad=True)
+    mask = torch.tensor([True] * 4 + [False] * 2)
+    adj = torch.zeros(n, n)
+    # ego(0) - BV(2) direct link given in only one direction; BV(3) only linked to BV(2) (two hops)
+    if direction == "ego_row":
+        adj[0, 2] = 1
+    else:
+        adj[2, 0] = 1
+    adj[2, 3] = 1
+    out = enc(nodes, adj, mask)
+    out.sum().backward()
+    grad_norm = nodes.grad.norm(dim=-1)
+    assert grad_norm[2] > 0, "direct neighbour's features do not reach the ego"
+    assert grad_norm[3] > 0, "two-hop neighbour's features do not reach the ego"
+    assert grad_norm[1] == 0, "an unlinked node must not influence the ego"
+    assert torch.all(grad_norm[4:] == 0), "padding must not influence the ego"
+
+
+def test_padding_changes_nothing():
+    enc = GraphEncoder()
+    nodes, adj, mask = _graph(n_real=5, n_pad=3)
+    ref = enc(nodes, adj, mask)
+    # garbage in the padding slots (features and links) must be ignored
+    nodes2, adj2 = nodes.clone(), adj.clone()
+    nodes2[..., 5:, :] = torch.randn_like(nodes2[..., 5:, :]) * 100
+    adj2[..., :, 5:] = 1
+    adj2[..., 5:, :] = 1
+    torch.testing.assert_close(enc(nodes2, adj2, mask), ref)
+    # removing the padding altogether gives the same ego output
+    torch.testing.assert_close(enc(nodes[..., :5, :], adj[..., :5, :5], mask[..., :5]), ref, atol=1e-6, rtol=1e-5)
+
+
+def test_permuting_non_ego_nodes_leaves_ego_unchanged():
+    enc = GraphEncoder()
+    nodes, adj, mask = _graph(n_real=6, n_pad=2)
+    ref = enc(nodes, adj, mask)
+    perm = torch.cat([torch.zeros(1, dtype=torch.long), 1 + torch.randperm(7, generator=torch.Generator().manual_seed(3))])
+    out = enc(nodes[..., perm, :], adj[..., perm, :][..., :, perm], mask[..., perm])
+    torch.testing.assert_close(out, ref, atol=1e-6, rtol=1e-5)
+
+
+def test_bad_inputs_raise():
+    enc = GraphEncoder()
+    nodes, adj, mask = _graph()
+    with pytest.raises(ValueError, match="in_features"):
+        enc(nodes[..., :10], adj, mask)
+    with pytest.raises(ValueError, match="shape mismatch"):
+        enc(nodes, adj[..., :4, :4], mask)
+    with pytest.raises(ValueError, match="hidden_sizes"):
+        GraphEncoder(hidden_sizes=())
