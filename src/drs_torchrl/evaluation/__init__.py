@@ -1,1 +1,34 @@
-"""Placeholder: this room is being built (see docs/design.md)."""
+"""Evaluation room: the one metrics module, aggregation over seeds, tables, figures and the evaluation runner.
+
+Above ``objectives``/``data`` and below ``training`` and ``recipes``; nothing here imports a recipe.
+"""
+
+from drs_torchrl.evaluation.aggregate import SeedStat, aggregate_seeds, t_interval
+from drs_torchrl.evaluation.figures import load_history, plot_training_curves
+from drs_torchrl.evaluation.metrics import METRIC_LABELS, METRICS, EpisodeMetrics, summarize
+from drs_torchrl.evaluation.tables import (
+    BETTER,
+    TABLE_METRICS,
+    markdown_table,
+    read_results,
+    summary_markdown,
+    write_results,
+)
+
+__all__ = [
+    "BETTER",
+    "METRICS",
+    "METRIC_LABELS",
+    "TABLE_METRICS",
+    "EpisodeMetrics",
+    "SeedStat",
+    "aggregate_seeds",
+    "load_history",
+    "markdown_table",
+    "plot_training_curves",
+    "read_results",
+    "summarize",
+    "summary_markdown",
+    "t_interval",
+    "write_results",
+]
