@@ -1,5 +1,31 @@
 """Policy and value modules: dense GCN encoder, task/safety actors and critics, hybrid distribution, actor factory."""
 
+from drs_torchrl.modules.actors import (
+    DEFAULT_SAFETY_RATIO,
+    SafetyActorNet,
+    TaskActorNet,
+    build_safety_actor_net,
+    count_parameters,
+    make_drs_actor,
+    make_task_actor,
+)
+from drs_torchrl.modules.critics import ValueNet, make_critics, make_value_module
+from drs_torchrl.modules.distributions import HybridMaskedCategorical, masked_log_softmax
 from drs_torchrl.modules.gcn import GraphEncoder, normalized_adjacency
 
-__all__ = ["GraphEncoder", "normalized_adjacency"]
+__all__ = [
+    "DEFAULT_SAFETY_RATIO",
+    "GraphEncoder",
+    "HybridMaskedCategorical",
+    "SafetyActorNet",
+    "TaskActorNet",
+    "ValueNet",
+    "build_safety_actor_net",
+    "count_parameters",
+    "make_critics",
+    "make_drs_actor",
+    "make_task_actor",
+    "make_value_module",
+    "masked_log_softmax",
+    "normalized_adjacency",
+]
