@@ -1,1 +1,5 @@
-"""Placeholder: this room is being built (see docs/design.md)."""
+"""Replay for drs_torchrl: risk-aware prioritised sampling (off-policy buffers and on-policy minibatches)."""
+
+from drs_torchrl.data.samplers import RiskPrioritizedSampler, RiskRolloutMinibatcher, make_risk_replay_buffer
+
+__all__ = ["RiskPrioritizedSampler", "RiskRolloutMinibatcher", "make_risk_replay_buffer"]

@@ -1,0 +1,627 @@
+"""Risk-aware prioritised replay (the paper's "Risk-Aware Prioritized Experience Replay").
+
+The paper maps the risk of a state to its sampling probability, ``p_i = risk_i / sum_j risk_j``, so rare
+safety-critical moments are learned from more often, and corrects the bias with importance-sampling (IS) weights
+(Algorithm 1). :class:`RiskPrioritizedSampler` plugs that rule into TorchRL's replay machinery: it is a
+:class:`~torchrl.data.PrioritizedSampler` whose priorities are the risks written by the risk annotator, reduced over
+the agents of each transition at insertion. :class:`RiskRolloutMinibatcher` is the on-policy face of the same
+sampler: the current rollout is the buffer, and each epoch draws risk-weighted minibatches from it.
+
+See ``docs/replay_and_baselines.md`` for the deliberate differences from the paper.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import torch
+from tensordict import MemoryMappedTensor, TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import PrioritizedSampler
+from torchrl.data.replay_buffers.storages import Storage
+
+from drs_torchrl.contract import Keys
+
+__all__ = ["RiskPrioritizedSampler", "RiskRolloutMinibatcher", "make_risk_replay_buffer"]
+
+_REDUCTIONS = ("max", "mean", "sum")
+_EXTRA_STATE_FILE = "risk_sampler_state.pt"
+
+
+class RiskPrioritizedSampler(PrioritizedSampler):
+    r"""Prioritised sampler whose priorities are the (per-transition) risk of the paper.
+
+    Every stored item ``i`` (one time step of all agents) gets the priority
+
+    .. math::
+        p_i = \max\big(\mathrm{reduce}_{a \,\in\, \mathrm{alive}(i)} \mathrm{risk}_{i,a},\ \mathrm{floor}\big),
+        \qquad P(i) = \frac{p_i^\kappa}{\sum_j p_j^\kappa},
+
+    where ``reduce`` is ``"max"`` (default: the transition is as critical as its most endangered AV), ``"mean"`` or
+    ``"sum"`` (the authors' code sums) over the agents alive at time ``t`` (``mask_key``, default
+    ``("agents", "mask")``; finished agents carry zero-filled observations and so meaningless risks). An item with
+    no alive agent gets the floor. ``kappa = 1`` is the paper's rule; ``kappa = 0`` is uniform sampling. The floor
+    (``> 0``) keeps every item reachable.
+
+    A draw returns the IS weights :math:`w_i = (N P(i))^{-\beta} / \max_j (N P(j))^{-\beta}` under
+    ``"priority_weight"`` (the key TorchRL losses and :class:`~torchrl.data.TensorDictReplayBuffer` use). ``beta``
+    is a property, so TorchRL's :class:`~torchrl.data.replay_buffers.scheduler.LinearScheduler` anneals it.
+
+    Priorities arrive at insertion: build the buffer with ``priority_key=sampler.risk_key`` (or use
+    :func:`make_risk_replay_buffer`) and ``extend`` it with environment batches carrying the per-agent risk
+    ``[..., A, 1]`` and mask ``[..., A]``. The per-agent risk reaches :meth:`update_priority`, which reduces it over
+    the agents, reading the mask of the same items from the storage. Sampling raises if items were written but never
+    got a risk (e.g. the buffer's ``priority_key`` is not the risk key), instead of silently using a default.
+
+    Two draw modes:
+
+    - with replacement (default): the paper's rule, i.i.d. draws with probability ``P(i)``;
+    - ``without_replacement=True``: a weighted random permutation (Efraimidis-Spirakis: order items by
+      :math:`E_i / p_i^\kappa`, :math:`E_i \sim \mathrm{Exp}(1)`), cut into consecutive batches. Every item is
+      drawn exactly once per epoch, risky items tend to come first; ``ran_out`` turns ``True`` after the last batch
+      of an epoch (so ``for batch in buffer`` walks one epoch). IS weights are all 1 here, since every item is
+      used once per epoch.
+
+    Draws use torch's random generator (the buffer's ``generator`` if given, else torch's global one), so
+    ``torch.manual_seed`` makes them reproducible.
+
+    Args:
+        max_capacity (int): capacity of the storage the sampler serves.
+        kappa (float, optional): priority exponent (TorchRL's ``alpha``). Defaults to 1.0 (the paper).
+        beta (float, optional): IS-weight exponent. Defaults to 1.0 (full bias correction).
+
+    Keyword Args:
+        floor (float, optional): lower bound of a reduced risk, ``> 0``. Defaults to 1e-3.
+        reduction (str, optional): reduction over alive agents, one of ``"max"``, ``"mean"``, ``"sum"``.
+            Defaults to ``"max"``.
+        risk_key (NestedKey, optional): the per-agent risk entry. Defaults to ``Keys.risk``. The sampler itself
+            does not read it; it is the ``priority_key`` the buffer must use.
+        mask_key (NestedKey, optional): the per-agent alive mask read from the storage when a per-agent priority
+            arrives. ``None`` treats every agent as alive. Defaults to ``Keys.mask``.
+        without_replacement (bool, optional): weighted-permutation mode. Defaults to ``False``.
+        drop_last (bool, optional): in weighted-permutation mode, drop the last incomplete batch of an epoch.
+            Defaults to ``False``.
+        dtype (torch.dtype, optional): dtype of the segment trees. Defaults to ``torch.float``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> from drs_torchrl.data import RiskPrioritizedSampler
+        >>> sampler = RiskPrioritizedSampler(100, kappa=1.0, beta=1.0)
+        >>> rb = TensorDictReplayBuffer(
+        ...     storage=LazyTensorStorage(100), sampler=sampler, priority_key=sampler.risk_key, batch_size=8
+        ... )
+        >>> risk = torch.tensor([[0.1, 0.9], [0.2, 0.3], [0.5, 1.0]]).unsqueeze(-1)  # [T=3, A=2, 1]
+        >>> mask = torch.tensor([[True, False], [True, True], [True, True]])  # AV 1 finished at t=0
+        >>> _ = rb.extend(TensorDict({"agents": {"risk": risk, "mask": mask}}, [3]))
+        >>> sampler.priorities(torch.arange(3))  # max over alive agents
+        tensor([0.1000, 0.3000, 1.0000])
+        >>> batch = rb.sample()
+        >>> batch["priority_weight"].shape, bool(batch["priority_weight"].max() <= 1)
+        (torch.Size([8]), True)
+    """
+
+    def __init__(
+        self,
+        max_capacity: int,
+        kappa: float = 1.0,
+        beta: float = 1.0,
+        *,
+        floor: float = 1e-3,
+        reduction: str = "max",
+        risk_key: NestedKey = Keys.risk,
+        mask_key: NestedKey | None = Keys.mask,
+        without_replacement: bool = False,
+        drop_last: bool = False,
+        dtype: torch.dtype = torch.float,
+    ) -> None:
+        if not isinstance(max_capacity, int) or max_capacity <= 0:
+            raise ValueError(f"max_capacity must be a positive int, got {max_capacity!r}.")
+        if not (isinstance(floor, (int, float)) and math.isfinite(floor) and floor > 0):
+            raise ValueError(
+                f"floor must be a finite number > 0 so that no item is unreachable, got floor={floor!r}."
+            )
+        if reduction not in _REDUCTIONS:
+            raise ValueError(f"reduction must be one of {_REDUCTIONS}, got reduction={reduction!r}.")
+        if kappa < 0:
+            raise ValueError(f"kappa must be >= 0 (0 is uniform, 1 the paper), got kappa={kappa}.")
+        if beta < 0:
+            raise ValueError(f"beta must be >= 0 (0: no IS correction, 1: full), got beta={beta}.")
+        self.floor = float(floor)
+        self.risk_key = risk_key
+        self.mask_key = mask_key
+        self.without_replacement = bool(without_replacement)
+        self.drop_last = bool(drop_last)
+        self._perm: torch.Tensor | None = None
+        self._perm_len = 0
+        self._ran_out = False
+        self._awaiting_risk = False
+        # eps=0: the floor (not an additive epsilon) keeps items reachable, so p_i ∝ risk_i^kappa exactly.
+        super().__init__(max_capacity, alpha=kappa, beta=beta, eps=0.0, dtype=dtype, reduction=reduction)
+
+    # ------------------------------------------------------------------ parameters
+    @property
+    def kappa(self) -> float:
+        """The priority exponent kappa (TorchRL's ``alpha``); settable and schedulable."""
+        return self.alpha
+
+    @kappa.setter
+    def kappa(self, value: float) -> None:
+        self.alpha = value
+
+    def __repr__(self) -> str:
+        mode = "weighted_permutation" if self.without_replacement else "with_replacement"
+        return (
+            f"{type(self).__name__}(kappa={self._alpha}, beta={self._beta}, floor={self.floor}, "
+            f"reduction={self.reduction!r}, mode={mode!r})"
+        )
+
+    @property
+    def ran_out(self) -> bool:
+        return self._ran_out
+
+    @ran_out.setter
+    def ran_out(self, value: bool) -> None:
+        self._ran_out = bool(value)
+
+    def _empty(self) -> None:
+        super()._empty()
+        self._perm = None
+        self._perm_len = 0
+        self._ran_out = False
+        self._awaiting_risk = False
+
+    # ------------------------------------------------------------------ priorities
+    def priorities(self, index: torch.Tensor | Sequence[int]) -> torch.Tensor:
+        """Returns the stored sampling weights ``p_i ** kappa`` (proportional to ``P(i)``) at flat ``index``."""
+        index = torch.as_tensor(index, dtype=torch.long)
+        return torch.as_tensor(self._sum_tree[index.reshape(-1)]).reshape(index.shape)
+
+    def mark_update(self, index: int | torch.Tensor, *, storage: Storage | None = None) -> None:
+        # The writer calls this for freshly written items before the buffer hands over their risk.
+        super().mark_update(index, storage=storage)
+        self._awaiting_risk = True
+        self._perm = None
+
+    def _read_mask(self, index: torch.Tensor, storage: Storage | None, n_items: int) -> torch.Tensor | None:
+        if self.mask_key is None:
+            return None
+        if storage is None:
+            raise RuntimeError(
+                "RiskPrioritizedSampler got a per-agent priority but no storage to read the agents' mask "
+                f"{self.mask_key!r} from. Call it through the replay buffer, or pass mask_key=None."
+            )
+        data = getattr(storage, "_storage", None)
+        if isinstance(data, TensorDictBase):
+            mask = data.get(self.mask_key, None)
+            if mask is None:
+                raise KeyError(
+                    f"RiskPrioritizedSampler: the stored items have no agent mask at {self.mask_key!r}. Store it "
+                    "with the transitions, set mask_key to the key your env uses, or pass mask_key=None."
+                )
+            mask = mask[index.unbind(-1)] if index.ndim > 1 else mask[index]
+        else:
+            items = storage.get(index)
+            if isinstance(items, (list, tuple)):
+                items = torch.stack(list(items))
+            mask = items.get(self.mask_key)
+        return mask.reshape(n_items, -1).to(torch.bool)
+
+    @torch.no_grad()
+    def update_priority(
+        self,
+        index: int | torch.Tensor,
+        priority: float | torch.Tensor,
+        *,
+        storage: Storage | None = None,
+    ) -> None:
+        """Sets the priorities of ``index`` from per-item or per-agent risks.
+
+        Args:
+            index (int or torch.Tensor): storage indices ``[n]`` (or ``[n, storage.ndim]``).
+            priority (float or torch.Tensor): a scalar, one value per item ``[n]``/``[n, 1]``, or one value per
+                agent ``[n, A]``/``[n, A, 1]``; per-agent values are reduced over the agents alive in the stored
+                ``mask_key``.
+
+        Keyword Args:
+            storage (Storage, optional): the storage the indices point into (the buffer passes it).
+        """
+        self._maybe_init_from_storage(storage)
+        device = self.device
+        index = torch.as_tensor(index, dtype=torch.long, device=device)
+        if index.ndim == 0:
+            index = index.view(1)
+        multi_dim = storage is not None and getattr(storage, "ndim", 1) > 1 and index.ndim > 1
+        n_items = index.shape[0]
+        priority = torch.as_tensor(priority, device=device).detach()
+        if priority.numel() == 1:
+            reduced = priority.reshape(()).expand(n_items)
+        else:
+            if priority.shape[0] != n_items or priority.numel() % n_items:
+                raise ValueError(
+                    f"RiskPrioritizedSampler: got priorities of shape {tuple(priority.shape)} for {n_items} "
+                    "indices; expected one value per item [n] or per agent [n, A(, 1)]."
+                )
+            per_agent = priority.reshape(n_items, -1)
+            if per_agent.shape[1] == 1:
+                reduced = per_agent[:, 0]
+            else:
+                reduced = self._reduce_agents(per_agent, self._read_mask(index, storage, n_items))
+        if index.ndim > 1 or (index < 0).any():
+            index, reduced = self._flatten_valid(index, reduced, storage, multi_dim)
+            if index.numel() == 0:
+                return
+        bad = ~(reduced >= 0) | torch.isinf(reduced)
+        if bad.any():
+            raise ValueError(
+                f"RiskPrioritizedSampler: {int(bad.sum())} of {reduced.numel()} reduced risks are negative, NaN "
+                f"or infinite (first: {reduced[bad][0].item()}). Risks must be finite and >= 0; check the risk "
+                f"annotator's output at {self.risk_key!r}."
+            )
+        weight = reduced.to(self.dtype).clamp_min(self.floor)
+        if self._alpha != 1:
+            weight = weight.pow(self._alpha)
+        self._sum_tree[index] = weight
+        self._min_tree[index] = weight
+        self._awaiting_risk = False
+
+    def _reduce_agents(self, per_agent: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+        per_agent = per_agent.to(self.dtype)
+        if mask is not None and mask.shape != per_agent.shape:
+            raise ValueError(
+                f"RiskPrioritizedSampler: per-agent priorities {tuple(per_agent.shape)} and the stored mask "
+                f"{self.mask_key!r} {tuple(mask.shape)} do not match."
+            )
+        if self.reduction == "max":
+            if mask is None:
+                return per_agent.amax(1)
+            # Items with no alive agent give -inf, then the floor.
+            out = per_agent.masked_fill(~mask, -math.inf).amax(1)
+            return out.masked_fill_(out == -math.inf, 0.0)
+        if mask is not None:
+            per_agent = per_agent.masked_fill(~mask, 0.0)
+        total = per_agent.sum(1)
+        if self.reduction == "sum":
+            return total
+        count = mask.sum(1).clamp_min(1) if mask is not None else per_agent.shape[1]
+        return total / count
+
+    def _flatten_valid(self, index, reduced, storage, multi_dim):
+        if multi_dim:
+            shape = torch.as_tensor(storage.shape, device=index.device)
+            strides = torch.ones_like(shape)
+            for d in range(shape.numel() - 2, -1, -1):
+                strides[d] = strides[d + 1] * shape[d + 1]
+            valid = (index >= 0).all(-1)
+            index = (index * strides).sum(-1)
+        else:
+            index = index.reshape(-1)
+            valid = index >= 0
+        return index[valid], reduced[valid]
+
+    # ------------------------------------------------------------------ sampling
+    def _check_ready(self, storage: Storage) -> int:
+        if self._awaiting_risk:
+            raise RuntimeError(
+                "RiskPrioritizedSampler: items were written to the buffer without a risk priority. Build the "
+                f"TensorDictReplayBuffer with priority_key={self.risk_key!r} (see make_risk_replay_buffer) and "
+                "extend it with batches carrying that key, or call update_priority after extending."
+            )
+        n = len(storage)
+        if n == 0:
+            raise RuntimeError("Cannot sample from an empty storage.")
+        return n
+
+    def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        n = self._check_ready(storage)
+        if self.without_replacement:
+            return self._sample_permutation(storage, n, batch_size)
+        if self._rng is None and self.device.type == "cpu":
+            # TorchRL's CPU path draws from np.random without a generator; use torch's global one instead.
+            self._rng = torch.default_generator
+            try:
+                return super().sample(storage, batch_size)
+            finally:
+                self._rng = None
+        return super().sample(storage, batch_size)
+
+    def _new_permutation(self, n: int) -> torch.Tensor:
+        weight = torch.as_tensor(self._sum_tree[torch.arange(n)], dtype=torch.float64)
+        gen = self._rng if self._rng is not None else torch.default_generator
+        expo = torch.empty(n, dtype=torch.float64).exponential_(generator=gen)
+        return torch.argsort(expo / weight)
+
+    def _sample_permutation(self, storage: Storage, n: int, batch_size: int):
+        if self.drop_last and n < batch_size:
+            raise ValueError(
+                f"batch_size={batch_size} exceeds the {n} stored items with drop_last=True: no full batch exists. "
+                "Use a smaller batch or drop_last=False."
+            )
+        if self._perm is None or self._perm_len != n or self._perm.numel() == 0:
+            self._perm = self._new_permutation(n)
+            self._perm_len = n
+        index, self._perm = self._perm[:batch_size], self._perm[batch_size:]
+        left = self._perm.numel()
+        full = left // batch_size if self.drop_last else -(left // -batch_size)
+        self._remaining_batches = full
+        if full == 0:
+            self._ran_out = True
+            self._perm = None
+        else:
+            self._ran_out = False
+        weight = torch.ones(index.shape, dtype=self.dtype)
+        if storage.ndim > 1:
+            from torchrl.data.replay_buffers.utils import unravel_index
+
+            index = unravel_index(index, storage.shape)
+        return index, {"priority_weight": weight}
+
+    # ------------------------------------------------------------------ state
+    def _extra_state(self) -> dict[str, Any]:
+        return {
+            "floor": self.floor,
+            "reduction": self.reduction,
+            "without_replacement": self.without_replacement,
+            "drop_last": self.drop_last,
+            "perm": None if self._perm is None else self._perm.clone(),
+            "perm_len": self._perm_len,
+            "ran_out": self._ran_out,
+            "awaiting_risk": self._awaiting_risk,
+        }
+
+    def _load_extra_state(self, state: dict[str, Any]) -> None:
+        self.floor = float(state["floor"])
+        self.reduction = state["reduction"]
+        self.without_replacement = bool(state["without_replacement"])
+        self.drop_last = bool(state["drop_last"])
+        perm = state["perm"]
+        self._perm = None if perm is None else torch.as_tensor(perm).clone()
+        self._perm_len = int(state["perm_len"])
+        self._ran_out = bool(state["ran_out"])
+        self._awaiting_risk = bool(state["awaiting_risk"])
+
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        state["_risk"] = self._extra_state()
+        return state
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        super().load_state_dict(state_dict)
+        self._load_extra_state(state_dict["_risk"])
+
+    def dumps(self, path) -> None:
+        """Saves the trees (vectorised, TorchRL's on-disk layout) and the sampler's own state under ``path``."""
+        path = Path(path).absolute()
+        path.mkdir(parents=True, exist_ok=True)
+        index = torch.arange(self._max_capacity)
+        for name, tree in (("sumtree", self._sum_tree), ("mintree", self._min_tree)):
+            values = torch.as_tensor(tree[index], dtype=torch.float64)
+            mm = MemoryMappedTensor.empty((self._max_capacity,), dtype=torch.float64, filename=path / f"{name}.memmap")
+            mm.copy_(values)
+        max_p = self._max_priority
+        metadata = {
+            "_alpha": float(self._alpha),
+            "_beta": float(self._beta),
+            "_eps": float(self._eps),
+            "_max_priority": [None if v is None else float(v) for v in max_p],
+            "_max_capacity": int(self._max_capacity),
+            "_schema_version": self._STATE_SCHEMA_VERSION,
+        }
+        with open(path / "sampler_metadata.json", "w") as file:
+            json.dump(metadata, file)
+        torch.save(self._extra_state(), path / _EXTRA_STATE_FILE)
+
+    def loads(self, path) -> None:
+        """Restores what :meth:`dumps` wrote (the capacity must match)."""
+        path = Path(path).absolute()
+        with open(path / "sampler_metadata.json") as file:
+            metadata = json.load(file)
+        if metadata["_max_capacity"] != self._max_capacity:
+            raise RuntimeError(
+                f"The dumped sampler has capacity {metadata['_max_capacity']}, this one {self._max_capacity}: "
+                "build the sampler with the same max_capacity before loading."
+            )
+        self._alpha = metadata["_alpha"]
+        self._beta = metadata["_beta"]
+        self._eps = metadata["_eps"]
+        max_p, max_i = metadata["_max_priority"]
+        self._max_priority = (
+            None if max_p is None else torch.tensor(max_p),
+            None if max_i is None else torch.tensor(int(max_i)),
+        )
+        if max_p is None:
+            self._max_priority = None
+        index = torch.arange(self._max_capacity)
+        for name, tree in (("sumtree", self._sum_tree), ("mintree", self._min_tree)):
+            values = MemoryMappedTensor.from_filename(
+                shape=(self._max_capacity,), dtype=torch.float64, filename=path / f"{name}.memmap"
+            )
+            tree[index] = values.clone().to(self.dtype)
+        self._load_extra_state(torch.load(path / _EXTRA_STATE_FILE, weights_only=False))
+
+
+def make_risk_replay_buffer(
+    capacity: int,
+    *,
+    batch_size: int | None = None,
+    kappa: float = 1.0,
+    beta: float = 1.0,
+    floor: float = 1e-3,
+    reduction: str = "max",
+    risk_key: NestedKey = Keys.risk,
+    mask_key: NestedKey | None = Keys.mask,
+    without_replacement: bool = False,
+    storage: Storage | None = None,
+    generator: torch.Generator | None = None,
+    **buffer_kwargs: Any,
+) -> TensorDictReplayBuffer:
+    """Builds a :class:`~torchrl.data.TensorDictReplayBuffer` prioritised by risk at insertion.
+
+    The buffer's ``priority_key`` is the risk key, so ``rb.extend(env_batch)`` sets each item's priority from
+    ``env_batch[risk_key]`` (reduced over alive agents) and ``rb.sample()`` writes ``"priority_weight"``.
+    With ``kappa=0`` it samples uniformly (same buffer, for the baselines' uniform replay).
+
+    Args:
+        capacity (int): buffer (and sampler) capacity.
+
+    Keyword Args:
+        batch_size (int, optional): default sample size.
+        kappa, beta, floor, reduction, risk_key, mask_key, without_replacement: see
+            :class:`RiskPrioritizedSampler`.
+        storage (Storage, optional): defaults to ``LazyTensorStorage(capacity)``.
+        generator (torch.Generator, optional): the buffer's random generator.
+        **buffer_kwargs: forwarded to :class:`~torchrl.data.TensorDictReplayBuffer`.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from drs_torchrl.data import make_risk_replay_buffer
+        >>> rb = make_risk_replay_buffer(1000, batch_size=4, generator=torch.Generator().manual_seed(0))
+        >>> td = TensorDict({"agents": {"risk": torch.rand(10, 2, 1), "mask": torch.ones(10, 2, dtype=torch.bool)}}, [10])
+        >>> _ = rb.extend(td)
+        >>> sorted(rb.sample().keys())
+        ['agents', 'index', 'priority_weight']
+    """
+    sampler = RiskPrioritizedSampler(
+        capacity,
+        kappa=kappa,
+        beta=beta,
+        floor=floor,
+        reduction=reduction,
+        risk_key=risk_key,
+        mask_key=mask_key,
+        without_replacement=without_replacement,
+    )
+    if storage is None:
+        storage = LazyTensorStorage(capacity)
+    return TensorDictReplayBuffer(
+        storage=storage,
+        sampler=sampler,
+        priority_key=risk_key,
+        batch_size=batch_size,
+        generator=generator,
+        **buffer_kwargs,
+    )
+
+
+class RiskRolloutMinibatcher:
+    """On-policy risk-prioritised minibatches: the current rollout is the buffer.
+
+    ``set_rollout(rollout)`` flattens the rollout's batch dims (e.g. ``[n_envs, T]``) and stores it in a
+    :func:`make_risk_replay_buffer` buffer sized to it (rebuilt only when the size changes); iterating yields one
+    epoch of minibatches, each carrying ``"index"`` and ``"priority_weight"``:
+
+    - ``without_replacement=False`` (the paper): ``num_minibatches`` (default ``ceil(n / minibatch_size)``)
+      i.i.d. risk-weighted draws of ``minibatch_size`` items, with IS weights;
+    - ``without_replacement=True``: a risk-weighted random permutation cut into minibatches; every item appears
+      exactly once per epoch (weights 1).
+
+    Compute advantages (GAE) on the whole rollout before ``set_rollout``: a minibatch is a set of time steps, not
+    a trajectory.
+
+    Args:
+        minibatch_size (int): items (time steps of all agents) per minibatch.
+
+    Keyword Args:
+        num_minibatches (int, optional): minibatches per epoch in with-replacement mode.
+        without_replacement (bool, optional): weighted-permutation mode. Defaults to ``False``.
+        drop_last (bool, optional): drop an epoch's last incomplete minibatch (permutation mode).
+        kappa, beta, floor, reduction, risk_key, mask_key: see :class:`RiskPrioritizedSampler`.
+        generator (torch.Generator, optional): random generator of the draws.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from drs_torchrl.data import RiskRolloutMinibatcher
+        >>> rollout = TensorDict(
+        ...     {"agents": {"risk": torch.rand(2, 10, 2, 1), "mask": torch.ones(2, 10, 2, dtype=torch.bool)}},
+        ...     [2, 10],
+        ... )
+        >>> mb = RiskRolloutMinibatcher(8, without_replacement=True, generator=torch.Generator().manual_seed(0))
+        >>> mb.set_rollout(rollout)
+        >>> [b.batch_size[0] for b in mb], len(mb)
+        ([8, 8, 4], 3)
+    """
+
+    def __init__(
+        self,
+        minibatch_size: int,
+        *,
+        num_minibatches: int | None = None,
+        without_replacement: bool = False,
+        drop_last: bool = False,
+        kappa: float = 1.0,
+        beta: float = 1.0,
+        floor: float = 1e-3,
+        reduction: str = "max",
+        risk_key: NestedKey = Keys.risk,
+        mask_key: NestedKey | None = Keys.mask,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        if minibatch_size <= 0:
+            raise ValueError(f"minibatch_size must be > 0, got {minibatch_size}.")
+        if num_minibatches is not None and num_minibatches <= 0:
+            raise ValueError(f"num_minibatches must be > 0 or None, got {num_minibatches}.")
+        if num_minibatches is not None and without_replacement:
+            raise ValueError(
+                "num_minibatches is fixed by the rollout size in without-replacement mode; leave it None."
+            )
+        self.minibatch_size = int(minibatch_size)
+        self.num_minibatches = num_minibatches
+        self._sampler_kwargs = dict(
+            kappa=kappa,
+            beta=beta,
+            floor=floor,
+            reduction=reduction,
+            risk_key=risk_key,
+            mask_key=mask_key,
+            without_replacement=without_replacement,
+        )
+        self.drop_last = drop_last
+        self.generator = generator
+        self.buffer: TensorDictReplayBuffer | None = None
+        self._n = 0
+
+    @property
+    def sampler(self) -> RiskPrioritizedSampler:
+        """The buffer's :class:`RiskPrioritizedSampler` (e.g. for a beta scheduler); needs a rollout first."""
+        if self.buffer is None:
+            raise RuntimeError("Call set_rollout(rollout) first.")
+        return self.buffer.sampler
+
+    def set_rollout(self, rollout: TensorDictBase) -> None:
+        """Replaces the buffer content with ``rollout`` (any batch shape; flattened)."""
+        flat = rollout.reshape(-1)
+        n = flat.batch_size[0]
+        if n == 0:
+            raise ValueError("set_rollout got an empty rollout.")
+        if self.buffer is None or n != self._n:
+            self.buffer = make_risk_replay_buffer(
+                n, batch_size=self.minibatch_size, generator=self.generator, **self._sampler_kwargs
+            )
+            self.buffer.sampler.drop_last = self.drop_last
+            self._n = n
+        else:
+            self.buffer.empty()
+        self.buffer.extend(flat)
+
+    def __len__(self) -> int:
+        if self._sampler_kwargs["without_replacement"]:
+            return self._n // self.minibatch_size if self.drop_last else -(self._n // -self.minibatch_size)
+        if self.num_minibatches is not None:
+            return self.num_minibatches
+        return -(self._n // -self.minibatch_size)
+
+    def __iter__(self) -> Iterator[TensorDictBase]:
+        if self.buffer is None:
+            raise RuntimeError("Call set_rollout(rollout) before iterating.")
+        if self._sampler_kwargs["without_replacement"]:
+            yield from self.buffer
+            return
+        for _ in range(len(self)):
+            yield self.buffer.sample()
