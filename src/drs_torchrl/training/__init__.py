@@ -1,0 +1,33 @@
+"""Training room: logger factory, checkpoints, collector factory and per-iteration statistics for the recipes.
+
+Above ``evaluation`` (it scores training episodes with the one metrics module) and below ``recipes``.
+"""
+
+from drs_torchrl.training.checkpoint import (
+    CHECKPOINT_FORMAT,
+    CheckpointError,
+    load_checkpoint,
+    rng_state,
+    save_checkpoint,
+    set_rng_state,
+)
+from drs_torchrl.training.collector import iteration_seed, make_collector, seed_iteration
+from drs_torchrl.training.logger import BACKENDS, RunLogger, make_logger, run_name
+from drs_torchrl.training.stats import TrainingStats
+
+__all__ = [
+    "BACKENDS",
+    "CHECKPOINT_FORMAT",
+    "CheckpointError",
+    "RunLogger",
+    "TrainingStats",
+    "iteration_seed",
+    "load_checkpoint",
+    "make_collector",
+    "make_logger",
+    "rng_state",
+    "run_name",
+    "save_checkpoint",
+    "seed_iteration",
+    "set_rng_state",
+]

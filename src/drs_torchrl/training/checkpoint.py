@@ -1,0 +1,223 @@
+"""Checkpoints: everything a training run needs to continue exactly where it stopped.
+
+A checkpoint is one ``torch.save`` file holding plain containers and tensors only, so it loads with
+``torch.load(weights_only=True)`` (no arbitrary code runs when a file is opened):
+
+* ``algorithm``, ``iteration``, ``frames`` and the run ``config`` (a plain dict, e.g. from Hydra);
+* ``state``: the ``state_dict()`` of every named component (models, optimisers, the loss module, the sampler,
+  anything with ``state_dict``/``load_state_dict``); numpy arrays inside are stored as tensors and restored;
+* ``rng``: the global random states of torch, numpy and Python's ``random``;
+* ``extra``: free-form plain data (e.g. the logger's history position).
+
+Saving is atomic (write to a temporary file, then rename), so an interrupted save never leaves a half-written
+checkpoint under the final name. Loading refuses, with a :class:`CheckpointError` naming the file and the fix,
+a file that is not a readable checkpoint, a checkpoint of another algorithm, and a component whose shapes differ.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+__all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "save_checkpoint", "load_checkpoint", "rng_state", "set_rng_state"]
+
+CHECKPOINT_FORMAT = "drs_torchrl.checkpoint/1"
+_ND = "__ndarray__"
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint cannot be used: unreadable, of another algorithm, or not matching the models."""
+
+
+def _to_plain(obj: Any) -> Any:
+    """Converts ``obj`` to containers that ``torch.load(weights_only=True)`` accepts."""
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu().clone()
+    if isinstance(obj, np.ndarray):
+        return {_ND: torch.from_numpy(np.ascontiguousarray(obj).copy()), "dtype": str(obj.dtype)}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Mapping):
+        return {k: _to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, tuple):
+        return tuple(_to_plain(v) for v in obj)
+    if isinstance(obj, list):
+        return [_to_plain(v) for v in obj]
+    if obj is None or isinstance(obj, (bool, int, float, str, torch.dtype, torch.Size)):
+        return obj
+    try:  # OmegaConf containers and other config objects
+        from omegaconf import OmegaConf
+
+        if OmegaConf.is_config(obj):
+            return OmegaConf.to_container(obj, resolve=True)
+    except ImportError:  # pragma: no cover - omegaconf is a dependency
+        pass
+    raise TypeError(
+        f"save_checkpoint: cannot store a {type(obj).__name__} ({obj!r:.80}); store tensors, numbers, strings and "
+        "containers of them (pass its state_dict(), or convert it in 'extra')."
+    )
+
+
+def _from_plain(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        if _ND in obj:
+            return obj[_ND].numpy().astype(obj["dtype"], copy=True)
+        return {k: _from_plain(v) for k, v in obj.items()}
+    if isinstance(obj, tuple):
+        return tuple(_from_plain(v) for v in obj)
+    if isinstance(obj, list):
+        return [_from_plain(v) for v in obj]
+    return obj
+
+
+def rng_state() -> dict[str, Any]:
+    """The global random states of torch, numpy and Python (plain containers)."""
+    name, keys, pos, has_gauss, cached = np.random.get_state()
+    return {
+        "torch": torch.get_rng_state(),
+        "numpy": {"name": name, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                  "has_gauss": int(has_gauss), "cached": float(cached)},
+        "python": _to_plain(random.getstate()),
+    }
+
+
+def set_rng_state(state: Mapping[str, Any]) -> None:
+    """Restores the states returned by :func:`rng_state`."""
+    torch.set_rng_state(state["torch"])
+    n = state["numpy"]
+    np.random.set_state((n["name"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached"]))
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    *,
+    algorithm: str,
+    iteration: int,
+    frames: int,
+    components: Mapping[str, Any],
+    config: Any = None,
+    extra: Mapping[str, Any] | None = None,
+) -> Path:
+    """Writes a checkpoint atomically and returns its path.
+
+    Args:
+        path: the file to write (parent folders are created).
+        algorithm: the recipe's algorithm name (``"drs_ppo"``, ``"cppo"``, ...); checked on load.
+        iteration: the number of completed training iterations.
+        frames: the number of environment frames collected so far.
+        components: ``{name: obj}`` with ``obj.state_dict()`` (modules, optimisers, loss, sampler, ...) or an
+            already plain state.
+        config: the run configuration (dict or OmegaConf).
+        extra: other plain data to keep.
+
+    Examples:
+        >>> import tempfile, os, torch
+        >>> from drs_torchrl.training import save_checkpoint, load_checkpoint
+        >>> net = torch.nn.Linear(2, 2)
+        >>> p = save_checkpoint(os.path.join(tempfile.mkdtemp(), "c.pt"), algorithm="cppo", iteration=3, frames=300,
+        ...                     components={"net": net})
+        >>> twin = torch.nn.Linear(2, 2)
+        >>> ckpt = load_checkpoint(p, algorithm="cppo", components={"net": twin})
+        >>> ckpt["iteration"], bool(torch.equal(twin.weight, net.weight))
+        (3, True)
+    """
+    state = {}
+    for name, obj in components.items():
+        state[name] = _to_plain(obj.state_dict() if hasattr(obj, "state_dict") else obj)
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "algorithm": str(algorithm),
+        "iteration": int(iteration),
+        "frames": int(frames),
+        "config": _to_plain(config) if config is not None else None,
+        "state": state,
+        "rng": rng_state(),
+        "extra": _to_plain(dict(extra or {})),
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def load_checkpoint(
+    path: str | os.PathLike,
+    *,
+    algorithm: str | None = None,
+    components: Mapping[str, Any] | None = None,
+    restore_rng: bool = False,
+) -> dict[str, Any]:
+    """Reads a checkpoint (``weights_only=True``), checks it and loads it into ``components``.
+
+    Args:
+        path: the checkpoint file.
+        algorithm: the expected algorithm; a checkpoint of another algorithm is refused.
+        components: ``{name: obj}`` to restore with ``obj.load_state_dict(state[name])``; each name must be in
+            the checkpoint.
+        restore_rng: also restore the global torch/numpy/Python random states (for an exact resume).
+
+    Returns:
+        The checkpoint as a dict (``algorithm``, ``iteration``, ``frames``, ``config``, ``state``, ``rng``,
+        ``extra``), numpy arrays restored.
+
+    Raises:
+        FileNotFoundError: no such file.
+        CheckpointError: unreadable file, another algorithm, a missing component, or mismatched shapes.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"Checkpoint {str(path)!r} does not exist; pass the path of a ckpt_*.pt file written by a recipe.")
+    try:
+        raw = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad file
+        raise CheckpointError(
+            f"Checkpoint {str(path)!r} is not a readable drs_torchrl checkpoint ({type(exc).__name__}: {exc}). "
+            "It is truncated, corrupt or not a checkpoint; resume from another ckpt_*.pt of the run (or start "
+            "without resume=)."
+        ) from exc
+    if not isinstance(raw, dict) or raw.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(
+            f"Checkpoint {str(path)!r} is not a drs_torchrl checkpoint (no format tag {CHECKPOINT_FORMAT!r}); "
+            "pass a file written by a drs_torchrl recipe."
+        )
+    if algorithm is not None and raw["algorithm"] != algorithm:
+        raise CheckpointError(
+            f"Checkpoint {str(path)!r} was written by algorithm {raw['algorithm']!r}, not {algorithm!r}: resume it with "
+            f"the {raw['algorithm']} recipe, or pass a {algorithm} checkpoint."
+        )
+    ckpt = dict(raw)
+    ckpt["state"] = {k: _from_plain(v) for k, v in raw["state"].items()}
+    ckpt["extra"] = _from_plain(raw.get("extra", {}))
+    for name, obj in (components or {}).items():
+        if name not in ckpt["state"]:
+            raise CheckpointError(
+                f"Checkpoint {str(path)!r} has no component {name!r} (it holds {sorted(ckpt['state'])}); it was written by "
+                "another version of the recipe: start a new run without resume=."
+            )
+        try:
+            obj.load_state_dict(ckpt["state"][name])
+        except (RuntimeError, ValueError, KeyError) as exc:
+            raise CheckpointError(
+                f"Checkpoint {str(path)!r}: component {name!r} does not match this run ({exc}). The model sizes of the "
+                "run's config must equal those the checkpoint was trained with (its config is stored in the file: "
+                "load_checkpoint(path)['config']); use the same config, or start without resume=."
+            ) from exc
+    if restore_rng:
+        set_rng_state(ckpt["rng"])
+    return ckpt

@@ -1,0 +1,143 @@
+"""Training-loop statistics from collected batches (what the recipes log every iteration).
+
+:class:`TrainingStats` reads a collected batch (``[T]`` from one worker, ``[W, T]`` from several), splits it into
+trajectories with TorchRL's :func:`~torchrl.collectors.utils.split_trajectories`, scores the *completed* episodes
+with the one metrics module (:class:`~drs_torchrl.evaluation.EpisodeMetrics`) and keeps a window of recent episodes
+for the collision rate. Step statistics (speed, risk, alpha, share of high-risk steps) are means over alive
+AV-steps of the batch.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.utils import NestedKey
+from torchrl.collectors.utils import split_trajectories
+
+from drs_torchrl.contract import Keys
+from drs_torchrl.evaluation.metrics import EpisodeMetrics
+
+__all__ = ["TrainingStats"]
+
+
+class TrainingStats:
+    """Per-iteration training statistics.
+
+    Args:
+        dt: env step length (s), for the metrics module.
+        window: number of recent completed episodes behind ``collision_rate``.
+        high_risk: the risk threshold of a "high-risk" step (the AlphaScheduler's ``tau_risk``).
+        risk_key, alpha_key: optional per-agent ``[..., A, 1]`` entries (skipped when absent).
+        reward_key, safety_reward_key, mask_key, done_key: contract keys.
+
+    Returned keys of :meth:`update` (prefix ``train/``): ``task_return`` and ``safety_return`` (mean over completed
+    episodes of the mean over AVs of the episode return), ``episode_cr`` (collision rate of this batch's completed
+    episodes, %), ``collision_rate`` (over the last ``window`` completed episodes, %), ``episodes``, ``mean_speed``,
+    ``risk``, ``alpha``, ``high_risk_share``. Values without data are NaN.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from drs_torchrl.training import TrainingStats
+        >>> T, A = 3, 2
+        >>> info = {"speed": torch.full((T, A), 5.0), "lat_accel": torch.zeros(T, A), "lon_accel": torch.zeros(T, A),
+        ...         "collided": torch.zeros(T, A, dtype=torch.bool)}
+        >>> done = torch.tensor([False, False, True]).view(T, 1)
+        >>> batch = TensorDict({"agents": {"mask": torch.ones(T, A, dtype=torch.bool)},
+        ...     "collector": {"traj_ids": torch.zeros(T, dtype=torch.int64)},
+        ...     "next": {"done": done, "agents": {"info": info, "reward": torch.ones(T, A, 1)}}}, batch_size=[T])
+        >>> s = TrainingStats(dt=0.1).update(batch)
+        >>> s["train/task_return"], s["train/episodes"], s["train/mean_speed"]
+        (3.0, 1.0, 5.0)
+    """
+
+    def __init__(
+        self,
+        dt: float,
+        *,
+        window: int = 100,
+        high_risk: float = 0.5,
+        risk_key: NestedKey = Keys.risk,
+        alpha_key: NestedKey = Keys.alpha,
+        reward_key: NestedKey = ("next", *Keys.reward),
+        safety_reward_key: NestedKey = ("next", *Keys.safety_reward),
+        mask_key: NestedKey = Keys.mask,
+        done_key: NestedKey = ("next", "done"),
+        speed_key: NestedKey = ("next", *Keys.info, "speed"),
+    ) -> None:
+        self.metrics = EpisodeMetrics(dt, mask_key=mask_key, reward_key=reward_key, speed_key=speed_key)
+        self.recent: deque[float] = deque(maxlen=int(window))
+        self.high_risk = float(high_risk)
+        self.risk_key, self.alpha_key = risk_key, alpha_key
+        self.reward_key, self.safety_reward_key = reward_key, safety_reward_key
+        self.mask_key, self.done_key, self.speed_key = mask_key, done_key, speed_key
+        self.total_episodes = 0
+
+    def state_dict(self) -> dict:
+        """The recent-episode window and counters (kept in checkpoints)."""
+        return {"recent": list(self.recent), "total_episodes": self.total_episodes}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restores :meth:`state_dict`."""
+        self.recent.clear()
+        self.recent.extend(float(x) for x in state["recent"])
+        self.total_episodes = int(state["total_episodes"])
+
+    def _alive_mean(self, x: torch.Tensor, alive: torch.Tensor) -> float:
+        x = x.reshape(alive.shape).float()
+        n = alive.sum()
+        return float((x * alive).sum() / n) if n > 0 else float("nan")
+
+    def update(self, batch: TensorDictBase) -> dict[str, float]:
+        """Statistics of one collected batch (also feeds the recent-episode window)."""
+        nan = float("nan")
+        alive = batch.get(self.mask_key).bool()
+        alive_f = alive.float()
+        out = {"train/mean_speed": self._alive_mean(batch.get(self.speed_key), alive_f)}
+        risk = batch.get(self.risk_key, None)
+        out["train/risk"] = self._alive_mean(risk, alive_f) if risk is not None else nan
+        out["train/high_risk_share"] = (
+            self._alive_mean((risk.reshape(alive.shape) >= self.high_risk).float(), alive_f) if risk is not None else nan
+        )
+        alpha = batch.get(self.alpha_key, None)
+        out["train/alpha"] = self._alive_mean(alpha, alive_f) if alpha is not None else nan
+
+        # [W, T] (several workers): split per worker, so trajectories never join across workers
+        parts = batch.reshape(-1, batch.shape[-1]).unbind(0) if batch.batch_dims > 1 else (batch,)
+        trajs = [split_trajectories(b, done_key=self.done_key) for b in parts]
+        task, safe, collided = [], [], []
+        for tr in trajs:
+            valid = tr.get(("collector", "mask"))
+            length = valid.sum(-1)
+            last = (length - 1).clamp_min(0)
+            done_last = tr.get(self.done_key).reshape(*tr.batch_size, -1).any(-1)
+            complete = done_last.gather(-1, last.unsqueeze(-1)).squeeze(-1) & (length > 0)
+            if not complete.any():
+                continue
+            tr = tr[complete]
+            m = self.metrics(tr)
+            a = tr.get(self.mask_key).bool() & tr.get(("collector", "mask")).unsqueeze(-1)
+            ever = a.any(-2).float()
+            n_av = ever.sum(-1).clamp_min(1.0)
+            for key, sink in ((self.reward_key, task), (self.safety_reward_key, safe)):
+                r = tr.get(key, None)
+                if r is None:
+                    continue
+                ret = (r.reshape(a.shape).float() * a).sum(-2)  # [E, A]
+                sink.append((ret * ever).sum(-1) / n_av)
+            collided.append(m["cr"])
+        if collided:
+            cr = torch.cat(collided)
+            self.recent.extend(cr.tolist())
+            self.total_episodes += cr.numel()
+            out["train/episodes"] = float(cr.numel())
+            out["train/episode_cr"] = float(cr.mean())
+        else:
+            out["train/episodes"] = 0.0
+            out["train/episode_cr"] = nan
+        out["train/task_return"] = float(torch.cat(task).mean()) if task else nan
+        out["train/safety_return"] = float(torch.cat(safe).mean()) if safe else nan
+        out["train/collision_rate"] = float(sum(self.recent) / len(self.recent)) if self.recent else nan
+        return out
