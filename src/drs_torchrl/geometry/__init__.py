@@ -4,5 +4,11 @@ This is the lowest room of the package: it imports nothing from drs_torchrl but 
 """
 
 from drs_torchrl.geometry.surrogate import swept_box_ttc, ttc_from_kinematics
+from drs_torchrl.geometry.surrogate import pet_from_kinematics, strip_occupancy, swept_box_pet
 
 __all__ = ["swept_box_ttc", "ttc_from_kinematics"]
+__all__ += ["strip_occupancy", "swept_box_pet", "pet_from_kinematics"]
+
+from drs_torchrl.geometry.boxes import box_corners, boxes_overlap, points_in_boxes, segments_hit_boxes  # noqa: E402
+
+__all__ += ["box_corners", "boxes_overlap", "points_in_boxes", "segments_hit_boxes"]

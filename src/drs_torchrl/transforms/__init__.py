@@ -1,1 +1,11 @@
-"""Placeholder: this room is being built (see docs/design.md)."""
+"""TensorDict-native TorchRL transforms of DRS-RL: the dynamic conflict zone risk and the alpha schedule.
+
+Examples:
+    >>> from drs_torchrl.transforms import AlphaScheduler, DCZRiskAnnotator
+    >>> transforms = (DCZRiskAnnotator(), AlphaScheduler(alpha0=0.8, tau_risk=0.5))
+"""
+
+from drs_torchrl.transforms.alpha import AlphaScheduler
+from drs_torchrl.transforms.dcz import DCZRiskAnnotator, forbidden_under_low_ttc
+
+__all__ = ["AlphaScheduler", "DCZRiskAnnotator", "forbidden_under_low_ttc"]

@@ -1,0 +1,319 @@
+"""The multi-agent dynamic conflict zone (DCZ) as a TorchRL transform: TTC, PET, hazard events and risk(s).
+
+Everything is computed from the environment's raw kinematics ``("agents", "observation", "kinematics")``
+``[*B, A, N, K]`` (columns :class:`drs_torchrl.contract.Kin`, node 0 = the ego AV of each agent's view) in one
+vectorised pass over batch, agents and nodes. The formulas and defaults are documented in ``docs/risk.md``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDictBase
+from torch import Tensor
+from torchrl.data import Binary, Bounded, Composite, Unbounded
+from torchrl.envs.transforms import Transform
+
+from drs_torchrl.contract import EVENT_NAMES, Keys, Kin, NodeKind
+from drs_torchrl.geometry import pet_from_kinematics, ttc_from_kinematics
+
+__all__ = ["DCZRiskAnnotator", "forbidden_under_low_ttc"]
+
+NestedKey = str | tuple[str, ...]
+
+
+def forbidden_under_low_ttc(action_table: Tensor) -> Tensor:
+    """Actions that constraint (e) forbids while the TTC is low: every acceleration and the plain hold.
+
+    Args:
+        action_table: ``[n_actions, 2]`` (longitudinal acceleration m/s^2, steering rad) per action.
+
+    Returns:
+        ``[n_actions]`` bool, True for ``accel > 0`` and for ``accel == 0 and steering == 0`` (hold). Braking and the
+        steering actions (evasive manoeuvres at zero acceleration) stay allowed.
+
+    Examples:
+        >>> import torch
+        >>> table = torch.tensor([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 0.1]])
+        >>> forbidden_under_low_ttc(table)
+        tensor([ True,  True, False, False])
+    """
+    table = torch.as_tensor(action_table, dtype=torch.float32)
+    if table.ndim != 2 or table.shape[-1] != 2:
+        raise ValueError(f"action_table must have shape [n_actions, 2] (accel, steering), got {tuple(table.shape)}.")
+    accel, steer = table[:, 0], table[:, 1]
+    return (accel > 0) | ((accel == 0) & (steer == 0))
+
+
+class DCZRiskAnnotator(Transform):
+    """Annotates every agent and step with the DCZ risk of the paper, plus its TTC, PET and event diagnostics.
+
+    Per agent (ego node 0 of its ego-centric view) it computes:
+
+    * ``ttc``: the minimum over vehicle nodes (AVs and BVs) of the exact swept oriented-box TTC
+      (:func:`drs_torchrl.geometry.ttc_from_kinematics`), ``inf`` when no vehicle is on a collision course;
+    * ``pet``: the minimum over pedestrian nodes of the predicted PET of the two constant-velocity paths
+      (:func:`drs_torchrl.geometry.pet_from_kinematics`) whose encroachment starts within ``pet_horizon``; with
+      ``vehicle_pet=True`` vehicles on crossing paths join the minimum;
+    * ``events``: ``[..., 3]`` bool indicators in the order of :data:`drs_torchrl.contract.EVENT_NAMES`:
+      ``lead_braking`` (a vehicle ahead in the ego lane, within ``lead_range``, accelerating at or below
+      ``lead_decel_threshold``), ``ped_on_road`` (a pedestrian on the carriageway, ahead within ``ped_range`` and
+      laterally within ``ped_lateral_range``), ``cut_in`` (a vehicle ahead within ``cut_in_range``, off the ego lane
+      centre by ``cut_in_min_offset`` to ``cut_in_lateral_range``, moving towards it at ``cut_in_lat_speed`` or more,
+      now or after ``cut_in_lookahead`` s of its current yaw rate);
+    * ``risk`` in ``[w0, 1]``: ``lambda1 * TTC_norm + lambda2 * PET_norm + lambda3 * sum_k beta_k * event_k``, with
+      ``TTC_norm = min(1, ttc_scale / TTC)`` if ``TTC <= tau_v2v`` (the interaction is in the DCZ) else 0, and
+      ``PET_norm = min(1, pet_scale / PET)`` if ``PET <= tau_v2p`` else 0; so free driving sits exactly at ``w0``.
+
+    With ``ttc_mask_threshold`` set, it also applies constraint (e) to the action mask: while the TTC to a vehicle
+    ahead of the ego (or any vehicle, ``mask_front_only=False``) is below the threshold, accelerating and holding
+    are forbidden (:func:`forbidden_under_low_ttc`); braking and steering stay legal, and a mask that would become
+    all-False is left as it was.
+
+    It works on reset and step inside an env (also in ``ParallelEnv`` workers) and offline through ``forward`` on
+    any batch holding the kinematics (e.g. a replay-buffer sample of shape ``[B, A, N, K]``).
+
+    Args:
+        tau_v2v: TTC threshold (s) of DCZ membership for vehicle interactions.
+        tau_v2p: PET threshold (s) of DCZ membership for pedestrian interactions.
+        ttc_scale: TTC (s) at and below which ``TTC_norm`` is 1.
+        pet_scale: PET (s) at and below which ``PET_norm`` is 1.
+        lambdas: ``(lambda1, lambda2, lambda3)`` weights of the TTC, PET and event terms.
+        betas: per-event weights ``beta_k`` in the order of ``EVENT_NAMES``.
+        w0: the risk floor, in ``[0, 1)``.
+        pet_horizon: only PET conflicts whose encroachment starts within this many seconds count.
+        vehicle_pet: also take the PET of vehicles on crossing paths (intersections) into ``pet``.
+        min_crossing_angle: heading difference (rad) above which two paths count as crossing for PET.
+        lane_width: lane width (m) used to decide "in the ego lane" from ``Kin.LAT_OFFSET``.
+        lead_decel_threshold: acceleration (m/s^2, negative) at or below which a lead vehicle brakes hard.
+        lead_range: longitudinal range (m, centre to centre) of the lead-braking event.
+        ped_range: longitudinal range (m) of the pedestrian-on-road event.
+        ped_lateral_range: lateral range (m) from the ego lane centre of the pedestrian-on-road event.
+        cut_in_range: longitudinal range (m) of the cut-in event.
+        cut_in_lateral_range: largest lateral offset (m) from the ego lane centre of a cut-in vehicle.
+        cut_in_min_offset: smallest lateral offset (m): a vehicle already centred in the ego lane is not cutting in.
+        cut_in_lat_speed: lateral speed (m/s) towards the ego lane centre that counts as cutting in.
+        cut_in_lookahead: seconds of the vehicle's current yaw rate applied to its heading for the predicted
+            lateral speed (so a car that starts turning out of a parking lane counts early).
+        ttc_mask_threshold: TTC (s) under which constraint (e) applies; ``None`` disables masking.
+        mask_front_only: constraint (e) only looks at vehicles whose centre is ahead of the ego.
+        action_table: ``[n_actions, 2]`` (accel, steering) table; defaults to
+            ``drs_torchrl.envs.actions.ACTION_TABLE`` when masking is enabled.
+        kinematics_key, node_mask_key, action_mask_key, risk_key, ttc_key, pet_key, events_key: TensorDict keys
+            (defaults from :class:`drs_torchrl.contract.Keys`).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from drs_torchrl.contract import KIN_FEATURES, Kin, NodeKind
+        >>> from drs_torchrl.transforms import DCZRiskAnnotator
+        >>> kin = torch.zeros(2, 3, KIN_FEATURES)  # 2 agents, 3 nodes
+        >>> kin[..., Kin.LENGTH], kin[..., Kin.WIDTH] = 4.5, 1.8
+        >>> kin[:, :2, Kin.KIND] = NodeKind.AV
+        >>> kin[:, 0, Kin.SPEED] = 15.0
+        >>> kin[0, 1, Kin.X], kin[0, 1, Kin.SPEED] = 19.5, 5.0  # agent 0: a slow vehicle 15 m ahead: TTC 1.5 s
+        >>> kin[1, 1, Kin.X], kin[1, 1, Kin.SPEED] = 100.0, 15.0  # agent 1: free driving
+        >>> td = TensorDict({"agents": {"observation": {"kinematics": kin, "node_mask": kin[..., Kin.KIND] > 0}}})
+        >>> td = DCZRiskAnnotator()(td)
+        >>> td["agents", "ttc"].squeeze(-1), td["agents", "risk"].squeeze(-1)
+        (tensor([1.5000,    inf]), tensor([0.6667, 0.1000]))
+    """
+
+    def __init__(
+        self,
+        *,
+        tau_v2v: float = 3.0,
+        tau_v2p: float = 2.0,
+        ttc_scale: float = 1.0,
+        pet_scale: float = 0.5,
+        lambdas: Sequence[float] = (1.0, 1.0, 0.5),
+        betas: Sequence[float] = (1.0, 1.0, 0.7),
+        w0: float = 0.1,
+        pet_horizon: float = 5.0,
+        vehicle_pet: bool = False,
+        min_crossing_angle: float = 0.2618,
+        lane_width: float = 3.2,
+        lead_decel_threshold: float = -4.0,
+        lead_range: float = 50.0,
+        ped_range: float = 30.0,
+        ped_lateral_range: float = 6.0,
+        cut_in_range: float = 30.0,
+        cut_in_lateral_range: float = 4.8,
+        cut_in_min_offset: float = 0.3,
+        cut_in_lat_speed: float = 0.3,
+        cut_in_lookahead: float = 0.5,
+        ttc_mask_threshold: float | None = None,
+        mask_front_only: bool = True,
+        action_table: Tensor | None = None,
+        kinematics_key: NestedKey = Keys.kinematics,
+        node_mask_key: NestedKey = Keys.node_mask,
+        action_mask_key: NestedKey = Keys.action_mask,
+        risk_key: NestedKey = Keys.risk,
+        ttc_key: NestedKey = Keys.ttc,
+        pet_key: NestedKey = Keys.pet,
+        events_key: NestedKey = Keys.events,
+    ) -> None:
+        super().__init__(in_keys=[kinematics_key, node_mask_key], out_keys=[risk_key, ttc_key, pet_key, events_key])
+        for name, val in (("tau_v2v", tau_v2v), ("tau_v2p", tau_v2p), ("ttc_scale", ttc_scale),
+                          ("pet_scale", pet_scale), ("pet_horizon", pet_horizon), ("lane_width", lane_width)):
+            if not val > 0:
+                raise ValueError(f"{name} must be > 0, got {val!r}.")
+        if not 0.0 <= w0 < 1.0:
+            raise ValueError(f"w0 (the risk floor) must lie in [0, 1), got {w0!r}.")
+        if len(lambdas) != 3 or any(lam < 0 for lam in lambdas):
+            raise ValueError(f"lambdas must be 3 non-negative weights (TTC, PET, events), got {tuple(lambdas)!r}.")
+        if len(betas) != len(EVENT_NAMES) or any(b < 0 for b in betas):
+            raise ValueError(f"betas must be {len(EVENT_NAMES)} non-negative weights for {EVENT_NAMES}, got "
+                             f"{tuple(betas)!r}.")
+        if lead_decel_threshold >= 0:
+            raise ValueError(f"lead_decel_threshold is an acceleration and must be < 0, got {lead_decel_threshold!r}.")
+        if ttc_mask_threshold is not None and not ttc_mask_threshold > 0:
+            raise ValueError(f"ttc_mask_threshold must be > 0 or None (disabled), got {ttc_mask_threshold!r}.")
+        self.tau_v2v, self.tau_v2p = float(tau_v2v), float(tau_v2p)
+        self.ttc_scale, self.pet_scale = float(ttc_scale), float(pet_scale)
+        self.lambdas = tuple(float(x) for x in lambdas)
+        self.w0 = float(w0)
+        self.pet_horizon, self.vehicle_pet, self.min_crossing_angle = float(pet_horizon), bool(vehicle_pet), float(
+            min_crossing_angle)
+        self.lane_width = float(lane_width)
+        self.lead_decel_threshold, self.lead_range = float(lead_decel_threshold), float(lead_range)
+        self.ped_range, self.ped_lateral_range = float(ped_range), float(ped_lateral_range)
+        self.cut_in_range, self.cut_in_lateral_range = float(cut_in_range), float(cut_in_lateral_range)
+        self.cut_in_min_offset, self.cut_in_lat_speed = float(cut_in_min_offset), float(cut_in_lat_speed)
+        self.cut_in_lookahead = float(cut_in_lookahead)
+        self.ttc_mask_threshold = None if ttc_mask_threshold is None else float(ttc_mask_threshold)
+        self.mask_front_only = bool(mask_front_only)
+        self.kinematics_key, self.node_mask_key, self.action_mask_key = kinematics_key, node_mask_key, action_mask_key
+        self.risk_key, self.ttc_key, self.pet_key, self.events_key = risk_key, ttc_key, pet_key, events_key
+        self.register_buffer("betas", torch.tensor([float(b) for b in betas]))
+        if self.ttc_mask_threshold is not None:
+            if action_table is None:
+                from drs_torchrl.envs.actions import ACTION_TABLE as action_table  # envs is a lower room
+            self.register_buffer("forbidden", forbidden_under_low_ttc(action_table))
+        else:
+            self.forbidden = None
+
+    # ------------------------------------------------------------------ computation
+    def annotate(self, kinematics: Tensor, node_mask: Tensor | None = None) -> dict[str, Tensor]:
+        """Computes all DCZ quantities from a kinematics tensor (no TensorDict needed).
+
+        Args:
+            kinematics: ``[..., N, K]`` raw kinematics, node 0 the ego.
+            node_mask: ``[..., N]`` bool (defaults to ``kind != 0``); padding never counts.
+
+        Returns:
+            A dict with ``risk``, ``ttc``, ``pet`` (``[..., 1]`` float), ``events`` (``[..., 3]`` bool) and the
+            per-node ``ttc_nodes``, ``pet_nodes`` (``[..., N]``) and ``mask_ttc`` (``[..., 1]``, the TTC constraint
+            (e) looks at).
+        """
+        k = kinematics
+        kind = k[..., Kin.KIND]
+        if node_mask is None:
+            node_mask = kind != NodeKind.PAD
+        node_mask = node_mask & (kind != NodeKind.PAD)
+        node_mask = node_mask.clone()
+        node_mask[..., 0] = False  # the ego itself
+        is_veh = node_mask & ((kind == NodeKind.AV) | (kind == NodeKind.BV))
+        is_ped = node_mask & (kind == NodeKind.PED)
+        inf = torch.tensor(torch.inf, dtype=k.dtype, device=k.device)
+
+        ttc_all = ttc_from_kinematics(k, node_mask)
+        ttc_veh = torch.where(is_veh, ttc_all, inf)
+        pet_kw = dict(horizon=self.pet_horizon, min_crossing_angle=self.min_crossing_angle)
+        pet_nodes = torch.where(is_ped, pet_from_kinematics(k, is_ped, ttc=ttc_all, **pet_kw), inf)
+        if self.vehicle_pet:
+            pet_v = pet_from_kinematics(k, is_veh, crossing_only=True, **pet_kw)
+            pet_nodes = torch.minimum(pet_nodes, torch.where(is_veh, pet_v, inf))
+        ttc = ttc_veh.amin(-1, keepdim=True)
+        pet = pet_nodes.amin(-1, keepdim=True)
+
+        # ego frame: longitudinal position along the ego heading; lateral from the env's lane-relative offset
+        ego = k[..., :1, :]
+        h0 = ego[..., Kin.HEADING]
+        lon = (k[..., Kin.X] - ego[..., Kin.X]) * torch.cos(h0) + (k[..., Kin.Y] - ego[..., Kin.Y]) * torch.sin(h0)
+        lat = k[..., Kin.LAT_OFFSET]
+        ahead = lon > 0
+        in_lane = lat.abs() <= 0.5 * self.lane_width
+        lead_braking = is_veh & ahead & (lon <= self.lead_range) & in_lane & (
+            k[..., Kin.ACCEL] <= self.lead_decel_threshold)
+        ped_on_road = is_ped & ahead & (lon <= self.ped_range) & (k[..., Kin.ON_ROAD] > 0.5) & (
+            lat.abs() <= self.ped_lateral_range)
+        rel_h = k[..., Kin.HEADING] - h0
+        speed = k[..., Kin.SPEED]
+        v_lat = torch.maximum(
+            speed * torch.sin(rel_h) * -torch.sign(lat),
+            speed * torch.sin(rel_h + k[..., Kin.YAW_RATE] * self.cut_in_lookahead) * -torch.sign(lat),
+        )  # lateral speed towards the ego lane centre, now or shortly (yaw rate)
+        cut_in = is_veh & ahead & (lon <= self.cut_in_range) & (lat.abs() >= self.cut_in_min_offset) & (
+            lat.abs() <= self.cut_in_lateral_range) & (v_lat >= self.cut_in_lat_speed)
+        events = torch.stack([lead_braking.any(-1), ped_on_road.any(-1), cut_in.any(-1)], dim=-1)
+
+        risk = self.risk_from(ttc, pet, events)
+        mask_ttc = torch.where(ahead, ttc_veh, inf).amin(-1, keepdim=True) if self.mask_front_only else ttc
+        return {"risk": risk, "ttc": ttc, "pet": pet, "events": events, "ttc_nodes": ttc_veh, "pet_nodes": pet_nodes,
+                "mask_ttc": mask_ttc}
+
+    def risk_from(self, ttc: Tensor, pet: Tensor, events: Tensor) -> Tensor:
+        """``risk = clip(lambda1 * TTC_norm + lambda2 * PET_norm + lambda3 * sum_k beta_k * event_k, w0, 1)``.
+
+        Args:
+            ttc: ``[..., 1]`` min TTC (s). pet: ``[..., 1]`` min PET (s). events: ``[..., 3]`` indicators.
+        """
+        ttc_norm = torch.where(ttc <= self.tau_v2v, (self.ttc_scale / ttc).clamp(max=1.0), torch.zeros_like(ttc))
+        pet_norm = torch.where(pet <= self.tau_v2p, (self.pet_scale / pet).clamp(max=1.0), torch.zeros_like(pet))
+        ev = (events.to(ttc.dtype) * self.betas.to(ttc.dtype)).sum(-1, keepdim=True)
+        l1, l2, l3 = self.lambdas
+        return (l1 * ttc_norm + l2 * pet_norm + l3 * ev).clamp(self.w0, 1.0)
+
+    def _call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        kin = tensordict.get(self.kinematics_key)
+        mask = tensordict.get(self.node_mask_key, None)
+        out = self.annotate(kin, mask)
+        tensordict.set(self.risk_key, out["risk"])
+        tensordict.set(self.ttc_key, out["ttc"])
+        tensordict.set(self.pet_key, out["pet"])
+        tensordict.set(self.events_key, out["events"])
+        if self.forbidden is not None:
+            action_mask = tensordict.get(self.action_mask_key, None)
+            if action_mask is not None:
+                tensordict.set(self.action_mask_key, self.apply_action_mask(action_mask, out["mask_ttc"]))
+        return tensordict
+
+    def apply_action_mask(self, action_mask: Tensor, ttc: Tensor) -> Tensor:
+        """Constraint (e): forbid accelerating and holding where ``ttc < ttc_mask_threshold``.
+
+        Rows that would lose their last legal action keep the original mask.
+        """
+        if self.forbidden is None:
+            raise RuntimeError("apply_action_mask needs ttc_mask_threshold set at construction.")
+        if action_mask.shape[-1] != self.forbidden.shape[0]:
+            raise ValueError(f"action mask has {action_mask.shape[-1]} actions but the action table has "
+                             f"{self.forbidden.shape[0]}; pass the env's action_table.")
+        low = ttc < self.ttc_mask_threshold  # [..., 1]
+        new = action_mask & ~(low & self.forbidden.to(action_mask.device))
+        return torch.where(new.any(-1, keepdim=True), new, action_mask)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Annotates an offline batch (e.g. a replay-buffer sample) holding the kinematics key."""
+        return self._call(tensordict)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    # ------------------------------------------------------------------ specs
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        kin_spec = observation_spec[self.kinematics_key]
+        lead = kin_spec.shape[:-2]  # batch dims + agent dim
+        dev = kin_spec.device
+        observation_spec[self.risk_key] = Bounded(low=self.w0, high=1.0, shape=(*lead, 1), dtype=torch.float32,
+                                                  device=dev)
+        observation_spec[self.ttc_key] = Unbounded(shape=(*lead, 1), dtype=torch.float32, device=dev)
+        observation_spec[self.pet_key] = Unbounded(shape=(*lead, 1), dtype=torch.float32, device=dev)
+        observation_spec[self.events_key] = Binary(n=len(EVENT_NAMES), shape=(*lead, len(EVENT_NAMES)),
+                                                   dtype=torch.bool, device=dev)
+        return observation_spec
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(tau_v2v={self.tau_v2v}, tau_v2p={self.tau_v2p}, lambdas={self.lambdas}, "
+                f"betas={tuple(self.betas.tolist())}, w0={self.w0}, ttc_mask_threshold={self.ttc_mask_threshold})")
