@@ -1,1 +1,5 @@
-"""Placeholder: this room is being built (see docs/design.md)."""
+"""Objectives: the DRS-RL dual task/safety PPO loss, the parameter-norm projection, baseline losses TorchRL lacks."""
+
+from drs_torchrl.objectives.dual_ppo import RATIO_MODES, DualPPOLoss
+
+__all__ = ["DualPPOLoss", "RATIO_MODES"]
