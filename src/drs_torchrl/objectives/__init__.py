@@ -3,3 +3,6 @@
 from drs_torchrl.objectives.dual_ppo import RATIO_MODES, DualPPOLoss
 
 __all__ = ["DualPPOLoss", "RATIO_MODES"]
+from drs_torchrl.objectives.projection import DEFAULT_MAX_NORM, DEFAULT_NORM_RATIO, ParameterNormProjection
+
+__all__ += ["DEFAULT_MAX_NORM", "DEFAULT_NORM_RATIO", "ParameterNormProjection"]

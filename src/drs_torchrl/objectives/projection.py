@@ -1,0 +1,121 @@
+"""Parameter-norm projection of DRS-RL (Algorithm 1, last step of each update).
+
+After every optimiser step the task parameters are projected onto the ball ``||theta|| <= C`` and the safety
+parameters onto ``||phi|| <= rho * C`` (``rho = 0.27`` in the paper), each as one flat vector:
+``theta <- theta * min(1, C / ||theta||)``, ``phi <- phi * min(1, rho C / ||phi||)``.
+
+Default ``C`` (:data:`DEFAULT_MAX_NORM` = 12.0): measured on the default-sized networks of
+:mod:`drs_torchrl.modules` (PyTorch default init), the task actor starts at ``||theta|| ~= 10.8`` (seeds 0-2: 10.78,
+10.79, 10.75) and the safety actor (27 % of the parameters) at ``||phi|| ~= 7.5``. With ``C = 12`` the task bound
+sits about 11 % above the initial norm, so it becomes active once training has grown the weights by that much
+(see docs/learner.md for the measured growth), while the safety bound ``0.27 * 12 = 3.24`` is active from the first
+step: it keeps the safety model "weak" in norm as the paper intends. Networks of other sizes need their own ``C``:
+:meth:`ParameterNormProjection.norms` measures the current norms.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import torch
+from torch import Tensor, nn
+
+__all__ = ["ParameterNormProjection", "DEFAULT_MAX_NORM", "DEFAULT_NORM_RATIO"]
+
+#: Default ``C`` for the default-sized task actor (initial norm ~10.8); see the module docstring.
+DEFAULT_MAX_NORM = 12.0
+#: The paper's safety/task norm ratio ``rho``.
+DEFAULT_NORM_RATIO = 0.27
+
+
+def _params(obj: nn.Module | Iterable[Tensor]) -> list[Tensor]:
+    params = list(obj.parameters()) if isinstance(obj, nn.Module) else list(obj)
+    if not params:
+        raise ValueError("ParameterNormProjection got a model without parameters")
+    return params
+
+
+def _global_norm(params: list[Tensor]) -> Tensor:
+    return torch.linalg.vector_norm(torch.stack(torch._foreach_norm(params)))
+
+
+class ParameterNormProjection:
+    """Project task and safety parameters onto L2 balls of radius ``C`` and ``rho * C`` (in place).
+
+    Args:
+        task_model: the task actor (module or iterable of parameters), ``theta``.
+        safety_model: the safety actor (module or iterable of parameters), ``phi``.
+        max_norm: ``C`` (default :data:`DEFAULT_MAX_NORM`).
+        ratio: ``rho`` (default 0.27).
+
+    Calling the object projects and returns a dict of floats for logging: ``norm_task``/``norm_safe`` (before the
+    projection), ``scale_task``/``scale_safe`` (the factors applied, 1.0 when inside the ball) and
+    ``bound_task``/``bound_safe``.
+
+    Examples:
+        >>> import torch
+        >>> task, safe = torch.nn.Linear(10, 10), torch.nn.Linear(10, 3)
+        >>> proj = ParameterNormProjection(task, safe, max_norm=1.0, ratio=0.27)
+        >>> logs = proj()
+        >>> n = proj.norms()
+        >>> bool(n["norm_task"] <= 1.0 + 1e-6 and n["norm_safe"] <= 0.27 + 1e-6)
+        True
+    """
+
+    def __init__(
+        self,
+        task_model: nn.Module | Iterable[Tensor],
+        safety_model: nn.Module | Iterable[Tensor],
+        max_norm: float = DEFAULT_MAX_NORM,
+        ratio: float = DEFAULT_NORM_RATIO,
+    ) -> None:
+        if not max_norm > 0:
+            raise ValueError(f"max_norm (C) must be > 0, got {max_norm}")
+        if not ratio > 0:
+            raise ValueError(f"ratio (rho) must be > 0, got {ratio}")
+        self.task_params = _params(task_model)
+        self.safety_params = _params(safety_model)
+        shared = {id(p) for p in self.task_params} & {id(p) for p in self.safety_params}
+        if shared:
+            raise ValueError(f"task and safety models share {len(shared)} parameter tensors; they must be disjoint")
+        self.max_norm = float(max_norm)
+        self.ratio = float(ratio)
+
+    @property
+    def bounds(self) -> tuple[float, float]:
+        """``(C, rho * C)``."""
+        return self.max_norm, self.ratio * self.max_norm
+
+    @torch.no_grad()
+    def norms(self) -> dict[str, float]:
+        """Current global L2 norms of both parameter sets."""
+        return {
+            "norm_task": float(_global_norm(self.task_params)),
+            "norm_safe": float(_global_norm(self.safety_params)),
+        }
+
+    @staticmethod
+    @torch.no_grad()
+    def _project(params: list[Tensor], bound: float) -> tuple[float, float]:
+        norm = _global_norm(params)
+        scale = torch.clamp(bound / norm.clamp_min(torch.finfo(norm.dtype).tiny), max=1.0)
+        if scale < 1.0:
+            torch._foreach_mul_(params, scale)
+        return float(norm), float(scale)
+
+    def __call__(self) -> dict[str, float]:
+        """Project both parameter sets in place; return norms (before), scales and bounds."""
+        c_task, c_safe = self.bounds
+        n_t, s_t = self._project(self.task_params, c_task)
+        n_s, s_s = self._project(self.safety_params, c_safe)
+        return {
+            "norm_task": n_t,
+            "norm_safe": n_s,
+            "scale_task": s_t,
+            "scale_safe": s_s,
+            "bound_task": c_task,
+            "bound_safe": c_safe,
+        }
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(max_norm={self.max_norm}, ratio={self.ratio})"
