@@ -3,6 +3,7 @@
 Above ``evaluation`` (it scores training episodes with the one metrics module) and below ``recipes``.
 """
 
+from drs_torchrl.training.builders import ALGORITHMS, build_policy, cfg_get, make_env_factory
 from drs_torchrl.training.checkpoint import (
     CHECKPOINT_FORMAT,
     CheckpointError,
@@ -13,14 +14,27 @@ from drs_torchrl.training.checkpoint import (
 )
 from drs_torchrl.training.collector import iteration_seed, make_collector, seed_iteration
 from drs_torchrl.training.logger import BACKENDS, RunLogger, make_logger, run_name
-from drs_torchrl.training.stats import TrainingStats
+from drs_torchrl.training.recipe import Checkpointer, evaluate_checkpoint, final_evaluation, hydra_run_dir, seed_everything, start_run
+from drs_torchrl.training.stats import LossAverager, TrainingStats, parameter_norms
 
 __all__ = [
+    "ALGORITHMS",
+    "Checkpointer",
+    "build_policy",
+    "cfg_get",
+    "evaluate_checkpoint",
+    "final_evaluation",
+    "hydra_run_dir",
+    "make_env_factory",
+    "seed_everything",
+    "start_run",
     "BACKENDS",
     "CHECKPOINT_FORMAT",
     "CheckpointError",
     "RunLogger",
+    "LossAverager",
     "TrainingStats",
+    "parameter_norms",
     "iteration_seed",
     "load_checkpoint",
     "make_collector",

@@ -74,6 +74,7 @@ def make_collector(
         total_frames=total_frames,
         reset_at_each_iter=reset_at_each_iter,
         set_truncated=reset_at_each_iter,
+        auto_register_policy_transforms=False,
         device=device,
         **kwargs,
     )

@@ -19,7 +19,7 @@ from torchrl.collectors.utils import split_trajectories
 from drs_torchrl.contract import Keys
 from drs_torchrl.evaluation.metrics import EpisodeMetrics
 
-__all__ = ["TrainingStats"]
+__all__ = ["LossAverager", "TrainingStats", "parameter_norms"]
 
 
 class TrainingStats:
@@ -140,4 +140,58 @@ class TrainingStats:
         out["train/task_return"] = float(torch.cat(task).mean()) if task else nan
         out["train/safety_return"] = float(torch.cat(safe).mean()) if safe else nan
         out["train/collision_rate"] = float(sum(self.recent) / len(self.recent)) if self.recent else nan
+        return out
+
+
+def parameter_norms(modules: dict[str, torch.nn.Module], prefix: str = "norm/") -> dict[str, float]:
+    """L2 norm of all parameters of each named module (``{prefix + name: norm}``).
+
+    Examples:
+        >>> import torch
+        >>> from drs_torchrl.training import parameter_norms
+        >>> lin = torch.nn.Linear(1, 1, bias=False); _ = torch.nn.init.constant_(lin.weight, 3.0)
+        >>> parameter_norms({"lin": lin})
+        {'norm/lin': 3.0}
+    """
+    out = {}
+    for name, module in modules.items():
+        sq = sum(float(p.detach().pow(2).sum()) for p in module.parameters())
+        out[prefix + name] = sq**0.5
+    return out
+
+
+class LossAverager:
+    """Averages the scalar entries of loss outputs (``loss_*`` and diagnostics) over an iteration's minibatches.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from drs_torchrl.training import LossAverager
+        >>> avg = LossAverager()
+        >>> avg.add(TensorDict({"loss_a": torch.tensor(1.0)}, [])); avg.add(TensorDict({"loss_a": torch.tensor(3.0)}, []))
+        >>> avg.result()
+        {'loss/loss_a': 2.0}
+    """
+
+    def __init__(self, prefix: str = "loss/") -> None:
+        self.prefix = prefix
+        self.sums: dict[str, float] = {}
+        self.counts: dict[str, int] = {}
+
+    def add(self, out: TensorDictBase | dict, **extra: float) -> None:
+        """Adds one minibatch's outputs (scalar tensors only) and any extra scalars."""
+        items = list(out.items()) + list(extra.items())
+        for k, v in items:
+            if isinstance(v, torch.Tensor):
+                if v.numel() != 1:
+                    continue
+                v = float(v.detach())
+            name = k if isinstance(k, str) else "_".join(k)
+            self.sums[name] = self.sums.get(name, 0.0) + float(v)
+            self.counts[name] = self.counts.get(name, 0) + 1
+
+    def result(self) -> dict[str, float]:
+        """``{prefix + name: mean}``, then resets."""
+        out = {self.prefix + k: s / self.counts[k] for k, s in self.sums.items()}
+        self.sums, self.counts = {}, {}
         return out

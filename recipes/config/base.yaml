@@ -1,0 +1,39 @@
+# Shared settings of every training recipe (composed by drs_ppo.yaml, ppo.yaml, dqn.yaml, ppo_lag.yaml).
+seed: 0
+device: cpu
+env:
+  scenario: lveb        # lveb | opi | rpc | ij
+  n_av: 2
+  obs_mode: fused       # fused (V2V) | local
+  backend: libsumo      # libsumo | traci
+  horizon: null         # episode length in 0.1 s steps; null = the scenario's (LVEB: 300)
+  max_nodes: null
+  kwargs: {}            # scenario overrides forwarded to the simulation core
+risk: {}                # DCZRiskAnnotator keyword arguments (its documented defaults when empty)
+collector:
+  num_workers: 1        # 1 = in process; >1 = one SUMO process per worker (MultiSyncCollector)
+  frames_per_batch: 600 # env steps per iteration over all workers (>= one horizon, so episodes are rarely cut)
+  total_frames: 24000   # the frame budget
+  reset_at_each_iter: true  # needed for exact resume (see docs/recipes.md)
+model:
+  gcn_hidden: [64, 128]
+  mlp_hidden: [128]
+logger:
+  backend: wandb        # wandb (always offline) | csv | none
+  project: drs_torchrl
+checkpoint:
+  interval: 10          # iterations between checkpoints; the final one is always written
+resume: null            # path of a ckpt_*.pt of this algorithm to continue
+eval:
+  episodes: 20          # evaluation episodes at the end of training (0 = skip); recipes/evaluate.py defaults to 200
+  deterministic: true
+progress: true          # tqdm bars
+torch_threads: 1
+hydra:
+  run:
+    dir: outputs/${algorithm}_${env.scenario}_s${seed}_${now:%Y%m%d-%H%M%S}
+  sweep:
+    dir: multirun/${algorithm}_${env.scenario}_${now:%Y%m%d-%H%M%S}
+    subdir: s${seed}
+  job:
+    chdir: false

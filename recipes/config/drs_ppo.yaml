@@ -1,0 +1,36 @@
+# DRS-PPO: DCZ risk + alpha schedule, hybrid task/safety actor, DualPPOLoss on risk-prioritised minibatches,
+# parameter-norm projection after each step. `python recipes/drs_ppo.py` = the README's main job.
+defaults:
+  - base
+  - _self_
+algorithm: drs_ppo
+alpha:                  # AlphaScheduler keyword arguments
+  alpha0: 0.8
+  tau_risk: 0.5
+  mode: piecewise       # piecewise (paper) | smooth
+model:
+  safety_ratio: 0.27
+  shared_critic: true
+loss:
+  ratio_mode: paper     # paper | hybrid
+  gamma: 0.9
+  lmbda: 0.95
+  clip_epsilon: 0.2
+  entropy_coeff: 0.01
+  critic_coeff: 0.5
+  loss_critic_type: smooth_l1
+  normalize_advantage: true
+sampler:                # RiskRolloutMinibatcher (on-policy, risk-prioritised minibatches with IS weights)
+  kappa: 1.0
+  beta: 1.0
+  floor: 0.001
+  without_replacement: false
+projection:             # ParameterNormProjection
+  enabled: true
+  max_norm: null        # C; null = the objective's documented default
+  safety_ratio: 0.27    # rho
+optim:
+  lr: 7.5e-4
+  epochs: 3
+  minibatch_size: 64
+  max_grad_norm: 1.0

@@ -1,0 +1,18 @@
+# CPPO: centralised PPO on the same GCN task network, stock TorchRL ClipPPOLoss.
+defaults:
+  - base
+  - _self_
+algorithm: cppo
+loss:
+  gamma: 0.9
+  lmbda: 0.95
+  clip_epsilon: 0.2
+  entropy_coeff: 0.01
+  critic_coeff: 0.5
+  loss_critic_type: smooth_l1
+  normalize_advantage: true
+optim:
+  lr: 7.5e-4
+  epochs: 3
+  minibatch_size: 64
+  max_grad_norm: 1.0

@@ -1,0 +1,120 @@
+"""DRS-PPO: Dynamic Residual Safe PPO (the paper's method) on a MASCS scenario.
+
+    python recipes/drs_ppo.py                                   # the main job: LVEB, 2 AVs, a few minutes on 2 CPUs
+    python recipes/drs_ppo.py env.scenario=ij collector.num_workers=2
+    python recipes/drs_ppo.py -m seed=0,1,2                     # a seed sweep
+    python recipes/drs_ppo.py resume=outputs/<run>/checkpoints/ckpt_000010.pt
+
+Pipeline, top to bottom: env + DCZRiskAnnotator (risk) + AlphaScheduler (alpha) -> hybrid actor (task head + a
+safety head of 27 % of its size, mixed by alpha) -> collector -> two GAEs (task and safety rewards) ->
+risk-prioritised on-policy minibatches with IS weights -> DualPPOLoss -> Adam step -> parameter-norm projection.
+Logs to offline W&B, checkpoints every `checkpoint.interval` iterations, evaluates at the end. See docs/recipes.md.
+"""
+
+from __future__ import annotations
+
+import time
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+
+@hydra.main(config_path="config", config_name="drs_ppo", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    from tqdm.auto import tqdm
+
+    from drs_torchrl.data import RiskRolloutMinibatcher
+    from drs_torchrl.evaluation import env_step_length
+    from drs_torchrl.objectives import DEFAULT_MAX_NORM, DualPPOLoss, ParameterNormProjection
+    from drs_torchrl.training import (
+        Checkpointer, LossAverager, TrainingStats, build_policy, final_evaluation, make_collector, make_env_factory,
+        parameter_norms, seed_iteration, start_run,
+    )
+
+    algorithm = cfg.algorithm
+    run_dir, run_logger, start_iter, frames = start_run(cfg, algorithm)
+
+    # Environment with risk and alpha (one SUMO per worker), the hybrid actor and both critics
+    env_factory = make_env_factory(cfg, algorithm)
+    probe = env_factory()
+    dt = env_step_length(probe)
+    probe.close()
+    actor, modules = build_policy(algorithm, cfg)
+
+    # Learner: DualPPOLoss, Adam, and the norm projection of task (C) and safety (rho * C) parameters
+    loss = DualPPOLoss(
+        actor, modules["critic"], modules.get("safety_critic"), ratio_mode=cfg.loss.ratio_mode,
+        clip_epsilon=cfg.loss.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff, critic_coeff=cfg.loss.critic_coeff,
+        loss_critic_type=cfg.loss.loss_critic_type, normalize_advantage=cfg.loss.normalize_advantage,
+        gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda,
+    )
+    optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+    projection = None
+    if cfg.projection.enabled:
+        projection = ParameterNormProjection(modules["task_actor"], modules["safety_actor"],
+                                             max_norm=cfg.projection.max_norm or DEFAULT_MAX_NORM,
+                                             ratio=cfg.projection.safety_ratio)
+    minibatcher = RiskRolloutMinibatcher(int(cfg.optim.minibatch_size), kappa=cfg.sampler.kappa,
+                                         beta=cfg.sampler.beta, floor=cfg.sampler.floor,
+                                         without_replacement=cfg.sampler.without_replacement)
+
+    stats = TrainingStats(dt, high_risk=cfg.alpha.tau_risk)
+    components = {**{f"model.{k}": m for k, m in modules.items()}, "loss": loss, "optim": optim, "stats": stats}
+    checkpointer = Checkpointer(run_dir, algorithm, components, OmegaConf.to_container(cfg, resolve=True),
+                                cfg.checkpoint.interval)
+    fpb = int(cfg.collector.frames_per_batch)
+    n_iters = int(cfg.collector.total_frames) // fpb
+    collector = make_collector(env_factory, actor, frames_per_batch=fpb, total_frames=max(n_iters - start_iter, 1) * fpb,
+                               num_workers=int(cfg.collector.num_workers),
+                               reset_at_each_iter=bool(cfg.collector.reset_at_each_iter))
+    if cfg.resume:
+        checkpointer.resume(cfg.resume)
+        collector.update_policy_weights_()
+
+    pbar = tqdm(total=n_iters * fpb, initial=frames, unit="frames", disable=not cfg.progress, desc=algorithm)
+    data_iter = iter(collector)
+    for it in range(start_iter, n_iters):
+        t0 = time.perf_counter()
+        seed_iteration(collector, cfg.seed, it)
+        batch = next(data_iter)
+        t_collect = time.perf_counter() - t0
+        frames += batch.numel()
+        log = stats.update(batch)
+
+        with torch.no_grad():
+            loss.estimate_advantages(batch)  # both GAEs on the whole rollout, before minibatching
+        minibatcher.set_rollout(batch)
+        losses = LossAverager()
+        for _ in range(cfg.optim.epochs):
+            for minibatch in minibatcher:  # risk-prioritised, with "priority_weight" IS weights
+                out = loss(minibatch)
+                total = sum(v for k, v in out.items() if k.startswith("loss_"))
+                optim.zero_grad()
+                total.backward()
+                grad_norm = torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.max_grad_norm)
+                optim.step()
+                proj = projection() if projection is not None else {}
+                losses.add(out, grad_norm=grad_norm, **{f"proj_{k}": v for k, v in proj.items()})
+        collector.update_policy_weights_()
+
+        dt_iter = time.perf_counter() - t0
+        log.update(losses.result())
+        log.update(parameter_norms(modules))
+        log.update({"frames": frames, "iteration": it + 1, "time/fps": batch.numel() / dt_iter,
+                    "time/collect_fps": batch.numel() / max(t_collect, 1e-9)})
+        run_logger.log(log, step=frames)
+        checkpointer.maybe_save(it + 1, frames)
+        pbar.update(batch.numel())
+        pbar.set_postfix(ret=f"{log['train/task_return']:.2f}", cr=f"{log['train/collision_rate']:.0f}%",
+                         alpha=f"{log['train/alpha']:.2f}")
+    pbar.close()
+    collector.shutdown()
+    last = checkpointer.save(n_iters, frames, name="last.pt")
+    print(f"checkpoint: {last}", flush=True)
+    final_evaluation(cfg, algorithm, actor, run_dir, run_logger, step=frames)
+    run_logger.close()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,115 @@
+"""CPPO: centralised PPO over the same GCN task network as DRS-PPO, with TorchRL's stock ``ClipPPOLoss``.
+
+    python recipes/ppo.py                                   # LVEB, 2 AVs, default budget
+    python recipes/ppo.py env.scenario=opi -m seed=0,1,2    # a seed sweep
+    python recipes/ppo.py resume=outputs/<run>/checkpoints/ckpt_000010.pt
+
+Same environment (with the DCZ risk annotator, so masks and logged risk match DRS-PPO), same task network, same
+metrics; only the learner differs. See docs/recipes.md.
+"""
+
+from __future__ import annotations
+
+import time
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+
+@hydra.main(config_path="config", config_name="ppo", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
+    from torchrl.objectives import ClipPPOLoss, ValueEstimators
+    from tqdm.auto import tqdm
+
+    from drs_torchrl.contract import Keys
+    from drs_torchrl.evaluation import env_step_length
+    from drs_torchrl.training import (
+        Checkpointer, LossAverager, TrainingStats, build_policy, final_evaluation, make_collector, make_env_factory,
+        parameter_norms, seed_iteration, start_run,
+    )
+
+    algorithm = cfg.algorithm
+    run_dir, run_logger, start_iter, frames = start_run(cfg, algorithm)
+
+    # Environment (one SUMO per worker) and the networks
+    env_factory = make_env_factory(cfg, algorithm)
+    probe = env_factory()
+    dt = env_step_length(probe)
+    probe.close()
+    actor, modules = build_policy(algorithm, cfg)
+
+    # Loss: stock ClipPPOLoss on the per-agent keys, finished agents masked out
+    loss = ClipPPOLoss(
+        actor, modules["critic"], clip_epsilon=cfg.loss.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff,
+        critic_coeff=cfg.loss.critic_coeff, loss_critic_type=cfg.loss.loss_critic_type,
+        normalize_advantage=cfg.loss.normalize_advantage,
+    )
+    loss.set_keys(reward=Keys.reward, action=Keys.action, sample_log_prob=Keys.action_log_prob,
+                  value=Keys.state_value, done=Keys.done, terminated=Keys.terminated)
+    loss.loss_mask_key = Keys.mask
+    loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda)
+    optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+    fpb = int(cfg.collector.frames_per_batch)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(fpb), sampler=SamplerWithoutReplacement(),
+                                    batch_size=int(cfg.optim.minibatch_size))
+
+    stats = TrainingStats(dt)
+    components = {**{f"model.{k}": m for k, m in modules.items()}, "loss": loss, "optim": optim, "stats": stats}
+    checkpointer = Checkpointer(run_dir, algorithm, components, OmegaConf.to_container(cfg, resolve=True),
+                                cfg.checkpoint.interval)
+    n_iters = int(cfg.collector.total_frames) // fpb
+    collector = make_collector(env_factory, actor, frames_per_batch=fpb, total_frames=max(n_iters - start_iter, 1) * fpb,
+                               num_workers=int(cfg.collector.num_workers),
+                               reset_at_each_iter=bool(cfg.collector.reset_at_each_iter))
+    if cfg.resume:
+        checkpointer.resume(cfg.resume)
+        collector.update_policy_weights_()
+
+    pbar = tqdm(total=n_iters * fpb, initial=frames, unit="frames", disable=not cfg.progress, desc=algorithm)
+    data_iter = iter(collector)
+    for it in range(start_iter, n_iters):
+        t0 = time.perf_counter()
+        seed_iteration(collector, cfg.seed, it)
+        batch = next(data_iter)
+        t_collect = time.perf_counter() - t0
+        frames += batch.numel()
+        log = stats.update(batch)
+
+        with torch.no_grad():
+            loss.value_estimator(batch, params=loss.critic_network_params,
+                                 target_params=loss.target_critic_network_params)
+        buffer.empty()
+        buffer.extend(batch.reshape(-1))
+        losses = LossAverager()
+        for _ in range(cfg.optim.epochs):
+            for minibatch in buffer:
+                out = loss(minibatch)
+                total = sum(v for k, v in out.items() if k.startswith("loss_"))
+                optim.zero_grad()
+                total.backward()
+                grad_norm = torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.max_grad_norm)
+                optim.step()
+                losses.add(out, grad_norm=grad_norm)
+        collector.update_policy_weights_()
+
+        dt_iter = time.perf_counter() - t0
+        log.update(losses.result())
+        log.update(parameter_norms({k: m for k, m in modules.items()}))
+        log.update({"frames": frames, "iteration": it + 1, "time/fps": batch.numel() / dt_iter,
+                    "time/collect_fps": batch.numel() / max(t_collect, 1e-9)})
+        run_logger.log(log, step=frames)
+        checkpointer.maybe_save(it + 1, frames)
+        pbar.update(batch.numel())
+        pbar.set_postfix(ret=f"{log['train/task_return']:.2f}", cr=f"{log['train/collision_rate']:.0f}%")
+    pbar.close()
+    collector.shutdown()
+    last = checkpointer.save(n_iters, frames, name="last.pt")
+    print(f"checkpoint: {last}", flush=True)
+    final_evaluation(cfg, algorithm, actor, run_dir, run_logger, step=frames)
+    run_logger.close()
+
+
+if __name__ == "__main__":
+    main()

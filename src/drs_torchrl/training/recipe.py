@@ -1,0 +1,167 @@
+"""Small pieces every training recipe shares: seeding, the run folder, periodic checkpoints, the final evaluation,
+and checkpoint evaluation (``recipes/evaluate.py``).
+"""
+
+from __future__ import annotations
+
+import json
+import random
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from drs_torchrl.evaluation import EvaluationResult, evaluate_policy, summary_markdown
+from drs_torchrl.training.builders import build_policy, cfg_get, make_env_factory
+from drs_torchrl.training.checkpoint import load_checkpoint, save_checkpoint
+
+__all__ = ["seed_everything", "hydra_run_dir", "Checkpointer", "final_evaluation", "evaluate_checkpoint", "start_run"]
+
+
+def seed_everything(seed: int) -> None:
+    """Seeds torch, numpy and Python's ``random``."""
+    torch.manual_seed(int(seed))
+    np.random.seed(int(seed) % 2**32)
+    random.seed(int(seed))
+
+
+def hydra_run_dir(default: str = ".") -> Path:
+    """The output folder of the current Hydra job (``hydra.run.dir`` / the sweep subdir), else ``default``."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return Path(HydraConfig.get().runtime.output_dir)
+    except (ImportError, ValueError):
+        return Path(default)
+
+
+class Checkpointer:
+    """Writes ``<run_dir>/checkpoints/ckpt_<iteration>.pt`` every ``interval`` iterations and ``last.pt`` at the end.
+
+    Args:
+        run_dir: the run folder.
+        algorithm: stored in the file and checked on resume.
+        components: ``{name: obj with state_dict}`` saved every time.
+        config: the run config (stored, plain).
+        interval: iterations between checkpoints (0 or less: only the final one).
+    """
+
+    def __init__(self, run_dir: str | Path, algorithm: str, components: Mapping[str, Any], config: Any, interval: int) -> None:
+        self.dir = Path(run_dir) / "checkpoints"
+        self.algorithm, self.components, self.config, self.interval = algorithm, components, config, int(interval)
+        self.last: Path | None = None
+
+    def save(self, iteration: int, frames: int, name: str | None = None, extra: Mapping[str, Any] | None = None) -> Path:
+        """Saves now (``ckpt_<iteration:06d>.pt`` unless ``name``)."""
+        path = self.dir / (name or f"ckpt_{iteration:06d}.pt")
+        self.last = save_checkpoint(path, algorithm=self.algorithm, iteration=iteration, frames=frames,
+                                    components=self.components, config=self.config, extra=extra)
+        return self.last
+
+    def maybe_save(self, iteration: int, frames: int, extra: Mapping[str, Any] | None = None) -> Path | None:
+        """Saves when ``iteration`` (completed iterations) is a multiple of ``interval``."""
+        if self.interval > 0 and iteration % self.interval == 0:
+            return self.save(iteration, frames, extra=extra)
+        return None
+
+    def resume(self, path: str | Path) -> dict[str, Any]:
+        """Loads ``path`` into the components and restores the RNG states (call after building the collector)."""
+        return load_checkpoint(path, algorithm=self.algorithm, components=self.components, restore_rng=True)
+
+
+def _print_summary(title: str, summary: Mapping[str, float]) -> str:
+    table = summary_markdown(summary, title=title)
+    print(table, flush=True)
+    return table
+
+
+def final_evaluation(cfg: Any, algorithm: str, actor: Any, run_dir: str | Path, run_logger: Any = None,
+                     step: int = 0) -> EvaluationResult | None:
+    """Evaluates ``actor`` on ``cfg.eval.episodes`` evaluation seeds (0 skips), prints and writes the summary."""
+    episodes = int(cfg_get(cfg, "eval.episodes", 0))
+    if episodes <= 0:
+        return None
+    env = make_env_factory(cfg, algorithm)()
+    try:
+        res = evaluate_policy(env, actor, episodes=episodes, deterministic=bool(cfg_get(cfg, "eval.deterministic", True)),
+                              progress=bool(cfg_get(cfg, "progress", True)))
+    finally:
+        env.close()
+    title = f"{algorithm} on {cfg_get(cfg, 'env.scenario')} (seed {cfg_get(cfg, 'seed')}), {len(res.seeds)} evaluation episodes"
+    table = _print_summary(title, res.summary)
+    run_dir = Path(run_dir)
+    (run_dir / "eval.md").write_text(table + "\n")
+    (run_dir / "eval.json").write_text(json.dumps({"algorithm": algorithm, "scenario": cfg_get(cfg, "env.scenario"),
+                                                   "seed": cfg_get(cfg, "seed"), "summary": res.summary,
+                                                   "seeds": res.seeds}, indent=2) + "\n")
+    if run_logger is not None:
+        run_logger.log({f"eval/{k}": v for k, v in res.summary.items()}, step=step)
+    return res
+
+
+def evaluate_checkpoint(path: str | Path, *, episodes: int = 200, scenario: str | None = None,
+                        deterministic: bool = True, progress: bool = True, overrides: Mapping[str, Any] | None = None
+                        ) -> tuple[EvaluationResult, dict[str, Any]]:
+    """Rebuilds the env and policy of a checkpoint from its stored config and evaluates it.
+
+    Args:
+        path: a ``ckpt_*.pt`` written by a recipe.
+        episodes: evaluation episodes (fixed evaluation seeds of the scenario).
+        scenario: evaluate on another scenario than the one trained on.
+        deterministic: greedy / arg-max actions.
+        progress: a tqdm bar.
+        overrides: ``{"env.horizon": 50, ...}`` applied to the stored config.
+
+    Returns:
+        ``(result, checkpoint)``.
+    """
+    ckpt = load_checkpoint(path)
+    algorithm, cfg = ckpt["algorithm"], dict(ckpt["config"] or {})
+    cfg = json.loads(json.dumps(cfg))  # deep copy
+    if scenario is not None:
+        cfg.setdefault("env", {})["scenario"] = scenario
+    for dotted, value in (overrides or {}).items():
+        node = cfg
+        *parents, leaf = dotted.split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    env = make_env_factory(cfg, algorithm)()
+    try:
+        actor, modules = build_policy(algorithm, cfg, env.full_action_spec)
+        load_checkpoint(path, algorithm=algorithm, components={f"model.{k}": m for k, m in modules.items()})
+        res = evaluate_policy(env, actor, episodes=episodes, deterministic=deterministic, progress=progress)
+    finally:
+        env.close()
+    return res, ckpt
+
+
+def start_run(cfg: Any, algorithm: str) -> tuple[Path, Any, int, int]:
+    """Seeds, then opens the run: ``(run_dir, run_logger, start_iteration, frames)``.
+
+    With ``cfg.resume`` set, the checkpoint's algorithm is checked and the start iteration / frame count come from
+    it (its weights and RNG states are loaded later by :meth:`Checkpointer.resume`, after the collector exists);
+    the run's ``history.jsonl`` is kept up to the checkpoint's frame count.
+    """
+    from omegaconf import OmegaConf
+
+    from drs_torchrl.training.logger import RunLogger, make_logger
+
+    torch.set_num_threads(int(cfg_get(cfg, "torch_threads", 1)))
+    seed_everything(int(cfg.seed))
+    run_dir = hydra_run_dir()
+    start, frames = 0, 0
+    if cfg_get(cfg, "resume"):
+        head = load_checkpoint(cfg.resume, algorithm=algorithm)
+        start, frames = int(head["iteration"]), int(head["frames"])
+    logger = make_logger(
+        str(cfg_get(cfg, "logger.backend", "wandb")), algorithm=algorithm, scenario=str(cfg.env.scenario),
+        seed=int(cfg.seed), log_dir=run_dir, project=str(cfg_get(cfg, "logger.project", "drs_torchrl")),
+        config=OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg),
+    )
+    run_logger = RunLogger(run_dir, logger, append=bool(start))
+    if start:
+        run_logger.truncate(frames)
+    return run_dir, run_logger, start, frames
