@@ -18,6 +18,7 @@ import time
 
 import torch
 from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import ClipPPOLoss
 
 from drs_torchrl.contract import N_ACTIONS, NODE_FEATURES, Keys
@@ -53,7 +54,7 @@ def make_batch(actor, T, A, N, seed=0):
         },
         [T],
     )
-    with torch.no_grad():
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
         td = actor(td)
     for key in ("advantage", "safety_advantage", "value_target", "safety_value_target"):
         td["agents", key] = torch.randn(T, A, 1, generator=g)

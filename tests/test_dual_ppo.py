@@ -3,6 +3,7 @@
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torchrl.modules import MaskedCategorical, ProbabilisticActor
 from torchrl.objectives import ClipPPOLoss
@@ -62,7 +63,7 @@ def make_batch(actor, T=16, A=2, N=6, alpha=None, seed=0, dead_fraction=0.2):
         },
         [T],
     )
-    with torch.no_grad():
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
         torch.manual_seed(seed)
         td = actor(td)
     td[ADV] = torch.randn(T, A, 1, generator=g)

@@ -10,6 +10,7 @@ the default norm projection, the hybrid policy must avoid the unsafe action unde
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from drs_torchrl.contract import N_ACTIONS, NODE_FEATURES, Keys
 from drs_torchrl.modules import TaskActorNet, build_safety_actor_net, make_critics, make_drs_actor
@@ -38,7 +39,7 @@ def _rollout(actor, g):
         },
         [B],
     )
-    with torch.no_grad():
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
         td = actor(td)
     a = td[Keys.action]
     r_task = (a == BEST).float() + 0.5 * (a == 0).float()

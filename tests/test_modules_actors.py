@@ -132,18 +132,21 @@ def test_safety_actor_uses_detached_task_probs():
 
 def test_drs_actor_keys_shapes_and_log_prob():
     actor = make_drs_actor()
-    td = actor(_obs_td())
+    with set_exploration_type(ExplorationType.RANDOM):
+        td = actor(_obs_td(batch=64))
     a = td[Keys.action]
-    assert a.shape == (6, 2) and a.dtype == torch.int64
+    assert a.shape == (64, 2) and a.dtype == torch.int64
     assert td[Keys.action_mask].gather(-1, a[..., None]).all()
     for k in (Keys.logits_task, Keys.logits_safe):
-        assert td[k].shape == (6, 2, N_ACTIONS)
+        assert td[k].shape == (64, 2, N_ACTIONS)
     d = HybridMaskedCategorical(td[Keys.logits_task], td[Keys.logits_safe], td[Keys.alpha], td[Keys.action_mask])
     torch.testing.assert_close(td[Keys.action_log_prob], d.log_prob(a))
-    # deterministic mode takes the hybrid arg-max
+    assert not torch.equal(a, d.probs.argmax(-1)), "RANDOM exploration must sample"
+    # deterministic mode (also the default outside any exploration context) takes the hybrid arg-max
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         td2 = actor(td.clone())
     assert torch.equal(td2[Keys.action], d.probs.argmax(-1))
+    assert torch.equal(actor(td.clone())[Keys.action], d.probs.argmax(-1))
 
 
 def test_drs_actor_alpha_zero_matches_task_actor():

@@ -207,14 +207,15 @@ def make_drs_actor(
     logits_safe_key=Keys.logits_safe,
     action_key=Keys.action,
     log_prob_key=Keys.action_log_prob,
-    default_interaction_type: InteractionType = InteractionType.RANDOM,
+    default_interaction_type: InteractionType = InteractionType.DETERMINISTIC,
 ) -> ProbabilisticActor:
     """The DRS-RL hybrid actor: task head + safety head mixed by ``alpha`` under a masked residual policy.
 
     Reads the observation (nodes, adjacency, node mask), the action mask and ``alpha``; writes both heads' logits,
-    the sampled action and its log-probability under the hybrid policy (``return_log_prob=True``). The default
-    interaction type is ``RANDOM`` (collectors sample); wrap evaluation in
-    ``set_exploration_type(ExplorationType.DETERMINISTIC)`` to take the hybrid arg-max.
+    the sampled action and its log-probability under the hybrid policy (``return_log_prob=True``). As for any
+    TorchRL ``ProbabilisticActor``, the default interaction type is ``DETERMINISTIC`` (the hybrid arg-max, used
+    for evaluation: the authors test greedily), while collectors sample (they run under
+    ``set_exploration_type(ExplorationType.RANDOM)`` by default).
 
     Args:
         task_net: a :class:`TaskActorNet` (default-sized one if ``None``).
@@ -265,7 +266,7 @@ def make_task_actor(
     logits_key=Keys.logits_task,
     action_key=Keys.action,
     log_prob_key=Keys.action_log_prob,
-    default_interaction_type: InteractionType = InteractionType.RANDOM,
+    default_interaction_type: InteractionType = InteractionType.DETERMINISTIC,
 ) -> ProbabilisticActor:
     """Task-only masked actor (TorchRL ``MaskedCategorical``) for the CPPO baseline, on the same task network.
 

@@ -266,11 +266,11 @@ class DualPPOLoss(LossModule):
             raise KeyError(f"DualPPOLoss: missing {what} under key {key!r}; set it with loss.set_keys({what}=...)")
         return val
 
-    def _weights(self, td: TensorDictBase, shape: torch.Size, dtype) -> Tensor:
+    def _weights(self, td: TensorDictBase, shape: torch.Size, dtype, device) -> Tensor:
         w = td.get(self.tensor_keys.priority_weight, None)
         if w is None:
-            return torch.ones(shape, dtype=dtype, device=td.device)
-        w = w.to(dtype)
+            return torch.ones(shape, dtype=dtype, device=device)
+        w = w.to(device=device, dtype=dtype)
         while w.ndim > len(shape) and w.shape[-1] == 1:
             w = w.squeeze(-1)
         if w.shape != shape[: w.ndim]:
@@ -280,10 +280,10 @@ class DualPPOLoss(LossModule):
             )
         return w.reshape(w.shape + (1,) * (len(shape) - w.ndim)).expand(shape)
 
-    def _valid(self, td: TensorDictBase, shape: torch.Size) -> Tensor:
+    def _valid(self, td: TensorDictBase, shape: torch.Size, device) -> Tensor:
         m = td.get(self.tensor_keys.mask, None)
         if m is None:
-            return torch.ones(shape, dtype=torch.bool, device=td.device)
+            return torch.ones(shape, dtype=torch.bool, device=device)
         while m.ndim > len(shape) and m.shape[-1] == 1:
             m = m.squeeze(-1)
         if m.shape != shape:
@@ -330,8 +330,8 @@ class DualPPOLoss(LossModule):
                 f"advantages {tuple(adv_t.shape)}/{tuple(adv_s.shape)} (trailing 1 dropped) must match the action "
                 f"shape {tuple(shape)}"
             )
-        valid = self._valid(tensordict, shape)
-        weights = self._weights(tensordict, shape, adv_t.dtype)
+        valid = self._valid(tensordict, shape, adv_t.device)
+        weights = self._weights(tensordict, shape, adv_t.dtype, adv_t.device)
         wv = weights * valid.to(weights.dtype)
         denom = wv.sum().clamp_min(torch.finfo(wv.dtype).tiny)
 
