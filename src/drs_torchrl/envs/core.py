@@ -1,0 +1,688 @@
+"""The simulation core shared by the PettingZoo and TorchRL faces: SUMO + AV bicycle model + graph observations.
+
+:class:`MASCSSimulation` runs one scenario of the multi-agent safety-critical scenario set (MASCS) in SUMO. AVs are
+moved by the bicycle model of :mod:`drs_torchrl.envs.actions` (``moveToXY`` + ``setSpeed`` with SUMO's own safety
+checks off); SUMO drives background vehicles (BVs) and pedestrians; scenario triggers (lead braking, pedestrian
+release, cut-in) come from :mod:`drs_torchrl.envs.scenarios`. Collisions are detected with our own oriented-box test
+(:func:`drs_torchrl.geometry.boxes_overlap`), all AV-participant pairs at once.
+
+Observations are ego-centric per AV (node 0 = the viewing AV, then the other AVs, BVs, pedestrians, then padding):
+
+* ``nodes`` f32 ``[A, N, 22]``: ``(x - x_ego)/50, (y - y_ego)/50, heading/pi, speed/20``, lane one-hot (3: the
+  participant's driving lane counted from the right, lanes beyond the third map to the third; zeros off the driving
+  lanes), type one-hot (AV, BV, pedestrian), then for vehicles ``(gap/50, (v_j - v)/20)`` to the nearest participant
+  in each of front, rear, left-front, left-rear, right-front, right-rear within 50 m (defaults 1 and 0);
+  pedestrians keep zeros there.
+* ``adjacency`` f32 ``[A, N, N]``: 1 between participants at most ``SENSING_RANGE`` apart, and between all AVs (V2V);
+  symmetric, **no self loops** (add them in the GCN).
+* ``node_mask`` bool ``[A, N]``; ``kinematics`` f32 ``[A, N, KIN_FEATURES]`` (columns of :class:`~drs_torchrl.contract.Kin`,
+  SI units, world frame); ``action_mask`` bool ``[A, 23]``.
+
+Sensing: an AV perceives participants within ``SENSING_RANGE`` whose line of sight (centre to centre) is not blocked
+by a parked vehicle's box. ``obs_mode="local"``: the own perception only; ``"fused"``: the union over all live AVs
+(V2V), all live AVs always included.
+
+Examples:
+    >>> from drs_torchrl.envs.core import MASCSSimulation
+    >>> sim = MASCSSimulation("lveb", n_av=2)
+    >>> obs = sim.reset(seed=0)
+    >>> obs["nodes"].shape[0], obs["nodes"].shape[2], obs["action_mask"].shape
+    (2, 22, (2, 23))
+    >>> res = sim.step(np.zeros(2, dtype=np.int64))
+    >>> res.reward.shape, bool(res.terminated.any())
+    ((2,), False)
+    >>> sim.close()
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from drs_torchrl.contract import INFO_FIELDS, KIN_FEATURES, N_ACTIONS, NODE_FEATURES, PED_FEATURES, Kin, NodeKind
+from drs_torchrl.envs import rewards as R
+from drs_torchrl.envs.actions import ACTION_TABLE, HOLD, WHEELBASE, bicycle_step
+from drs_torchrl.envs.backends import BACKENDS, SumoBackend
+from drs_torchrl.envs.scenarios import SCENARIO_CLASSES, Scenario
+from drs_torchrl.geometry.boxes import box_corners, boxes_overlap, points_in_boxes, segments_hit_boxes
+from drs_torchrl.geometry.surrogate import swept_box_ttc
+
+__all__ = [
+    "SCENARIOS", "EVAL_SEEDS", "eval_seeds", "train_seed", "StepResult", "MASCSSimulation", "SENSING_RANGE",
+    "MAX_AVS", "OBS_MODES", "CONSTRAINTS",
+]
+
+SCENARIOS: tuple[str, ...] = ("lveb", "opi", "rpc", "ij")
+MAX_AVS = 4
+OBS_MODES = ("fused", "local")
+#: action constraints enforced by the env's mask: (a) off-road, (b) reversing, (c) U-turn, (d) lane-change rate
+CONSTRAINTS = ("a", "b", "c", "d")
+#: sensing range (m): perception, adjacency and the neighbour features
+SENSING_RANGE = 50.0
+_POS_SCALE, _SPEED_SCALE = SENSING_RANGE, 20.0
+#: lane-change cool-down (s) of constraint (d)
+LANE_CHANGE_COOLDOWN = 3.0
+#: maximum heading deviation from the road direction (rad) of constraint (c)
+MAX_HEADING_DEV = math.radians(30.0)
+_EVAL_BASE = 1_000_000
+_EVAL_OFFSET = {s: i * 10_000 for i, s in enumerate(SCENARIOS)}
+
+
+def eval_seeds(scenario: str, n: int = 200) -> tuple[int, ...]:
+    """The fixed evaluation seeds of ``scenario``: ``1_000_000 + 10_000 * index(scenario) + k`` for ``k < n``.
+
+    Training seeds (see :func:`train_seed`) are always below 1_000_000, so the two sets are disjoint.
+    """
+    if scenario not in SCENARIOS:
+        raise ValueError(f"unknown scenario {scenario!r}; expected one of {SCENARIOS}")
+    if not 0 < n <= 10_000:
+        raise ValueError(f"n must be in 1..10000, got {n}")
+    return tuple(_EVAL_BASE + _EVAL_OFFSET[scenario] + k for k in range(n))
+
+
+def train_seed(seed: int) -> int:
+    """Map any integer to a training seed (``seed mod 1_000_000``), disjoint from :func:`eval_seeds`."""
+    return int(seed) % _EVAL_BASE
+
+
+#: 200 evaluation seeds per scenario (disjoint from training seeds, which are < 1_000_000)
+EVAL_SEEDS: dict[str, tuple[int, ...]] = {s: eval_seeds(s) for s in SCENARIOS}
+
+
+@dataclass
+class StepResult:
+    """What :meth:`MASCSSimulation.step` returns (all arrays indexed by AV, ``A = n_av``)."""
+
+    obs: dict[str, np.ndarray]
+    reward: np.ndarray
+    safety_reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    info: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def _wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+class MASCSSimulation:
+    """One MASCS scenario in SUMO with ``n_av`` AVs under external control.
+
+    Args:
+        scenario: one of :data:`SCENARIOS`.
+        n_av: number of AVs, 1..4.
+        obs_mode: ``"fused"`` (union of all AVs' perception, V2V) or ``"local"`` (own perception, occlusion).
+        max_nodes: nodes per view (padding); default: every participant the scenario can spawn.
+        horizon: steps before truncation; default the scenario's.
+        backend: ``"libsumo"`` (default; one live simulation per process) or ``"traci"``.
+        gui: open sumo-gui (``backend="traci"`` only).
+        constraints: which action constraints the mask enforces (subset of ``("a", "b", "c", "d")``).
+        net_file: override the scenario's net (must exist).
+        **scenario_overrides: scenario parameters (see ``Scenario.params`` of each scenario), e.g.
+            ``brake_decel=(9.0, 9.0)``.
+
+    Raises:
+        ValueError: unknown scenario / obs mode / backend / constraint / override, ``n_av`` outside 1..4.
+        FileNotFoundError: the net file does not exist.
+    """
+
+    step_length: float = 0.1
+
+    def __init__(
+        self,
+        scenario: str = "lveb",
+        n_av: int = 2,
+        *,
+        obs_mode: str = "fused",
+        max_nodes: int | None = None,
+        horizon: int | None = None,
+        backend: str = "libsumo",
+        gui: bool = False,
+        constraints: tuple[str, ...] = CONSTRAINTS,
+        net_file: str | pathlib.Path | None = None,
+        **scenario_overrides,
+    ) -> None:
+        if scenario not in SCENARIOS:
+            raise ValueError(f"unknown scenario {scenario!r}; expected one of {SCENARIOS}")
+        if isinstance(n_av, bool) or not isinstance(n_av, (int, np.integer)) or not 1 <= n_av <= MAX_AVS:
+            raise ValueError(f"n_av must be an integer in 1..{MAX_AVS}, got {n_av!r}")
+        if obs_mode not in OBS_MODES:
+            raise ValueError(f"unknown obs_mode {obs_mode!r}; expected one of {OBS_MODES}")
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
+        bad = [c for c in constraints if c not in CONSTRAINTS]
+        if bad:
+            raise ValueError(f"unknown constraints {bad}; expected a subset of {CONSTRAINTS}")
+        self.scenario: Scenario = SCENARIO_CLASSES[scenario](**scenario_overrides)
+        self.net_file = pathlib.Path(net_file) if net_file is not None else self.scenario.net_file
+        if not self.net_file.is_file():
+            raise FileNotFoundError(
+                f"net file {self.net_file} does not exist; rebuild the nets with "
+                "`python -m drs_torchrl.sumo_nets.build` or pass an existing net_file"
+            )
+        self.n_av = int(n_av)
+        self.agents: tuple[str, ...] = tuple(f"av_{i}" for i in range(self.n_av))
+        self.obs_mode = obs_mode
+        self.constraints = tuple(constraints)
+        self.max_nodes = int(max_nodes) if max_nodes is not None else self.scenario.max_participants(self.n_av)
+        if self.max_nodes < self.n_av:
+            raise ValueError(f"max_nodes={self.max_nodes} must be at least n_av={self.n_av}")
+        self.horizon = int(horizon) if horizon is not None else self.scenario.horizon
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        self.backend = SumoBackend(backend, gui=gui, owner=f"MASCSSimulation({scenario!r}, n_av={n_av}) id={id(self):#x}")
+        self._load_road()
+        self.alive = np.zeros(self.n_av, dtype=bool)
+        self.t = 0
+        self._seed: int | None = None
+
+    # ------------------------------------------------------------------ road geometry
+    def _load_road(self) -> None:
+        import sumolib
+
+        net = sumolib.net.readNet(str(self.net_file), withInternal=True)
+        rects = []
+        for edge in net.getEdges(withInternal=True):
+            if edge.getFunction() in ("crossing", "walkingarea"):
+                continue
+            for lane in edge.getLanes():
+                if not lane.allows("passenger"):
+                    continue
+                shape = np.asarray(lane.getShape(), dtype=np.float64)
+                for p0, p1 in zip(shape[:-1], shape[1:]):
+                    d = p1 - p0
+                    ln = float(np.hypot(*d))
+                    if ln < 1e-6:
+                        continue
+                    rects.append(((p0[0] + p1[0]) / 2, (p0[1] + p1[1]) / 2, math.atan2(d[1], d[0]), ln + 0.5, lane.getWidth()))
+        self._road = np.asarray(rects, dtype=np.float64)  # [R, 5]: cx, cy, h, length, width
+        first = net.getEdge(self.scenario.av_edges[0])
+        lanes = [ln for ln in first.getLanes() if ln.allows("passenger")]
+        self.lane_y = np.array([ln.getShape()[0][1] for ln in lanes])  # driving lanes of the AV road, right to left
+        self.lane_width = float(lanes[0].getWidth())
+
+    def on_road(self, px, py) -> np.ndarray:
+        """Whether points lie on a lane open to passenger cars (the drivable area)."""
+        r = self._road
+        px, py = np.asarray(px, dtype=np.float64), np.asarray(py, dtype=np.float64)
+        return points_in_boxes(px[..., None], py[..., None], r[:, 0], r[:, 1], r[:, 2], r[:, 3], r[:, 4]).any(-1)
+
+    def av_lane_index(self, y) -> np.ndarray:
+        """Driving-lane index (0 = rightmost) of the AV road nearest to ``y``."""
+        return np.abs(np.asarray(y)[..., None] - self.lane_y).argmin(-1)
+
+    # ------------------------------------------------------------------ SUMO access used by the scenarios
+    @property
+    def api(self):
+        """The TraCI API of the live simulation (libsumo module or traci connection)."""
+        return self.backend.api
+
+    def add_vehicle(self, vid: str, route: str, vtype: str, lane: int, pos: float, speed: float) -> None:
+        """Insert a vehicle now; ``pos`` is its front bumper along the first edge of ``route`` (m)."""
+        self.api.vehicle.add(vid, route, typeID=vtype, depart="now", departLane=str(int(lane)), departPos=f"{pos:.3f}",
+                             departSpeed=f"{max(speed, 0.0):.3f}")
+
+    def add_person(self, pid: str, edges: list[str], pos: float, speed: float = 0.0, arrival_pos: float = -1) -> None:
+        """Insert a pedestrian with one walking stage along ``edges``; ``speed`` 0 holds it until released."""
+        P = self.api.person
+        P.add(pid, edges[0], pos, depart=-3, typeID="ped")  # depart now
+        P.appendWalkingStage(pid, edges, arrival_pos)
+        P.setSpeed(pid, max(speed, 0.0))
+
+    def time_to_arrival(self, x_target: float, lanes=None) -> float:
+        """Smallest time (s) any live AV needs to bring its front bumper to ``x_target`` at its current speed.
+
+        ``lanes`` restricts to AVs in these driving lanes. AVs past the target or stopped give ``inf``.
+        """
+        s = self._av
+        m = self.alive.copy()
+        if lanes is not None:
+            m &= np.isin(self.av_lane_index(s[:, 1]), np.asarray(lanes))
+        front = s[:, 0] + 0.5 * self._av_len * np.cos(s[:, 2])
+        dist = x_target - front
+        ok = m & (dist > 0) & (s[:, 3] > 0.1)
+        if not ok.any():
+            return math.inf
+        return float(np.min(dist[ok] / s[ok, 3]))
+
+    # ------------------------------------------------------------------ episode
+    def _sumo_args(self, seed: int) -> list[str]:
+        sc = self.scenario
+        return [
+            "-n", str(self.net_file),
+            "-a", ",".join(str(p) for p in sc.additional_files),
+            "--step-length", f"{self.step_length}",
+            "--seed", str(int(seed) % (2**31 - 1)),
+            "--collision.action", "warn",
+            "--collision.mingap-factor", "0",
+            "--collision.check-junctions", "true",
+            "--intermodal-collision.action", "warn",
+            "--no-step-log", "true",
+            "--no-warnings", "true",
+            "--duration-log.disable", "true",
+            "--time-to-teleport", "-1",
+            "--insertion-checks", "collision",
+            "--pedestrian.model", "striping",
+            "--lanechange.duration", "0",
+            "--default.speeddev", "0.1",
+        ] + (["--start", "true", "--quit-on-end", "true"] if self.backend.gui else [])
+
+    def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
+        """Start a new episode (a random variant of the scenario drawn from ``seed``); returns the observation."""
+        if seed is None:
+            seed = int(np.random.SeedSequence().generate_state(1)[0]) % _EVAL_BASE
+        self._seed = int(seed)
+        rng = np.random.default_rng(self._seed)
+        self.backend.start_or_load(self._sumo_args(self._seed))
+        self.t = 0
+        self.alive = np.ones(self.n_av, dtype=bool)
+        self._parked: set[str] = set()
+        self._dims: dict[str, tuple[float, float]] = {}
+        self._prev_heading: dict[str, float] = {}
+        self._lc_timer = np.full(self.n_av, 1e9)
+        self._variant = self.scenario.sample(rng, self.n_av)
+        self.scenario.populate(self, self._variant)
+        for i, av in enumerate(self.agents):
+            lane, pos, v = self._variant["av"][i]
+            self.add_vehicle(av, "r_main", "av", self.scenario.first_drive_lane + lane, pos, v)
+        self.api.simulationStep()
+        V = self.api.vehicle
+        missing = [a for a in self.agents if a not in set(V.getIDList())]
+        if missing:
+            raise RuntimeError(f"SUMO did not insert {missing} at reset (seed {seed}); the scenario placement is invalid")
+        self._av = np.zeros((self.n_av, 4))  # x, y, psi, v (centre of box)
+        self._av_len, self._av_wid = np.zeros(self.n_av), np.zeros(self.n_av)
+        for i, av in enumerate(self.agents):
+            V.setSpeedMode(av, 0)
+            V.setLaneChangeMode(av, 0)
+            ln, wd = V.getLength(av), V.getWidth(av)
+            self._av_len[i], self._av_wid[i] = ln, wd
+            fx, fy = V.getPosition(av)
+            psi = math.radians(90.0 - V.getAngle(av))
+            self._av[i] = (fx - 0.5 * ln * math.cos(psi), fy - 0.5 * ln * math.sin(psi), psi, V.getSpeed(av))
+        self._av_acc = np.zeros(self.n_av)
+        self._av_yaw = np.zeros(self.n_av)
+        self._av_lane = self.av_lane_index(self._av[:, 1])
+        self.scenario.after_insert(self, self._variant)
+        self._read_world()
+        return self._observe()
+
+    # ------------------------------------------------------------------ world state
+    def _read_world(self) -> None:
+        """Read BVs and pedestrians from SUMO and assemble the world arrays (AVs first, then BVs, then peds)."""
+        api = self.api
+        V, P = api.vehicle, api.person
+        av_set = self._av_set = set(self.agents)
+        bv_ids = [v for v in V.getIDList() if v not in av_set]
+        ped_ids = list(P.getIDList())
+        nb, npd = len(bv_ids), len(ped_ids)
+        bv = np.zeros((nb, 8))  # x, y, h, v, a, l, w, lane
+        for k, vid in enumerate(bv_ids):
+            dims = self._dims.get(vid)
+            if dims is None:
+                dims = self._dims[vid] = (V.getLength(vid), V.getWidth(vid))
+            fx, fy = V.getPosition(vid)
+            h = math.radians(90.0 - V.getAngle(vid))
+            ln = dims[0]
+            parked = vid in self._parked
+            bv[k] = (fx - 0.5 * ln * math.cos(h), fy - 0.5 * ln * math.sin(h), h,
+                     0.0 if parked else V.getSpeed(vid), 0.0 if parked else V.getAcceleration(vid), ln, dims[1],
+                     -1 if parked else V.getLaneIndex(vid) - self.scenario.first_drive_lane)
+        pd = np.zeros((npd, 5))  # x, y, h, v, a
+        for k, pid in enumerate(ped_ids):
+            x, y = P.getPosition(pid)
+            pd[k, :4] = (x, y, math.radians(90.0 - P.getAngle(pid)), P.getSpeed(pid))
+        live = np.flatnonzero(self.alive)
+        na = len(live)
+        m = na + nb + npd
+        w = np.zeros((m, KIN_FEATURES))
+        w[:na, Kin.X] = self._av[live, 0]
+        w[:na, Kin.Y] = self._av[live, 1]
+        w[:na, Kin.HEADING] = self._av[live, 2]
+        w[:na, Kin.SPEED] = self._av[live, 3]
+        w[:na, Kin.ACCEL] = self._av_acc[live]
+        w[:na, Kin.LENGTH] = self._av_len[live]
+        w[:na, Kin.WIDTH] = self._av_wid[live]
+        w[:na, Kin.KIND] = NodeKind.AV
+        w[:na, Kin.ON_ROAD] = 1.0
+        w[:na, Kin.YAW_RATE] = self._av_yaw[live]
+        s = slice(na, na + nb)
+        w[s, Kin.X], w[s, Kin.Y], w[s, Kin.HEADING], w[s, Kin.SPEED] = bv[:, 0], bv[:, 1], bv[:, 2], bv[:, 3]
+        w[s, Kin.ACCEL], w[s, Kin.LENGTH], w[s, Kin.WIDTH] = bv[:, 4], bv[:, 5], bv[:, 6]
+        w[s, Kin.KIND] = NodeKind.BV
+        w[s, Kin.ON_ROAD] = bv[:, 7] >= 0
+        p = slice(na + nb, m)
+        w[p, Kin.X], w[p, Kin.Y], w[p, Kin.HEADING], w[p, Kin.SPEED] = pd[:, 0], pd[:, 1], pd[:, 2], pd[:, 3]
+        w[p, Kin.LENGTH], w[p, Kin.WIDTH] = 0.3, 0.5
+        w[p, Kin.KIND] = NodeKind.PED
+        if npd:
+            w[p, Kin.ON_ROAD] = self.on_road(pd[:, 0], pd[:, 1])
+        ids = [self.agents[i] for i in live] + bv_ids + ped_ids
+        # yaw rates of BVs and pedestrians from the heading change since the last step
+        prev = self._prev_heading
+        ph = np.array([prev.get(i, np.nan) for i in ids[na:]])
+        if m > na:
+            yaw = _wrap(w[na:, Kin.HEADING] - ph) / self.step_length
+            w[na:, Kin.YAW_RATE] = np.where(np.isfinite(yaw), yaw, 0.0)
+        self._prev_heading = dict(zip(ids, w[:, Kin.HEADING].tolist()))
+        lane = np.full(m, -1)
+        lane[:na] = self._av_lane[live]
+        lane[na : na + nb] = bv[:, 7]
+        self._w, self._ids, self._lane, self._live = w, ids, lane, live
+        self._n_live, self._nb, self._np = na, nb, npd
+        self._is_parked = np.zeros(m, dtype=bool)
+        if self._parked:
+            self._is_parked[na : na + nb] = [v in self._parked for v in bv_ids]
+
+    # ------------------------------------------------------------------ features
+    def _neighbour_features(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(gap, dv) to front/rear/left-front/left-rear/right-front/right-rear for every participant, and the
+        front gap (m) used by the following-distance reward."""
+        m = len(w)
+        x, y, h, v, ln = w[:, Kin.X], w[:, Kin.Y], w[:, Kin.HEADING], w[:, Kin.SPEED], w[:, Kin.LENGTH]
+        c, s = np.cos(h)[:, None], np.sin(h)[:, None]
+        dx, dy = x[None, :] - x[:, None], y[None, :] - y[:, None]
+        lon = dx * c + dy * s
+        lat = -dx * s + dy * c
+        gap = np.abs(lon) - 0.5 * (ln[:, None] + ln[None, :])
+        lw = self.lane_width
+        cand = (w[:, Kin.ON_ROAD] > 0)[None, :] & ~np.eye(m, dtype=bool) & (gap < SENSING_RANGE)
+        same = np.abs(lat) < 0.5 * lw
+        left = (lat >= 0.5 * lw) & (lat < 1.5 * lw)
+        right = (lat <= -0.5 * lw) & (lat > -1.5 * lw)
+        ahead = lon > 0
+        feats = np.zeros((m, 12))
+        gap_c = np.clip(gap, 0.0, SENSING_RANGE)
+        dv = v[None, :] * np.cos(h[None, :] - h[:, None]) - v[:, None]
+        front_gap = np.full(m, np.inf)
+        for k, sel in enumerate((same & ahead, same & ~ahead, left & ahead, left & ~ahead, right & ahead, right & ~ahead)):
+            sel = sel & cand
+            g = np.where(sel, gap_c, np.inf)
+            j = g.argmin(1)
+            has = np.isfinite(g[np.arange(m), j])
+            feats[:, 2 * k] = np.where(has, g[np.arange(m), j], SENSING_RANGE) / _POS_SCALE
+            feats[:, 2 * k + 1] = np.where(has, dv[np.arange(m), j], 0.0) / _SPEED_SCALE
+            if k == 0:
+                front_gap = np.where(has, np.clip(gap[np.arange(m), j], 0.0, None), np.inf)
+        return feats, front_gap
+
+    def _observe(self, feats: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        w, na, m = self._w, self._n_live, len(self._w)
+        A, N = self.n_av, self.max_nodes
+        kind = w[:, Kin.KIND].astype(np.int64)
+        if feats is None:
+            feats, self._front_gap = self._neighbour_features(w)
+        x, y = w[:, Kin.X], w[:, Kin.Y]
+        dist = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
+        adj = dist <= SENSING_RANGE
+        adj[:na, :na] = True
+        np.fill_diagonal(adj, False)
+        # perception of each live AV: range + line of sight past parked vehicles
+        sensed = dist[:na] <= SENSING_RANGE
+        if self._is_parked.any() and na:
+            pk = np.flatnonzero(self._is_parked)
+            hit = segments_hit_boxes(
+                x[:na, None, None], y[:na, None, None], x[None, :, None], y[None, :, None],
+                x[pk][None, None], y[pk][None, None], w[pk, Kin.HEADING][None, None], w[pk, Kin.LENGTH][None, None],
+                w[pk, Kin.WIDTH][None, None],
+            )
+            hit &= pk[None, None, :] != np.arange(m)[None, :, None]  # a box does not hide itself
+            sensed &= ~hit.any(-1)
+        if na:
+            sensed[:, :na] |= np.eye(na, dtype=bool)
+        if self.obs_mode == "fused" and na:
+            vis = np.broadcast_to(sensed.any(0), (na, m)).copy()
+            vis[:, :na] = True
+        else:
+            vis = sensed
+        # node features (absolute part) of every participant
+        base = np.zeros((m, NODE_FEATURES))
+        base[:, 2] = _wrap(w[:, Kin.HEADING]) / np.pi
+        base[:, 3] = w[:, Kin.SPEED] / _SPEED_SCALE
+        ln = self._lane
+        on_lane = ln >= 0
+        base[np.flatnonzero(on_lane), 4 + np.clip(ln[on_lane], 0, 2)] = 1.0
+        base[np.arange(m), 7 + np.clip(kind - 1, 0, 2)] = 1.0
+        veh = kind != NodeKind.PED
+        base[veh, PED_FEATURES:] = feats[veh]
+        # gather per view: ego first, then other visible participants in world order (AVs, BVs, peds)
+        nodes = np.zeros((A, N, NODE_FEATURES), dtype=np.float32)
+        adjv = np.zeros((A, N, N), dtype=np.float32)
+        nmask = np.zeros((A, N), dtype=bool)
+        kin = np.zeros((A, N, KIN_FEATURES), dtype=np.float32)
+        self._views = {}
+        if na:
+            big = m + 1
+            key = np.where(vis, np.arange(m)[None, :], big).astype(np.float64)
+            if vis.sum(1).max() > N:  # keep the nearest participants when a view overflows max_nodes
+                order = np.argsort(np.where(vis, dist[:na], np.inf), axis=1, kind="stable")
+                rank = np.empty_like(order)
+                np.put_along_axis(rank, order, np.arange(m)[None, :].repeat(na, 0), axis=1)
+                key = np.where(rank < N, key, big)
+            key[np.arange(na), np.arange(na)] = -1
+            g = np.argsort(key, axis=1, kind="stable")[:, :N]  # [na, <=N]
+            valid = np.take_along_axis(key, g, 1) < big
+            nn = g.shape[1]
+            gi = np.where(valid, g, 0)
+            rows = self._live
+            feat = base[gi]  # [na, nn, 22]
+            ego = np.arange(na)
+            feat[..., 0] = (x[gi] - x[ego][:, None]) / _POS_SCALE
+            feat[..., 1] = (y[gi] - y[ego][:, None]) / _POS_SCALE
+            feat *= valid[..., None]
+            nodes[rows, :nn] = feat
+            a = adj[gi[:, :, None], gi[:, None, :]] & valid[:, :, None] & valid[:, None, :]
+            adjv[rows, :nn, :nn] = a
+            nmask[rows, :nn] = valid
+            k = w[gi].copy()
+            lane_c = self.lane_y[np.clip(self._av_lane[rows], 0, len(self.lane_y) - 1)]
+            k[..., Kin.LAT_OFFSET] = k[..., Kin.Y] - lane_c[:, None]
+            k[:, 0, Kin.LAT_OFFSET] = 0.0
+            k *= valid[..., None]
+            kin[rows, :nn] = k
+            self._views = {"index": gi, "valid": valid}
+        self._mask = self._action_mask()
+        self._conflict = self._conflicts()
+        return {"nodes": nodes, "adjacency": adjv, "node_mask": nmask, "kinematics": kin, "action_mask": self._mask.copy()}
+
+    # ------------------------------------------------------------------ masks
+    def _action_mask(self) -> np.ndarray:
+        A = self.n_av
+        mask = np.zeros((A, N_ACTIONS), dtype=bool)
+        mask[:, HOLD] = True
+        live = np.flatnonzero(self.alive)
+        if not len(live):
+            return mask
+        s = self._av[live]
+        acc, steer = ACTION_TABLE[:, 0][None], ACTION_TABLE[:, 1][None]
+        x, y, psi, v = (s[:, i : i + 1] for i in range(4))
+        ok = np.ones((len(live), N_ACTIONS), dtype=bool)
+        vmax = self.scenario.v_max
+        xn, yn, pn, vn = bicycle_step(x, y, psi, v, acc, steer, self.step_length, vmax)
+        if "a" in self.constraints:  # the whole box stays on the drivable area after the step
+            cor = box_corners(xn, yn, pn, self._av_len[live, None], self._av_wid[live, None])  # [L, 23, 4, 2]
+            ok &= self.on_road(cor[..., 0], cor[..., 1]).all(-1)
+        if "b" in self.constraints:  # no reversing: no braking at standstill; no accelerating beyond v_max
+            ok &= ~((acc < 0) & (v <= 1e-3))
+            ok &= ~((acc > 0) & (v >= vmax - 1e-6))
+        dev_now = np.abs(_wrap(psi - self.scenario.road_heading))
+        dev_new = np.abs(_wrap(pn - self.scenario.road_heading))
+        if "c" in self.constraints:  # no U-turns: heading within MAX_HEADING_DEV of the road (or turning back to it)
+            ok &= (dev_new <= MAX_HEADING_DEV) | (dev_new < dev_now - 1e-9)
+        if "d" in self.constraints:  # lane-change cool-down: after a lane change only straightening steering
+            cool = (self._lc_timer[live] < LANE_CHANGE_COOLDOWN)[:, None]
+            ok &= ~(cool & (steer != 0) & (dev_new > dev_now + 1e-9))
+        ok[~ok.any(1), HOLD] = True
+        mask[live] = ok
+        return mask
+
+    # ------------------------------------------------------------------ conflicts (for the safety reward)
+    def _conflicts(self) -> dict[str, np.ndarray]:
+        """Most critical participant of every live AV by the shared swept-box TTC (ground truth, not the view)."""
+        A = self.n_av
+        out = {"ttc": np.full(A, np.inf), "gap": np.full(A, np.inf), "closing": np.zeros(A), "lat": np.zeros(A)}
+        w, na = self._w, self._n_live
+        if not na or len(w) < 2:
+            return out
+        t = torch.from_numpy(w)
+        e, o = t[:na, None], t[None, :]
+        ttc = swept_box_ttc(
+            e[..., Kin.X], e[..., Kin.Y], e[..., Kin.HEADING], e[..., Kin.SPEED], e[..., Kin.LENGTH], e[..., Kin.WIDTH],
+            o[..., Kin.X], o[..., Kin.Y], o[..., Kin.HEADING], o[..., Kin.SPEED], o[..., Kin.LENGTH], o[..., Kin.WIDTH],
+        ).numpy()
+        ttc[np.arange(na), np.arange(na)] = np.inf
+        j = ttc.argmin(1)
+        rows = self._live
+        tt = ttc[np.arange(na), j]
+        ex, ey, eh, ev, el = (w[:na, c] for c in (Kin.X, Kin.Y, Kin.HEADING, Kin.SPEED, Kin.LENGTH))
+        dx, dy = w[j, Kin.X] - ex, w[j, Kin.Y] - ey
+        lon = dx * np.cos(eh) + dy * np.sin(eh)
+        lat = -dx * np.sin(eh) + dy * np.cos(eh)
+        out["ttc"][rows] = tt
+        out["gap"][rows] = np.maximum(np.abs(lon) - 0.5 * (el + w[j, Kin.LENGTH]), 0.0)
+        out["closing"][rows] = ev - w[j, Kin.SPEED] * np.cos(w[j, Kin.HEADING] - eh)
+        out["lat"][rows] = lat
+        return out
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions) -> StepResult:
+        """Apply one action per AV (int64 ``[A]``), advance SUMO by one step and return the result."""
+        if not self.backend.live or self._seed is None:
+            raise RuntimeError("call reset() before step()")
+        if self.t >= self.horizon or not self.alive.any():
+            raise RuntimeError("the episode is over (all AVs done or horizon reached); call reset()")
+        act = np.asarray(actions)
+        if act.shape != (self.n_av,):
+            raise ValueError(f"actions must have shape ({self.n_av},), got {act.shape}")
+        act = act.astype(np.int64)
+        live = np.flatnonzero(self.alive)
+        for i in live:
+            a = int(act[i])
+            if not 0 <= a < N_ACTIONS:
+                raise ValueError(f"action {a} of {self.agents[i]} is outside 0..{N_ACTIONS - 1}")
+            if not self._mask[i, a]:
+                raise ValueError(
+                    f"action {a} of {self.agents[i]} is masked (illegal) in this state; legal actions: "
+                    f"{np.flatnonzero(self._mask[i]).tolist()}"
+                )
+        A = self.n_av
+        api, V = self.api, self.api.vehicle
+        was_alive = self.alive.copy()
+        acc = np.zeros(A)
+        steer = np.zeros(A)
+        acc[live], steer[live] = ACTION_TABLE[act[live], 0], ACTION_TABLE[act[live], 1]
+        s = self._av
+        v0 = s[:, 3].copy()
+        xn, yn, pn, vn = bicycle_step(s[:, 0], s[:, 1], s[:, 2], s[:, 3], acc, steer, self.step_length, self.scenario.v_max)
+        lon_acc = (vn - v0) / self.step_length
+        yaw = _wrap(pn - s[:, 2]) / self.step_length
+        lat_acc = 0.5 * (v0 + vn) * yaw
+        off_road = np.zeros(A, dtype=bool)
+        off_road[live] = ~self.on_road(xn[live], yn[live])
+        for i in live:
+            av = self.agents[i]
+            if off_road[i]:
+                continue
+            fx, fy = xn[i] + 0.5 * self._av_len[i] * math.cos(pn[i]), yn[i] + 0.5 * self._av_len[i] * math.sin(pn[i])
+            try:
+                V.moveToXY(av, "", -1, fx, fy, 90.0 - math.degrees(pn[i]), keepRoute=6)
+                V.setSpeed(av, float(vn[i]))
+            except self.backend.error:
+                off_road[i] = True
+        s[live, 0], s[live, 1], s[live, 2], s[live, 3] = xn[live], yn[live], _wrap(pn[live]), vn[live]
+        self._av_acc[live], self._av_yaw[live] = lon_acc[live], yaw[live]
+        new_lane = self.av_lane_index(s[:, 1])
+        changed = new_lane != self._av_lane
+        self._lc_timer = np.where(changed, 0.0, self._lc_timer + self.step_length)
+        self._av_lane = new_lane
+        for i in np.flatnonzero(off_road):
+            self._remove_av(i)
+        self.scenario.control(self, self._variant)
+        api.simulationStep()
+        self.t += 1
+        self._read_world()
+        # collisions of every live AV with every participant, one vectorised box test
+        collided = np.zeros(A, dtype=bool)
+        coll_with = np.zeros(A, dtype=np.int64)
+        w, na = self._w, self._n_live
+        if na:
+            e, o = w[:na, None], w[None, :]
+            hit = boxes_overlap(e[..., Kin.X], e[..., Kin.Y], e[..., Kin.HEADING], e[..., Kin.LENGTH], e[..., Kin.WIDTH],
+                                o[..., Kin.X], o[..., Kin.Y], o[..., Kin.HEADING], o[..., Kin.LENGTH], o[..., Kin.WIDTH])
+            hit[np.arange(na), np.arange(na)] = False
+            rows = self._live
+            anyhit = hit.any(1)
+            collided[rows] = anyhit
+            coll_with[rows] = np.where(anyhit, w[hit.argmax(1), Kin.KIND].astype(np.int64), 0)
+        arrived = self.alive & ~collided & (s[:, 0] >= self.scenario.goal_x)
+        # rewards: following distance after the step, conflict of the state where the action was chosen
+        feats, self._front_gap = self._neighbour_features(w)
+        front_gap = np.full(A, np.inf)
+        front_gap[self._live] = self._front_gap[:na]
+        crash = collided | off_road
+        task = R.task_reward(crash, s[:, 3], self.scenario.v_des, front_gap, lon_acc, lat_acc)
+        c = self._conflict
+        safe = R.safety_reward(task, self.scenario.safety_kind, gap=c["gap"], ttc=c["ttc"], closing_speed=c["closing"],
+                               obstacle_lat=c["lat"], steer=steer, accel=acc)
+        task = np.where(was_alive, task, 0.0).astype(np.float32)
+        safe = np.where(was_alive, safe, 0.0).astype(np.float32)
+        for i in np.flatnonzero(collided | arrived):
+            self._remove_av(i)
+        if (collided | arrived).any():
+            self._read_world()
+            feats = None
+        terminated = ~self.alive
+        truncated = self.alive & (self.t >= self.horizon)
+        obs = self._observe(feats)
+        info = {
+            "speed": np.where(was_alive, s[:, 3], 0.0).astype(np.float32),
+            "lat_accel": np.where(was_alive, lat_acc, 0.0).astype(np.float32),
+            "lon_accel": np.where(was_alive, lon_acc, 0.0).astype(np.float32),
+            "collided": collided,
+            "collided_with": coll_with,
+            "off_road": off_road,
+            "arrived": arrived,
+        }
+        assert tuple(info) == INFO_FIELDS
+        return StepResult(obs, task, safe, terminated, truncated, info)
+
+    def _remove_av(self, i: int) -> None:
+        av = self.agents[i]
+        self.alive[i] = False
+        try:
+            self.api.vehicle.remove(av)
+        except self.backend.error:
+            pass
+
+    # ------------------------------------------------------------------ misc
+    def participants(self) -> dict:
+        """Current world state for rendering: ``{"net_file": Path, "t": int, "participants": {id: {...}}}``.
+
+        Each participant has ``kind`` (a :class:`NodeKind` name), ``x, y`` (box centre, m), ``heading`` (rad, CCW from
+        +x), ``length``, ``width`` (m), ``speed`` (m/s) and ``parked`` (bool).
+        """
+        out = {}
+        for k, pid in enumerate(self._ids):
+            r = self._w[k]
+            out[pid] = {
+                "kind": NodeKind(int(r[Kin.KIND])).name, "x": float(r[Kin.X]), "y": float(r[Kin.Y]),
+                "heading": float(r[Kin.HEADING]), "length": float(r[Kin.LENGTH]), "width": float(r[Kin.WIDTH]),
+                "speed": float(r[Kin.SPEED]), "parked": bool(self._is_parked[k]),
+            }
+        return {"net_file": self.net_file, "t": self.t, "participants": out}
+
+    def world_kinematics(self) -> tuple[list[str], np.ndarray]:
+        """Ground-truth ids and kinematics ``[M, KIN_FEATURES]`` of every participant (AVs, BVs, pedestrians)."""
+        return list(self._ids), self._w.copy()
+
+    def close(self) -> None:
+        """Close the SUMO simulation (idempotent)."""
+        self.backend.close()
+        self.alive = np.zeros(self.n_av, dtype=bool)
+
+    def __repr__(self) -> str:
+        return f"MASCSSimulation(scenario={self.scenario.name!r}, n_av={self.n_av}, backend={self.backend.kind!r})"

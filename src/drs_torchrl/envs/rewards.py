@@ -1,0 +1,112 @@
+"""The one reward definition of drs_torchrl: the task reward and the safety reward of the paper (numpy, per AV).
+
+Task reward (per AV and step)::
+
+    R_task = -C0                                          if the AV collided on this step
+           = W_VEL * r_vel + W_DIST * r_dist + W_COMF * r_comf   otherwise
+    r_vel  = clip(1 - |v - v_des| / v_des, -1, 1)         (f4 of the speed error Delta v = v - v_des)
+    r_dist = -min(1/d - 1/D_MAX, R_DIST_MAX) if d < D_MAX else 0   (f3 of the bumper gap d to the participant ahead)
+    r_comf = -max(0.5 * ((a_lon / A_LON_REF)^2 + (a_lat / A_LAT_REF)^2), ... ) clipped to [-1, 0]
+
+with ``A_LON_REF`` 2.40 m/s^2 when accelerating and 4.05 m/s^2 when braking and ``A_LAT_REF`` = 4.89 m/s^2 (nuPlan
+comfort bounds). Safety reward::
+
+    R_safe  = R_task + W_SAFE * R_avoid    (lveb, opi, rpc)
+    R_safe  = R_task + W_SAFE * R_brake    (ij)
+    R_avoid = exp(-d / LAMBDA) * max(v - v_f, 0) * clip(delta_away / DELTA0, -1, 1)
+    R_brake = exp(-d / LAMBDA) * 1 / (TTC + EPS) * clip(-a / A0, 0, 1)
+
+``d``, ``v_f`` and TTC refer to the AV's most critical participant (smallest swept-box TTC from
+:func:`drs_torchrl.geometry.ttc_from_kinematics`, TTC below ``TTC_HORIZON``) in the state where the action was
+chosen; with no such participant both terms are 0. Signs: the paper writes ``min(|delta| / delta0, 1)`` and
+``min(|a| / a0, 1)``, which would also pay for steering *towards* an obstacle or *accelerating* at it.
+Here ``delta_away`` is the steering angle signed positive away from the obstacle's side (either side counts when it
+is dead ahead, ``|lat| < 0.25 m``), so steering towards it is penalised, and only braking (``a < 0``) earns the
+braking reward. ``max(v - v_f, 0)`` is the closing speed, so the term vanishes once the AV is no longer closing in.
+
+Examples:
+    >>> import numpy as np
+    >>> from drs_torchrl.envs.rewards import task_reward
+    >>> r = task_reward(collided=np.array([False, True]), speed=np.array([10.0, 10.0]), v_des=10.0,
+    ...                 front_gap=np.array([100.0, 100.0]), lon_accel=np.zeros(2), lat_accel=np.zeros(2))
+    >>> r.tolist()
+    [4.0, -100.0]
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "C0", "W_VEL", "W_DIST", "W_COMF", "D_MAX", "R_DIST_MAX", "A_LON_REF_ACC", "A_LON_REF_BRAKE", "A_LAT_REF",
+    "W_SAFE", "LAMBDA", "DELTA0", "A0", "EPS", "TTC_HORIZON", "task_reward", "avoid_reward", "brake_reward",
+    "safety_reward",
+]
+
+#: collision penalty C0 (authors' value)
+C0 = 100.0
+#: weights of the velocity, following-distance and comfort terms (authors' values)
+W_VEL, W_DIST, W_COMF = 4.0, 3.0, 0.5
+#: following-distance horizon (m) and the cap of the distance penalty (authors' values)
+D_MAX, R_DIST_MAX = 50.0, 2.0
+#: comfort references (m/s^2): nuPlan longitudinal (accelerating, braking) and lateral bounds
+A_LON_REF_ACC, A_LON_REF_BRAKE, A_LAT_REF = 2.40, 4.05, 4.89
+#: weight of the avoidance / braking term in the safety reward
+W_SAFE = 1.0
+#: distance decay lambda (m), avoidance angle delta0 (rad, half the steering range), desired deceleration a0 (m/s^2)
+LAMBDA, DELTA0, A0 = 10.0, 0.075, 4.0
+#: epsilon of 1 / (TTC + eps) (s): caps the braking term at 10
+EPS = 0.1
+#: conflicts with a TTC above this (s) earn no avoidance / braking reward
+TTC_HORIZON = 5.0
+
+
+def task_reward(collided, speed, v_des, front_gap, lon_accel, lat_accel) -> np.ndarray:
+    """Task reward ``[A]`` (see the module doc). ``front_gap`` is the bumper gap to the participant ahead (m)."""
+    v = np.asarray(speed, dtype=np.float64)
+    r_vel = np.clip(1.0 - np.abs(v - v_des) / v_des, -1.0, 1.0)
+    d = np.maximum(np.asarray(front_gap, dtype=np.float64), 1e-3)
+    r_dist = np.where(d < D_MAX, -np.minimum(1.0 / d - 1.0 / D_MAX, R_DIST_MAX), 0.0)
+    a_lon = np.asarray(lon_accel, dtype=np.float64)
+    lon_ref = np.where(a_lon >= 0, A_LON_REF_ACC, A_LON_REF_BRAKE)
+    r_comf = -np.minimum(0.5 * ((a_lon / lon_ref) ** 2 + (np.asarray(lat_accel) / A_LAT_REF) ** 2), 1.0)
+    r = W_VEL * r_vel + W_DIST * r_dist + W_COMF * r_comf
+    return np.where(np.asarray(collided, dtype=bool), -C0, r).astype(np.float32)
+
+
+def avoid_reward(gap, ttc, closing_speed, obstacle_lat, steer) -> np.ndarray:
+    """Avoidance reward ``[A]``: ``exp(-d/LAMBDA) * max(v - v_f, 0) * clip(delta_away/DELTA0, -1, 1)``.
+
+    Args:
+        gap: bumper distance ``d`` to the critical participant (m).
+        ttc: TTC to it (s); ``inf`` or above ``TTC_HORIZON`` gives 0.
+        closing_speed: ``v - v_f`` (m/s), the AV speed minus the participant's speed along the AV heading.
+        obstacle_lat: the participant's lateral offset in the AV frame (m, left positive).
+        steer: the steering angle the AV applied (rad, left positive).
+    """
+    lat = np.asarray(obstacle_lat, dtype=np.float64)
+    steer = np.asarray(steer, dtype=np.float64)
+    away = np.where(np.abs(lat) < 0.25, np.abs(steer), -np.sign(lat) * steer)
+    active = np.isfinite(ttc) & (np.asarray(ttc) <= TTC_HORIZON)
+    r = np.exp(-np.maximum(gap, 0.0) / LAMBDA) * np.maximum(closing_speed, 0.0) * np.clip(away / DELTA0, -1.0, 1.0)
+    return np.where(active, r, 0.0).astype(np.float32)
+
+
+def brake_reward(gap, ttc, accel) -> np.ndarray:
+    """Braking reward ``[A]``: ``exp(-d/LAMBDA) / (TTC + EPS) * clip(-a/A0, 0, 1)``; 0 without a conflict."""
+    ttc = np.asarray(ttc, dtype=np.float64)
+    active = np.isfinite(ttc) & (ttc <= TTC_HORIZON)
+    ttc_safe = np.where(active, ttc, 1.0)
+    r = np.exp(-np.maximum(gap, 0.0) / LAMBDA) / (ttc_safe + EPS) * np.clip(-np.asarray(accel) / A0, 0.0, 1.0)
+    return np.where(active, r, 0.0).astype(np.float32)
+
+
+def safety_reward(task, kind: str, *, gap, ttc, closing_speed, obstacle_lat, steer, accel) -> np.ndarray:
+    """Safety reward ``[A]`` = task reward + ``W_SAFE`` * (avoidance reward, or braking reward when kind='brake')."""
+    if kind == "avoid":
+        extra = avoid_reward(gap, ttc, closing_speed, obstacle_lat, steer)
+    elif kind == "brake":
+        extra = brake_reward(gap, ttc, accel)
+    else:
+        raise ValueError(f"unknown safety reward kind {kind!r}; expected 'avoid' or 'brake'")
+    return (np.asarray(task, dtype=np.float32) + W_SAFE * extra).astype(np.float32)

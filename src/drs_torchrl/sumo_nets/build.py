@@ -1,0 +1,87 @@
+"""Rebuild every scenario network from its plain-XML sources with SUMO's own netconvert.
+
+Run ``python -m drs_torchrl.sumo_nets.build`` (optionally with scenario names). Each scenario folder holds
+``<name>.nod.xml``, ``<name>.edg.xml``, ``<name>.con.xml`` and the built ``<name>.net.xml``; the netconvert binary
+is the one shipped with the ``eclipse-sumo`` pip package (``sumo.SUMO_HOME/bin``), so the output does not depend on
+a system SUMO. Output is deterministic apart from netconvert's header comment.
+
+Examples:
+    >>> from drs_torchrl.sumo_nets.build import NETS_DIR, SCENARIO_NETS, net_path
+    >>> sorted(SCENARIO_NETS) == ["ij", "lveb", "opi", "rpc"] and net_path("lveb").name
+    'lveb.net.xml'
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import subprocess
+import sys
+
+__all__ = ["NETS_DIR", "SCENARIO_NETS", "netconvert_binary", "netconvert_command", "build_net", "net_path", "main"]
+
+NETS_DIR = pathlib.Path(__file__).resolve().parent
+
+# netconvert options common to every net: keep the source coordinates (no shift), no U-turn connections.
+_COMMON = ("--offset.disable-normalization", "true", "--no-turnarounds", "true", "--no-internal-links", "false")
+# scenario -> extra options (walking areas wherever pedestrians use sidewalks and crossings)
+SCENARIO_NETS: dict[str, tuple[str, ...]] = {
+    "lveb": (),
+    "opi": ("--walkingareas", "true"),
+    "rpc": (),
+    "ij": ("--walkingareas", "true"),
+}
+
+
+def net_path(scenario: str) -> pathlib.Path:
+    """Path of the built ``.net.xml`` of ``scenario``."""
+    return NETS_DIR / scenario / f"{scenario}.net.xml"
+
+
+def netconvert_binary() -> pathlib.Path:
+    """The netconvert executable of the ``eclipse-sumo`` pip package."""
+    import sumo
+
+    exe = pathlib.Path(sumo.SUMO_HOME) / "bin" / "netconvert"
+    if not exe.exists():
+        raise FileNotFoundError(f"netconvert not found at {exe}; install the 'eclipse-sumo' pip package")
+    return exe
+
+
+def netconvert_command(scenario: str, output: pathlib.Path | None = None) -> list[str]:
+    """The full netconvert command line that builds ``scenario``'s net (to ``output``, default its net path)."""
+    if scenario not in SCENARIO_NETS:
+        raise ValueError(f"unknown scenario {scenario!r}; expected one of {sorted(SCENARIO_NETS)}")
+    d = NETS_DIR / scenario
+    out = output if output is not None else net_path(scenario)
+    return [
+        str(netconvert_binary()),
+        "--node-files", str(d / f"{scenario}.nod.xml"),
+        "--edge-files", str(d / f"{scenario}.edg.xml"),
+        "--connection-files", str(d / f"{scenario}.con.xml"),
+        *_COMMON,
+        *SCENARIO_NETS[scenario],
+        "--output-file", str(out),
+    ]
+
+
+def build_net(scenario: str, output: pathlib.Path | None = None) -> pathlib.Path:
+    """Run netconvert for ``scenario``; returns the written net file. Raises ``RuntimeError`` on failure."""
+    cmd = netconvert_command(scenario, output)
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"netconvert failed for {scenario!r} (rc={res.returncode}):\n{res.stderr}")
+    return pathlib.Path(cmd[-1])
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("scenarios", nargs="*", default=sorted(SCENARIO_NETS), help="scenarios to rebuild (default all)")
+    args = p.parse_args(argv)
+    for s in args.scenarios:
+        print(f"built {build_net(s)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

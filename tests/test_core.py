@@ -1,0 +1,221 @@
+"""MASCSSimulation: observation layout, masks, determinism, finished AVs, backends and bad input (real SUMO)."""
+
+import numpy as np
+import pytest
+
+from drs_torchrl.contract import INFO_FIELDS, KIN_FEATURES, N_ACTIONS, NODE_FEATURES, Kin, NodeKind
+from drs_torchrl.envs.actions import ACTION_TABLE
+from drs_torchrl.envs.backends import LibsumoBusyError
+from drs_torchrl.envs.core import EVAL_SEEDS, SCENARIOS, MASCSSimulation, eval_seeds, train_seed
+
+
+@pytest.fixture
+def lveb():
+    sim = MASCSSimulation("lveb", n_av=2, horizon=60)
+    yield sim
+    sim.close()
+
+
+def _random_legal(rng, mask):
+    return np.array([rng.choice(np.flatnonzero(m)) for m in mask], dtype=np.int64)
+
+
+def _rollout(sim, seed, steps, action_seed=0):
+    rng = np.random.default_rng(action_seed)
+    obs = sim.reset(seed=seed)
+    out = [obs]
+    for _ in range(steps):
+        r = sim.step(_random_legal(rng, obs["action_mask"]))
+        obs = r.obs
+        out.append((r.obs, r.reward, r.safety_reward, r.terminated, r.truncated))
+        if not sim.alive.any() or r.truncated.any():
+            break
+    return out
+
+
+def test_observation_layout(lveb):
+    obs = lveb.reset(seed=3)
+    A, N = 2, lveb.max_nodes
+    assert obs["nodes"].shape == (A, N, NODE_FEATURES) and obs["nodes"].dtype == np.float32
+    assert obs["adjacency"].shape == (A, N, N) and obs["adjacency"].dtype == np.float32
+    assert obs["node_mask"].shape == (A, N) and obs["node_mask"].dtype == bool
+    assert obs["kinematics"].shape == (A, N, KIN_FEATURES)
+    assert obs["action_mask"].shape == (A, N_ACTIONS) and obs["action_mask"][:, 0].all()
+    ids, world = lveb.world_kinematics()
+    for i in range(A):
+        k, m = obs["kinematics"][i], obs["node_mask"][i]
+        # node 0 is the viewing AV itself
+        np.testing.assert_allclose(k[0, : Kin.KIND + 1], world[i, : Kin.KIND + 1], atol=1e-4)
+        assert obs["nodes"][i, 0, 0] == 0 and obs["nodes"][i, 0, 1] == 0 and obs["nodes"][i, 0, 7] == 1
+        # real nodes first, kinds ordered AV, BV, ped, then zero padding
+        n = int(m.sum())
+        assert m[:n].all() and not m[n:].any()
+        kinds = k[:n, Kin.KIND]
+        assert (np.diff(kinds) >= 0).all() and kinds[0] == NodeKind.AV
+        assert not obs["nodes"][i, n:].any() and not obs["kinematics"][i, n:].any()
+        adj = obs["adjacency"][i]
+        assert set(np.unique(adj)) <= {0.0, 1.0}
+        np.testing.assert_array_equal(adj, adj.T)
+        assert not np.diag(adj).any() and not adj[n:].any()
+        # every real node is linked to something; the AVs are linked to each other (V2V)
+        assert adj[:n].sum(1).min() >= 1 and adj[0, 1] == 1
+        assert np.abs(obs["nodes"][i]).max() <= 1.0 + 1e-6
+    # fused: both AVs see the same participant set
+    assert obs["node_mask"][0].sum() == obs["node_mask"][1].sum() == len(ids)
+
+
+def test_determinism_and_seed_sensitivity(lveb):
+    a = _rollout(lveb, seed=11, steps=25)
+    b = _rollout(lveb, seed=11, steps=25)
+    c = _rollout(lveb, seed=12, steps=25)
+    assert len(a) == len(b)
+    for x, y in zip(a[1:], b[1:]):
+        for k in x[0]:
+            np.testing.assert_array_equal(x[0][k], y[0][k])
+        for u, v in zip(x[1:], y[1:]):
+            np.testing.assert_array_equal(u, v)
+    assert not np.array_equal(a[0]["kinematics"], c[0]["kinematics"])
+
+
+def test_step_outputs(lveb):
+    obs = lveb.reset(seed=5)
+    r = lveb.step(np.zeros(2, dtype=np.int64))
+    assert tuple(r.info) == INFO_FIELDS
+    assert r.reward.dtype == np.float32 and r.reward.shape == (2,)
+    assert r.info["collided_with"].dtype == np.int64
+    np.testing.assert_allclose(r.info["speed"], lveb._variant["av_speed"], atol=1e-3)
+    # hold keeps speed and heading: no acceleration
+    np.testing.assert_allclose(r.info["lon_accel"], 0.0, atol=1e-6)
+    r = lveb.step(np.array([1, 6]))  # +1 and -1 m/s^2
+    np.testing.assert_allclose(r.info["lon_accel"], [1.0, -1.0], atol=1e-5)
+
+
+def test_action_table():
+    assert ACTION_TABLE.shape == (N_ACTIONS, 2)
+    assert (ACTION_TABLE[0] == 0).all()
+    acc, steer = ACTION_TABLE[:, 0], ACTION_TABLE[:, 1]
+    assert ((acc == 0) | (steer == 0)).all()  # steering only at zero acceleration
+    assert len(np.unique(acc)) == 11 and len(np.unique(steer)) == 13
+
+
+def test_masked_and_out_of_range_actions_raise():
+    sim = MASCSSimulation("lveb", n_av=2, horizon=20, av_speed=(0.0, 0.0))
+    try:
+        obs = sim.reset(seed=0)
+        m = obs["action_mask"]
+        # at standstill braking would mean reversing: constraint (b) masks every braking action
+        assert not m[:, 6:11].any() and m[:, 1:6].all()
+        with pytest.raises(ValueError, match="action 10 of av_0 is masked"):
+            sim.step(np.array([10, 0]))
+        with pytest.raises(ValueError, match="action 23 of av_1 is outside 0..22"):
+            sim.step(np.array([0, 23]))
+        with pytest.raises(ValueError, match="outside"):
+            sim.step(np.array([-1, 0]))
+        with pytest.raises(ValueError, match="shape"):
+            sim.step(np.zeros(3, dtype=np.int64))
+        sim.step(np.array([1, 0]))  # legal actions still work after the errors
+    finally:
+        sim.close()
+
+
+def test_masks_never_allow_what_they_forbid(lveb):
+    """Under random legal play the box never leaves the road, speed never goes negative, heading stays bounded."""
+    rng = np.random.default_rng(0)
+    obs = lveb.reset(seed=2)
+    for _ in range(60):
+        r = lveb.step(_random_legal(rng, obs["action_mask"]))
+        obs = r.obs
+        assert not r.info["off_road"].any()
+        assert (r.info["speed"] >= 0).all()
+        live = np.flatnonzero(lveb.alive)
+        assert (np.abs(lveb._av[live, 2]) <= np.radians(30) + 1e-6).all()
+        if not lveb.alive.any() or r.truncated.any():
+            break
+
+
+def test_finished_av_leaves_every_view():
+    sim = MASCSSimulation("lveb", n_av=2, horizon=120, lead_gap=(10.0, 10.0), brake_time=(1.0, 1.0))
+    try:
+        obs = sim.reset(seed=0)
+        for _ in range(120):
+            r = sim.step(np.zeros(2, dtype=np.int64))
+            if r.terminated[0]:
+                break
+        assert r.terminated[0] and r.info["collided"][0] and r.info["collided_with"][0] == NodeKind.BV
+        assert r.reward[0] == pytest.approx(-100.0)
+        assert "av_0" not in sim.api.vehicle.getIDList()
+        o = r.obs
+        assert not o["nodes"][0].any() and not o["node_mask"][0].any() and not o["kinematics"][0].any()
+        assert o["action_mask"][0].tolist() == [True] + [False] * 22
+        n = int(o["node_mask"][1].sum())
+        assert (o["kinematics"][1, :n, Kin.KIND] == NodeKind.AV).sum() == 1
+        r2 = sim.step(np.array([5, 0]))  # the finished AV's entry is ignored
+        assert r2.terminated[0] and r2.reward[0] == 0 and not r2.info["collided"][0]
+    finally:
+        sim.close()
+
+
+def test_horizon_truncates():
+    sim = MASCSSimulation("lveb", n_av=1, horizon=5, brake_time=(100.0, 100.0))
+    try:
+        sim.reset(seed=1)
+        for t in range(5):
+            r = sim.step(np.zeros(1, dtype=np.int64))
+            assert r.truncated[0] == (t == 4) and not r.terminated[0]
+        with pytest.raises(RuntimeError, match="reset"):
+            sim.step(np.zeros(1, dtype=np.int64))
+    finally:
+        sim.close()
+
+
+@pytest.mark.parametrize("n_av", [3, 4])
+def test_three_and_four_avs(n_av):
+    sim = MASCSSimulation("lveb", n_av=n_av, horizon=10)
+    try:
+        obs = sim.reset(seed=7)
+        assert obs["node_mask"].shape[0] == n_av and obs["node_mask"][:, :n_av].all()
+        r = sim.step(np.zeros(n_av, dtype=np.int64))
+        assert r.reward.shape == (n_av,)
+    finally:
+        sim.close()
+
+
+def test_second_live_libsumo_raises(lveb):
+    lveb.reset(seed=0)
+    other = MASCSSimulation("lveb", n_av=2)
+    with pytest.raises(LibsumoBusyError, match="backend='traci'") as e:
+        other.reset(seed=0)
+    assert "process" in str(e.value)
+    lveb.close()
+    other.reset(seed=0)  # free again once the first one is closed
+    other.close()
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="unknown scenario 'foo'"):
+        MASCSSimulation("foo")
+    for n in (0, 5, 2.0):
+        with pytest.raises(ValueError, match="n_av must be an integer in 1..4"):
+            MASCSSimulation("lveb", n_av=n)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        MASCSSimulation("lveb", net_file="/nonexistent/lveb.net.xml")
+    with pytest.raises(ValueError, match="unknown parameters"):
+        MASCSSimulation("lveb", brake_dcel=(1, 2))
+    with pytest.raises(ValueError, match="lo <= hi"):
+        MASCSSimulation("lveb", brake_decel=(10.0, 8.0))
+    with pytest.raises(ValueError, match="obs_mode"):
+        MASCSSimulation("lveb", obs_mode="global")
+    with pytest.raises(ValueError, match="backend"):
+        MASCSSimulation("lveb", backend="sumo")
+    with pytest.raises(ValueError, match="gui=True needs backend='traci'"):
+        MASCSSimulation("lveb", gui=True)
+    with pytest.raises(RuntimeError, match="reset"):
+        MASCSSimulation("lveb").step(np.zeros(2, dtype=np.int64))
+
+
+def test_eval_seeds_disjoint_from_training():
+    assert SCENARIOS == ("lveb", "opi", "rpc", "ij")
+    allv = [s for sc in SCENARIOS for s in EVAL_SEEDS[sc]]
+    assert len(allv) == len(set(allv)) == 800
+    assert eval_seeds("opi", 5) == EVAL_SEEDS["opi"][:5]
+    assert all(train_seed(s) not in set(allv) for s in range(0, 3_000_000, 7919))
