@@ -1,1 +1,58 @@
-"""Placeholder: this room is being built (see docs/design.md)."""
+"""MASCS environments: the libsumo simulation core and its two faces.
+
+* :class:`MASCSEnv` (native TorchRL ``EnvBase``, what :func:`make_env` returns) and :class:`EnvFactory` (picklable
+  constructor for ``ParallelEnv`` / multi-process collectors);
+* :class:`MASCSParallelEnv` (PettingZoo ``ParallelEnv``, usable through TorchRL's ``PettingZooWrapper``);
+* :class:`MASCSSimulation`, :data:`SCENARIOS`, the evaluation seeds and :data:`ACTION_TABLE` from the core;
+* :class:`MaskedRandomPolicy` for warm-up; :class:`TopDownRenderer`, :func:`render_rgb`, :func:`save_png`.
+
+Names are imported lazily (PEP 562), so ``import drs_torchrl.envs.actions`` does not pull in TorchRL,
+PettingZoo or matplotlib.
+
+Examples:
+    >>> from drs_torchrl.envs import SCENARIOS, make_env
+    >>> SCENARIOS
+    ('lveb', 'opi', 'rpc', 'ij')
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+# public name -> submodule that defines it
+_EXPORTS = {
+    "MASCSSimulation": "core",
+    "StepResult": "core",
+    "SCENARIOS": "core",
+    "EVAL_SEEDS": "core",
+    "eval_seeds": "core",
+    "ACTION_TABLE": "actions",
+    "MASCSEnv": "torchrl_env",
+    "MASCSParallelEnv": "pettingzoo_env",
+    "make_env": "factory",
+    "EnvFactory": "factory",
+    "validate_env_args": "factory",
+    "N_AV_RANGE": "factory",
+    "MaskedRandomPolicy": "random_policy",
+    "TopDownRenderer": "render",
+    "render_rgb": "render",
+    "save_png": "render",
+    "box_corners": "render",
+    "KIND_COLOURS": "render",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})

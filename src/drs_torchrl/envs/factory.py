@@ -1,0 +1,136 @@
+"""``make_env``: the one way recipes build a MASCS environment, and a picklable factory for worker processes."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import torch
+from torchrl.envs import Compose, EnvBase, Transform, TransformedEnv
+
+from drs_torchrl.envs import core as _core
+from drs_torchrl.envs.torchrl_env import MASCSEnv
+
+__all__ = ["make_env", "EnvFactory", "validate_env_args", "OBS_MODES", "N_AV_RANGE"]
+
+OBS_MODES = _core.OBS_MODES
+BACKENDS = _core.BACKENDS
+#: Supported numbers of AVs (inclusive), from the core.
+N_AV_RANGE = (1, _core.MAX_AVS)
+
+
+def validate_env_args(scenario: str, n_av: int, obs_mode: str = "fused", backend: str = "libsumo") -> None:
+    """Raise a clear ``ValueError``/``TypeError`` for a bad argument, before any SUMO process starts.
+
+    Examples:
+        >>> from drs_torchrl.envs.factory import validate_env_args
+        >>> validate_env_args("lveb", 2)
+        >>> try:
+        ...     validate_env_args("highway", 2)
+        ... except ValueError as err:
+        ...     print(str(err)[:34])
+        unknown scenario 'highway'; choose
+    """
+    if not isinstance(scenario, str) or scenario not in _core.SCENARIOS:
+        raise ValueError(f"unknown scenario {scenario!r}; choose one of {_core.SCENARIOS}.")
+    if isinstance(n_av, bool) or not isinstance(n_av, int):
+        raise TypeError(f"n_av must be an int, got {n_av!r} ({type(n_av).__name__}).")
+    lo, hi = N_AV_RANGE
+    if not lo <= n_av <= hi:
+        raise ValueError(f"n_av={n_av} is out of range; the scenarios support {lo} to {hi} AVs.")
+    if obs_mode not in OBS_MODES:
+        raise ValueError(f"unknown obs_mode {obs_mode!r}; choose one of {OBS_MODES}.")
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}.")
+
+
+def make_env(
+    scenario: str = "lveb",
+    n_av: int = 2,
+    seed: int | None = None,
+    *,
+    obs_mode: str = "fused",
+    backend: str = "libsumo",
+    device: torch.device | str = "cpu",
+    transforms: Sequence[Transform] | Transform = (),
+    **kwargs: Any,
+) -> EnvBase:
+    """Build the native TorchRL environment of a MASCS scenario.
+
+    Args:
+        scenario: ``"lveb"``, ``"opi"``, ``"rpc"`` or ``"ij"``.
+        n_av: number of AVs (``N_AV_RANGE``).
+        seed: seed of the first reset (see :class:`~drs_torchrl.envs.torchrl_env.MASCSEnv`).
+        obs_mode: ``"fused"`` or ``"local"``.
+        backend: ``"libsumo"`` (one live simulation per process) or ``"traci"``.
+        device: device of the output tensors.
+        transforms: TorchRL transforms appended in order (the env is then a ``TransformedEnv``).
+        **kwargs: ``max_nodes``, ``horizon``, ``gui`` and scenario overrides, forwarded to the core.
+
+    Returns:
+        :class:`MASCSEnv`, or a :class:`~torchrl.envs.TransformedEnv` around it when ``transforms`` is not empty.
+
+    Examples:
+        >>> from torchrl.envs import StepCounter
+        >>> from drs_torchrl.envs import MaskedRandomPolicy, make_env
+        >>> env = make_env("lveb", n_av=2, seed=0, horizon=8, transforms=[StepCounter()])
+        >>> td = env.rollout(3, MaskedRandomPolicy(seed=0))
+        >>> td["next", "step_count"].flatten().tolist()
+        [1, 2, 3]
+        >>> env.close()
+    """
+    validate_env_args(scenario, n_av, obs_mode, backend)
+    env = MASCSEnv(scenario, n_av, obs_mode=obs_mode, backend=backend, seed=seed, device=device, **kwargs)
+    if isinstance(transforms, Transform):
+        transforms = [transforms]
+    transforms = list(transforms)
+    if not transforms:
+        return env
+    return TransformedEnv(env, transforms[0] if len(transforms) == 1 else Compose(*transforms))
+
+
+class EnvFactory:
+    """Picklable zero-argument env constructor for :class:`~torchrl.envs.ParallelEnv` and multi-process collectors.
+
+    Each call builds a fresh env in the calling process (one SUMO per worker). Transforms are passed as factories
+    (zero-argument callables) so that every env gets its own transform instances.
+
+    Args:
+        scenario, n_av, seed, **kwargs: as :func:`make_env`.
+        transform_factories: zero-argument callables returning a transform each (e.g. classes or
+            ``functools.partial`` objects; lambdas do not pickle under spawn).
+
+    Examples:
+        >>> import pickle
+        >>> from drs_torchrl.envs import EnvFactory
+        >>> factory = EnvFactory("lveb", n_av=2, horizon=8)
+        >>> env = pickle.loads(pickle.dumps(factory))()
+        >>> env.n_av
+        2
+        >>> env.close()
+    """
+
+    def __init__(
+        self,
+        scenario: str = "lveb",
+        n_av: int = 2,
+        seed: int | None = None,
+        *,
+        transform_factories: Sequence[Any] = (),
+        **kwargs: Any,
+    ) -> None:
+        validate_env_args(scenario, n_av, kwargs.get("obs_mode", "fused"), kwargs.get("backend", "libsumo"))
+        self.scenario = scenario
+        self.n_av = n_av
+        self.seed = seed
+        self.transform_factories = tuple(transform_factories)
+        # not named ``kwargs``: torchrl's CloudpickleWrapper copies the factory's __dict__ onto itself
+        self.env_kwargs = dict(kwargs)
+
+    def __call__(self) -> EnvBase:
+        transforms = [factory() for factory in self.transform_factories]
+        return make_env(self.scenario, self.n_av, self.seed, transforms=transforms, **self.env_kwargs)
+
+    def __repr__(self) -> str:
+        extra = "".join(f", {k}={v!r}" for k, v in self.env_kwargs.items())
+        return f"{type(self).__name__}({self.scenario!r}, n_av={self.n_av}, seed={self.seed}{extra})"
