@@ -362,5 +362,10 @@ def test_bad_inputs_raise_clear_errors():
     del bad[Keys.logits_safe]
     with pytest.raises(KeyError, match="logits_safe"):
         loss(bad)
+    bad = td.clone()
+    alive = bad[Keys.mask].nonzero()[0]
+    bad[Keys.action_mask][alive[0], alive[1], bad[Keys.action][alive[0], alive[1]]] = False
+    with pytest.raises(ValueError, match="forbids"):
+        loss(bad)
     with pytest.raises(TypeError, match="HybridMaskedCategorical"):
         DualPPOLoss(make_task_actor(), critic)(td)

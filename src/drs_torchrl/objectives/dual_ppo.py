@@ -346,6 +346,13 @@ class DualPPOLoss(LossModule):
 
         # old (behaviour) log-probs, recomputed from the head logits stored at collection time
         with torch.no_grad():
+            legal = amask.gather(-1, action.long().unsqueeze(-1)).squeeze(-1)
+            if not bool((legal | ~valid).all()):
+                n_bad = int((~legal & valid).sum())
+                raise ValueError(
+                    f"{n_bad} alive agent-steps took an action that the stored {k.action_mask!r} forbids; the data "
+                    "must come from the masked actor (or mark those agents dead in the mask key)"
+                )
             old_lp_t = masked_log_softmax(self._get(tensordict, k.logits_task, "logits_task"), amask)
             old_lp_s = masked_log_softmax(self._get(tensordict, k.logits_safe, "logits_safe"), amask)
             idx = action.long().unsqueeze(-1)
