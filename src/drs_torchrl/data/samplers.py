@@ -204,7 +204,9 @@ class RiskPrioritizedSampler(PrioritizedSampler):
                     f"RiskPrioritizedSampler: the stored items have no agent mask at {self.mask_key!r}. Store it "
                     "with the transitions, set mask_key to the key your env uses, or pass mask_key=None."
                 )
-            mask = mask[index.unbind(-1)] if index.ndim > 1 else mask[index]
+            if storage.ndim > 1:  # the indices are already ravelled
+                mask = mask.flatten(0, storage.ndim - 1)
+            mask = torch.index_select(mask, 0, index)
         else:
             items = storage.get(index)
             if isinstance(items, (list, tuple)):
@@ -212,7 +214,6 @@ class RiskPrioritizedSampler(PrioritizedSampler):
             mask = items.get(self.mask_key)
         return mask.reshape(n_items, -1).to(torch.bool)
 
-    @torch.no_grad()
     def update_priority(
         self,
         index: int | torch.Tensor,
@@ -231,39 +232,40 @@ class RiskPrioritizedSampler(PrioritizedSampler):
         Keyword Args:
             storage (Storage, optional): the storage the indices point into (the buffer passes it).
         """
+        # Hot path (every extend): kept to few tensor ops; inputs are detached, so no autograd graph is built.
         self._maybe_init_from_storage(storage)
         device = self.device
         index = torch.as_tensor(index, dtype=torch.long, device=device)
         if index.ndim == 0:
             index = index.view(1)
-        multi_dim = storage is not None and getattr(storage, "ndim", 1) > 1 and index.ndim > 1
-        n_items = index.shape[0]
         priority = torch.as_tensor(priority, device=device).detach()
+        if index.ndim > 1 or int(index.min()) < 0:
+            index, priority = self._flatten_valid(index, priority, storage)
+            if index.numel() == 0:
+                return
+        n_items = index.shape[0]
         if priority.numel() == 1:
-            reduced = priority.reshape(()).expand(n_items)
+            reduced = priority.reshape(()).to(self.dtype).expand(n_items)
         else:
             if priority.shape[0] != n_items or priority.numel() % n_items:
                 raise ValueError(
                     f"RiskPrioritizedSampler: got priorities of shape {tuple(priority.shape)} for {n_items} "
                     "indices; expected one value per item [n] or per agent [n, A(, 1)]."
                 )
-            per_agent = priority.reshape(n_items, -1)
+            per_agent = priority.reshape(n_items, -1).to(self.dtype)
             if per_agent.shape[1] == 1:
                 reduced = per_agent[:, 0]
             else:
                 reduced = self._reduce_agents(per_agent, self._read_mask(index, storage, n_items))
-        if index.ndim > 1 or (index < 0).any():
-            index, reduced = self._flatten_valid(index, reduced, storage, multi_dim)
-            if index.numel() == 0:
-                return
-        bad = ~(reduced >= 0) | torch.isinf(reduced)
-        if bad.any():
+        lo, hi = torch.aminmax(reduced)
+        if not (lo.item() >= 0 and hi.item() < math.inf):  # also catches NaN
+            bad = ~(reduced >= 0) | torch.isinf(reduced)
             raise ValueError(
                 f"RiskPrioritizedSampler: {int(bad.sum())} of {reduced.numel()} reduced risks are negative, NaN "
                 f"or infinite (first: {reduced[bad][0].item()}). Risks must be finite and >= 0; check the risk "
                 f"annotator's output at {self.risk_key!r}."
             )
-        weight = reduced.to(self.dtype).clamp_min(self.floor)
+        weight = reduced.clamp_min(self.floor)
         if self._alpha != 1:
             weight = weight.pow(self._alpha)
         self._sum_tree[index] = weight
@@ -271,38 +273,41 @@ class RiskPrioritizedSampler(PrioritizedSampler):
         self._awaiting_risk = False
 
     def _reduce_agents(self, per_agent: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
-        per_agent = per_agent.to(self.dtype)
         if mask is not None and mask.shape != per_agent.shape:
             raise ValueError(
                 f"RiskPrioritizedSampler: per-agent priorities {tuple(per_agent.shape)} and the stored mask "
                 f"{self.mask_key!r} {tuple(mask.shape)} do not match."
             )
-        if self.reduction == "max":
-            if mask is None:
-                return per_agent.amax(1)
-            # Items with no alive agent give -inf, then the floor.
-            out = per_agent.masked_fill(~mask, -math.inf).amax(1)
-            return out.masked_fill_(out == -math.inf, 0.0)
         if mask is not None:
-            per_agent = per_agent.masked_fill(~mask, 0.0)
+            # Finished agents count as 0 (for "max", a row with no alive agent then gets the floor). NaN stays NaN.
+            per_agent = torch.where(mask, per_agent, 0.0)
+        if self.reduction == "max":
+            return per_agent.amax(1)
         total = per_agent.sum(1)
         if self.reduction == "sum":
             return total
         count = mask.sum(1).clamp_min(1) if mask is not None else per_agent.shape[1]
         return total / count
 
-    def _flatten_valid(self, index, reduced, storage, multi_dim):
-        if multi_dim:
-            shape = torch.as_tensor(storage.shape, device=index.device)
-            strides = torch.ones_like(shape)
-            for d in range(shape.numel() - 2, -1, -1):
+    def _flatten_valid(self, index: torch.Tensor, priority: torch.Tensor, storage: Storage | None):
+        """Ravels ``[n, ndim]`` indices of a multi-dim storage and drops the ``-1`` placeholders of some writers."""
+        if index.ndim > 1:
+            if storage is None or getattr(storage, "ndim", 1) != index.shape[-1]:
+                raise RuntimeError(
+                    f"RiskPrioritizedSampler got {index.shape[-1]}-dim indices but no storage of that many dims to "
+                    "ravel them with; call it through the replay buffer."
+                )
+            shape = list(storage.shape)
+            strides = [1] * len(shape)
+            for d in range(len(shape) - 2, -1, -1):
                 strides[d] = strides[d + 1] * shape[d + 1]
             valid = (index >= 0).all(-1)
-            index = (index * strides).sum(-1)
+            index = (index * torch.as_tensor(strides, device=index.device)).sum(-1)
         else:
-            index = index.reshape(-1)
             valid = index >= 0
-        return index[valid], reduced[valid]
+        if priority.numel() > 1 and priority.shape[0] == valid.shape[0]:
+            priority = priority[valid]
+        return index[valid], priority
 
     # ------------------------------------------------------------------ sampling
     def _check_ready(self, storage: Storage) -> int:
