@@ -159,3 +159,35 @@ def test_update_step_with_risk_minibatches_trains_all_networks():
         opt.step()
     for name, params in groups.items():
         assert any(not torch.equal(b, p) for b, p in zip(before[name], params)), name
+
+
+def test_update_step_on_env_rollout():
+    from torchrl.envs import TransformedEnv
+
+    from drs_torchrl.envs import make_env
+    from drs_torchrl.transforms import DCZRiskAnnotator
+
+    loss = _loss(cost_limit=0.01)
+    env = TransformedEnv(make_env("lveb", n_av=2, seed=0), DCZRiskAnnotator())
+    try:
+        with torch.no_grad():
+            rollout = env.rollout(40, loss.actor_network, break_when_any_done=False)
+    finally:
+        env.close()
+    loss.compute_advantages(rollout)
+    cost = rollout.get(("next", *COST_KEY))
+    assert cost.shape == rollout.get(("next", *Keys.reward)).shape and (cost >= 0).all()
+    for key in (("agents", "advantage"), ("agents", "cost_advantage"), ("agents", "cost_value_target")):
+        assert torch.isfinite(rollout.get(key)).all(), key
+    lam = float(loss.update_multiplier(rollout))
+    assert lam == pytest.approx(max(0.0, loss.lagrange_lr * (float(loss.mean_cost(rollout)) - 0.01)), abs=1e-6)
+    minibatches = RiskRolloutMinibatcher(16, without_replacement=True, generator=torch.Generator().manual_seed(0))
+    minibatches.set_rollout(rollout)
+    opt = torch.optim.Adam(loss.parameters(), lr=1e-3)
+    for mb in minibatches:
+        out = loss(mb)
+        total = sum(v for k, v in out.items() if k.startswith("loss_"))
+        assert torch.isfinite(total)
+        opt.zero_grad()
+        total.backward()
+        opt.step()

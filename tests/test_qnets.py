@@ -180,32 +180,36 @@ def test_dqn_loss_update_step_synthetic(dueling, double):
 
 
 def test_dqn_loss_step_on_env_batch():
-    envs = pytest.importorskip("drs_torchrl.envs")
-    if not hasattr(envs, "make_env"):
-        pytest.skip("drs_torchrl.envs.make_env has not landed yet")
-    from drs_torchrl.data import make_risk_replay_buffer
+    from torchrl.envs import TransformedEnv
 
-    env = envs.make_env("lveb", n_av=2, seed=0)
+    from drs_torchrl.data import make_risk_replay_buffer
+    from drs_torchrl.envs import make_env
+    from drs_torchrl.transforms import DCZRiskAnnotator
+
+    env = TransformedEnv(make_env("lveb", n_av=2, seed=0), DCZRiskAnnotator())
     try:
         torch.manual_seed(0)
         actor = make_qvalue_actor(env.full_action_spec, dueling=True)
         policy = make_egreedy_policy(actor, env.full_action_spec, eps_init=0.5, eps_end=0.5)
         with set_exploration_type(ExplorationType.RANDOM):
-            rollout = env.rollout(20, policy, break_when_any_done=False)
+            rollout = env.rollout(30, policy, break_when_any_done=False)
     finally:
         env.close()
     taken = rollout.get(Keys.action)
     assert rollout.get(Keys.action_mask).gather(-1, taken.unsqueeze(-1)).all()
-    rollout = rollout.reshape(-1)
-    if Keys.risk not in rollout.keys(True, True):
-        # the env alone carries no risk annotator: a uniform replay (kappa=0) needs a risk entry only as a key
-        rollout.set(Keys.risk, torch.ones(*rollout.get(Keys.mask).shape, 1))
     rb = make_risk_replay_buffer(100, batch_size=16, generator=torch.Generator().manual_seed(0))
-    rb.extend(rollout)
+    index = rb.extend(rollout)
+    risk, alive = rollout.get(Keys.risk)[..., 0], rollout.get(Keys.mask)
+    expected = torch.where(alive, risk, 0.0).amax(-1).clamp_min(rb.sampler.floor)
+    torch.testing.assert_close(rb.sampler.priorities(index), expected)
     batch = rb.sample()
     loss = make_dqn_loss(actor, double=True)
+    updater = SoftUpdate(loss, eps=0.9)
+    opt = torch.optim.Adam(loss.parameters(), lr=1e-3)
     out = loss(batch)
     assert torch.isfinite(out["loss"])
     out["loss"].backward()
     grads = [p.grad for p in loss.value_network_params.values(True, True) if p.grad is not None]
     assert grads and all(torch.isfinite(g).all() for g in grads)
+    opt.step()
+    updater.step()
