@@ -271,3 +271,26 @@ def test_rollout_minibatcher_without_replacement_epochs():
         assert sorted(idx.tolist()) == list(range(30))
     first = list(mb)[0]
     torch.testing.assert_close(first.get(Keys.risk), rollout.reshape(-1)[first["index"]].get(Keys.risk))
+
+
+def test_multi_dim_and_list_storages():
+    from torchrl.data import ListStorage
+
+    # [n_envs, T] batches into a 2-dim storage (TorchRL flattens the per-agent priority; we re-split it)
+    sampler = RiskPrioritizedSampler(40)
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(40, ndim=2), sampler=sampler, priority_key=Keys.risk, batch_size=8
+    )
+    rb.extend(_batch(40, seed=13).reshape(4, 10))
+    stored = rb.storage._storage.reshape(-1)
+    torch.testing.assert_close(
+        sampler.priorities(torch.arange(40)).double(), _expected_reduced(stored, "max", 1e-3)
+    )
+    sample = rb.sample()
+    assert sample["index"].shape == (8, 2) and sample["priority_weight"].shape == (8,)
+    # a list storage: the mask is read item by item
+    sampler = RiskPrioritizedSampler(10)
+    rb = TensorDictReplayBuffer(storage=ListStorage(10), sampler=sampler, priority_key=Keys.risk, batch_size=4)
+    td = _batch(6, seed=14)
+    rb.extend(td)
+    torch.testing.assert_close(sampler.priorities(torch.arange(6)).double(), _expected_reduced(td, "max", 1e-3))

@@ -247,7 +247,8 @@ class RiskPrioritizedSampler(PrioritizedSampler):
         if priority.numel() == 1:
             reduced = priority.reshape(()).to(self.dtype).expand(n_items)
         else:
-            if priority.shape[0] != n_items or priority.numel() % n_items:
+            # [n, A(, 1)] per agent; TorchRL flattens it to [n * A] for multi-dim storages (agents innermost).
+            if priority.numel() % n_items or (priority.ndim > 1 and priority.shape[0] != n_items):
                 raise ValueError(
                     f"RiskPrioritizedSampler: got priorities of shape {tuple(priority.shape)} for {n_items} "
                     "indices; expected one value per item [n] or per agent [n, A(, 1)]."
