@@ -367,5 +367,7 @@ def test_bad_inputs_raise_clear_errors():
     bad[Keys.action_mask][alive[0], alive[1], bad[Keys.action][alive[0], alive[1]]] = False
     with pytest.raises(ValueError, match="forbids"):
         loss(bad)
+    with pytest.raises(KeyError, match="critics wrote no"):
+        DualPPOLoss(drs, make_value_module())(td)
     with pytest.raises(TypeError, match="HybridMaskedCategorical"):
         DualPPOLoss(make_task_actor(), critic)(td)

@@ -241,6 +241,12 @@ class DualPPOLoss(LossModule):
             sparams = sparams.detach() if detach else sparams
             with sparams.to_module(self.safety_critic_network):
                 tensordict = self.safety_critic_network(tensordict)
+        for key in (self.tensor_keys.value, self.tensor_keys.safety_value):
+            if key not in tensordict.keys(True):
+                raise KeyError(
+                    f"the critics wrote no {key!r}: pass a critic writing both values (make_critics(shared_trunk=True))"
+                    " or a separate safety_critic_network, or point set_keys(value=..., safety_value=...) at their keys"
+                )
         return tensordict
 
     @torch.no_grad()
