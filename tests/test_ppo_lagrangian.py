@@ -191,3 +191,15 @@ def test_update_step_on_env_rollout():
         opt.zero_grad()
         total.backward()
         opt.step()
+
+
+def test_set_keys_reroutes_cost_and_advantages():
+    loss = _loss()
+    loss.set_keys(cost=("agents", "my_cost"), cost_advantage=("agents", "my_cost_adv"))
+    td = _prepared(loss)
+    assert ("next", "agents", "my_cost") in td.keys(True, True)
+    assert ("agents", "my_cost_adv") in td.keys(True, True)
+    assert ("agents", "cost_advantage") not in td.keys(True, True)
+    assert torch.isfinite(loss(td)["loss_objective"])
+    with pytest.raises(ValueError, match="not an accepted tensordict key"):
+        loss.set_keys(costs=("agents", "x"))

@@ -448,7 +448,7 @@ class RiskPrioritizedSampler(PrioritizedSampler):
                 shape=(self._max_capacity,), dtype=torch.float64, filename=path / f"{name}.memmap"
             )
             tree[index] = values.clone().to(self.dtype)
-        self._load_extra_state(torch.load(path / _EXTRA_STATE_FILE, weights_only=False))
+        self._load_extra_state(torch.load(path / _EXTRA_STATE_FILE, weights_only=True))
 
 
 def make_risk_replay_buffer(
