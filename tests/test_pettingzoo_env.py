@@ -17,19 +17,10 @@ HORIZON = 12
 # TorchRL warns that it was tested with PettingZoo 1.24.3; 1.27 works (FACTS.md).
 pytestmark = pytest.mark.filterwarnings("ignore:PettingZoo in TorchRL is tested")
 
-def _require(scenario: str) -> None:
-    # TODO(faces): drop once the core ships all four scenarios
-    from drs_torchrl.envs.scenarios import SCENARIO_CLASSES
-
-    if scenario not in SCENARIO_CLASSES:
-        pytest.skip(f"scenario {scenario!r} is not implemented by the core yet")
-
-
 
 @pytest.mark.parametrize("n_av", [2, 3])
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_parallel_api_test(scenario, n_av):
-    _require(scenario)
     env = MASCSParallelEnv(scenario, n_av=n_av, horizon=HORIZON)
     try:
         parallel_api_test(env, num_cycles=HORIZON + 5)
@@ -40,7 +31,6 @@ def test_parallel_api_test(scenario, n_av):
 
 @pytest.mark.parametrize("scenario", ["lveb", "ij"])
 def test_pettingzoo_wrapper_check_env_specs(scenario):
-    _require(scenario)
     env = MASCSParallelEnv(scenario, n_av=2, horizon=HORIZON)
     wrapped = PettingZooWrapper(env, group_map={"agents": env.possible_agents}, use_mask=True, done_on_any=False,
                                 categorical_actions=True)

@@ -13,15 +13,6 @@ from drs_torchrl.envs.render import PARKED_COLOUR, participant_colour
 from drs_torchrl.sumo_nets.build import net_path
 
 
-def _require(scenario: str) -> None:
-    # TODO(faces): drop once the core ships all four scenarios
-    from drs_torchrl.envs.scenarios import SCENARIO_CLASSES
-
-    if scenario not in SCENARIO_CLASSES:
-        pytest.skip(f"scenario {scenario!r} is not implemented by the core yet")
-
-
-
 def _rgb(colour: str) -> np.ndarray:
     return np.round(np.array(mcolors.to_rgb(colour)) * 255).astype(int)
 
@@ -37,12 +28,13 @@ def _assert_centres_coloured(img: np.ndarray, renderer: TopDownRenderer, partici
         row, col = renderer.data_to_pixel(rec["x"], rec["y"])
         if not (0 <= row < h and 0 <= col < w):
             continue
-        got = img[row, col].astype(int)
+        # the centre pixel or one of its 8 neighbours (small boxes blend with their outline) has the colour
+        patch = img[max(row - 1, 0) : row + 2, max(col - 1, 0) : col + 2].reshape(-1, 3).astype(int)
         want = participant_colour(rec)
-        if np.abs(got - _rgb(want)).max() <= 3:
+        if (np.abs(patch - _rgb(want)).max(-1) <= 3).any():
             found.add(want)
         else:  # overlapping boxes (a crash, a pedestrian next to a car): another participant's colour
-            assert any(np.abs(got - _rgb(c)).max() <= 3 for c in _ALL_COLOURS), (pid, got)
+            assert any((np.abs(patch - _rgb(c)).max(-1) <= 3).any() for c in _ALL_COLOURS), (pid, patch)
     return found
 
 
@@ -55,7 +47,6 @@ def test_box_corners_rotation():
 
 @pytest.mark.parametrize("scenario", ["lveb", "opi", "ij"])
 def test_env_render_shows_participants_and_png(scenario, tmp_path):
-    _require(scenario)
     env = MASCSParallelEnv(scenario, n_av=2, horizon=40, render_mode="rgb_array")
     try:
         obs, _ = env.reset(seed=1)
@@ -75,7 +66,8 @@ def test_env_render_shows_participants_and_png(scenario, tmp_path):
         traj = renderer.trajectories
         assert all(len(traj[a]) >= 2 for a in env.possible_agents)
 
-        path = save_png(tmp_path / "scene.png", env.sim.net_file, participants, traj, title=scenario, size=(800, 400))
+        path = save_png(tmp_path / "scene.png", env.sim.net_file, participants, traj,
+                        kinds=renderer.trajectory_kinds, title=scenario, size=(800, 400))
         assert path.stat().st_size > 5_000
         png = (mpimg.imread(path)[..., :3] * 255).round().astype(np.uint8)
         assert png.shape == (400, 800, 3)

@@ -21,14 +21,6 @@ HORIZON = 12
 # TorchRL warns that it was tested with PettingZoo 1.24.3; 1.27 works (FACTS.md).
 pytestmark = pytest.mark.filterwarnings("ignore:PettingZoo in TorchRL is tested")
 
-def _require(scenario: str) -> None:
-    # TODO(faces): drop once the core ships all four scenarios
-    from drs_torchrl.envs.scenarios import SCENARIO_CLASSES
-
-    if scenario not in SCENARIO_CLASSES:
-        pytest.skip(f"scenario {scenario!r} is not implemented by the core yet")
-
-
 
 @pytest.fixture
 def lveb_env():
@@ -47,7 +39,6 @@ def _legal(td) -> torch.Tensor:
 @pytest.mark.parametrize("n_av", [2, 3])
 @pytest.mark.parametrize("scenario", SCENARIOS)
 def test_check_env_specs(scenario, n_av):
-    _require(scenario)
     env = MASCSEnv(scenario, n_av=n_av, horizon=HORIZON)
     try:
         assert env.reward_keys == [Keys.reward, Keys.safety_reward]
@@ -145,9 +136,8 @@ def test_seed_determinism():
         env.close()
 
 
-@pytest.mark.parametrize("scenario", ["lveb", "opi"])
+@pytest.mark.parametrize("scenario", SCENARIOS)
 def test_native_and_pettingzoo_faces_give_identical_trajectories(scenario):
-    _require(scenario)
     steps, seed = 30, 11
     native = make_env(scenario, n_av=2, horizon=steps)
     try:

@@ -59,7 +59,7 @@ _ROAD = {
     "junction": "#4d4d4d",
     "marking": "#ffffff",
 }
-_MIN_DRAW_SIZE = 0.6  # m: pedestrians are drawn at least this big so that they stay visible
+_MIN_DRAW_SIZE = 0.9  # m: pedestrians are drawn at least this big so that they stay visible
 
 
 def _kind_code(kind: Any) -> int:
@@ -266,6 +266,23 @@ class TopDownRenderer:
             self._trajectories.setdefault(pid, []).append((float(rec["x"]), float(rec["y"])))
             self._traj_kind[pid] = _kind_code(rec["kind"])
 
+    def load_trajectories(self, trajectories: Mapping[str, Any], kinds: Mapping[str, Any]) -> None:
+        """Replace the recorded trajectories: id -> ``[T, 2]`` centres, with each id's kind in ``kinds``."""
+        self.reset()
+        for pid, pts in trajectories.items():
+            arr = np.asarray(pts, float)
+            if arr.ndim != 2 or arr.shape[1] != 2:
+                raise ValueError(f"trajectory of {pid!r} has shape {arr.shape}; expected [T, 2] (x, y) centres.")
+            if pid not in kinds:
+                raise KeyError(f"no kind given for trajectory {pid!r}; pass kinds={{id: kind}} for every trajectory.")
+            self._trajectories[pid] = [tuple(p) for p in arr]
+            self._traj_kind[pid] = _kind_code(kinds[pid])
+
+    @property
+    def trajectory_kinds(self) -> dict[str, int]:
+        """Kind code of every recorded trajectory."""
+        return dict(self._traj_kind)
+
     @property
     def trajectories(self) -> dict[str, np.ndarray]:
         """Recorded trajectories: participant id -> ``[T, 2]`` centres."""
@@ -319,17 +336,21 @@ class TopDownRenderer:
         base_z = 10
         pts_for_view: list[np.ndarray] = []
         if trajectories and self._trajectories:
-            lines, colours = [], []
-            for pid, pts in self._trajectories.items():
-                arr = np.asarray(pts)
-                pts_for_view.append(arr)
-                if len(arr) >= 2:
-                    lines.append(arr)
-                    colours.append(KIND_COLOURS[self._traj_kind[pid]])
-            if lines:
-                coll = LineCollection(lines, colors=colours, linewidths=1.2, alpha=0.7, zorder=base_z)
-                ax.add_collection(coll)
-                self._dynamic.append(coll)
+            for is_av in (False, True):  # AV trajectories drawn last (on top) and thicker
+                lines, colours = [], []
+                for pid, pts in self._trajectories.items():
+                    if (self._traj_kind[pid] == int(NodeKind.AV)) != is_av:
+                        continue
+                    arr = np.asarray(pts)
+                    pts_for_view.append(arr)
+                    if len(arr) >= 2:
+                        lines.append(arr)
+                        colours.append(KIND_COLOURS[self._traj_kind[pid]])
+                if lines:
+                    coll = LineCollection(lines, colors=colours, linewidths=2.0 if is_av else 1.2, alpha=0.8,
+                                          zorder=base_z + (0.5 if is_av else 0))
+                    ax.add_collection(coll)
+                    self._dynamic.append(coll)
         kinds_present: list[int] = []
         any_parked = False
         if participants:
@@ -339,7 +360,7 @@ class TopDownRenderer:
             corners = box_corners(p["x"], p["y"], p["heading"], draw_len, draw_wid)
             pts_for_view.append(corners.reshape(-1, 2))
             colours = [PARKED_COLOUR if parked else KIND_COLOURS[k] for k, parked in zip(p["kind"], p["parked"])]
-            boxes = PolyCollection(list(corners), facecolors=colours, edgecolors="#111111", linewidths=0.6, zorder=base_z + 1)
+            boxes = PolyCollection(list(corners), facecolors=colours, edgecolors="#111111", linewidths=0.4, zorder=base_z + 1)
             ax.add_collection(boxes)
             self._dynamic.append(boxes)
             # heading ticks on vehicles: from the centre to the middle of the front edge
@@ -395,13 +416,17 @@ def render_rgb(
     net_file: str | Path,
     participants: Mapping[str, Mapping[str, Any]],
     trajectories: Mapping[str, np.ndarray] | None = None,
+    kinds: Mapping[str, Any] | None = None,
     **renderer_kwargs: Any,
 ) -> np.ndarray:
-    """One-shot RGB frame ``[H, W, 3]`` uint8 of ``participants`` (and optional id -> ``[T, 2]`` trajectories)."""
+    """One-shot RGB frame ``[H, W, 3]`` uint8 of ``participants`` and optional id -> ``[T, 2]`` trajectories.
+
+    ``kinds`` gives the kind of trajectories whose participant is no longer in ``participants``.
+    """
     participants = _unwrap(participants)
     renderer = TopDownRenderer(net_file, **renderer_kwargs)
     try:
-        _load_trajectories(renderer, participants, trajectories)
+        _load_trajectories(renderer, participants, trajectories, kinds)
         return renderer.draw(participants, trajectories=trajectories is not None)
     finally:
         renderer.close()
@@ -412,6 +437,7 @@ def save_png(
     net_file: str | Path,
     participants: Mapping[str, Mapping[str, Any]],
     trajectories: Mapping[str, np.ndarray] | None = None,
+    kinds: Mapping[str, Any] | None = None,
     **renderer_kwargs: Any,
 ) -> Path:
     """One-shot PNG of ``participants`` (and optional trajectories) written to ``path``; returns the path."""
@@ -419,19 +445,16 @@ def save_png(
     title = renderer_kwargs.pop("title", None)
     renderer = TopDownRenderer(net_file, title=title, **renderer_kwargs)
     try:
-        _load_trajectories(renderer, participants, trajectories)
+        _load_trajectories(renderer, participants, trajectories, kinds)
         return renderer.save(path, participants, trajectories=trajectories is not None)
     finally:
         renderer.close()
 
 
-def _load_trajectories(renderer: TopDownRenderer, participants: Mapping[str, Mapping[str, Any]], trajectories: Mapping[str, np.ndarray] | None) -> None:
+def _load_trajectories(renderer: TopDownRenderer, participants: Mapping[str, Mapping[str, Any]],
+                       trajectories: Mapping[str, np.ndarray] | None, kinds: Mapping[str, Any] | None) -> None:
     if not trajectories:
         return
-    for pid, pts in trajectories.items():
-        arr = np.asarray(pts, float)
-        if arr.ndim != 2 or arr.shape[1] != 2:
-            raise ValueError(f"trajectory of {pid!r} has shape {arr.shape}; expected [T, 2] (x, y) centres.")
-        renderer._trajectories[pid] = [tuple(p) for p in arr]
-        kind = participants[pid]["kind"] if pid in participants else NodeKind.BV
-        renderer._traj_kind[pid] = _kind_code(kind)
+    all_kinds = {pid: rec["kind"] for pid, rec in participants.items()}
+    all_kinds.update(kinds or {})
+    renderer.load_trajectories(trajectories, all_kinds)

@@ -1,0 +1,249 @@
+"""Steps per second of the MASCS environment faces against a raw libsumo loop (LVEB, 2 AVs by default).
+
+Measured in one process, in this order, over the same episodes (seeds ``seed .. seed+episodes-1``, the hold action
+for every live AV, episodes cut at ``--steps`` steps):
+
+(i)   raw libsumo: the SUMO calls one env step makes (``moveToXY`` + ``setSpeed`` per live AV, the scenario's
+      trigger calls, ``simulationStep``, the id lists and per-vehicle/per-pedestrian getters of the world read, and
+      removal of AVs on the steps the env removes them), without any of the env's Python/numpy work;
+(ii)  the PettingZoo env :class:`~drs_torchrl.envs.MASCSParallelEnv` alone;
+(iii) the PettingZoo env through TorchRL's ``PettingZooWrapper`` (``use_mask=True, done_on_any=False``);
+(iv)  the native TorchRL env :class:`~drs_torchrl.envs.MASCSEnv`.
+
+Resets are done outside the timed regions (every face resets with the same core call). Prints steps/s, ms/step
+and the cost ratio to (i); ``--profile`` adds a cProfile of the core's step.
+
+Run: ``python benchmarks/env_throughput.py [--scenario lveb] [--n-av 2] [--episodes 6] [--steps 150]``.
+Targets: (iv)/(i) <= 5 and (iv) at least 3x faster than (iii).
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import io
+import math
+import pstats
+import time
+
+import numpy as np
+import torch
+
+
+def _episode_plan(scenario: str, n_av: int, seeds: list[int], steps: int):
+    """Run the core once per seed with the hold action; return per seed the alive mask before every step."""
+    from drs_torchrl.envs import MASCSSimulation
+
+    sim = MASCSSimulation(scenario, n_av, horizon=steps)
+    plans = []
+    try:
+        for seed in seeds:
+            sim.reset(seed=seed)
+            alive = []
+            while sim.alive.any() and sim.t < sim.horizon:
+                alive.append(sim.alive.copy())
+                res = sim.step(np.zeros(n_av, dtype=np.int64))
+                if (res.terminated | res.truncated).all():
+                    break
+            plans.append(np.array(alive))
+    finally:
+        sim.close()
+    return plans
+
+
+def bench_raw(scenario: str, n_av: int, seeds: list[int], plans) -> tuple[float, int]:
+    """(i): the env's SUMO calls only. Returns (seconds, steps)."""
+    from drs_torchrl.envs import MASCSSimulation
+
+    sim = MASCSSimulation(scenario, n_av, horizon=max(len(p) for p in plans) + 1)
+    total, n = 0.0, 0
+    try:
+        for seed, plan in zip(seeds, plans):
+            sim.reset(seed=seed)  # populates the scenario with the env's own reset (untimed)
+            api = sim.api
+            V, P = api.vehicle, api.person
+            agents = sim.agents
+            av_set = set(agents)
+            # centre state x, y, heading, speed and lengths of the AVs as the core holds them (read once, untimed)
+            state = sim._av.copy()
+            lengths = sim._av_len.copy()
+            variant = sim._variant
+            dt = sim.step_length
+            removed = np.zeros(n_av, dtype=bool)
+            t0 = time.perf_counter()
+            for k, alive in enumerate(plan):
+                for i in np.flatnonzero(alive):
+                    x, y, h, v = state[i]
+                    x += v * math.cos(h) * dt
+                    state[i, 0] = x
+                    V.moveToXY(agents[i], "", -1, x + 0.5 * lengths[i] * math.cos(h), y + 0.5 * lengths[i] * math.sin(h),
+                               90.0 - math.degrees(h), keepRoute=6)
+                    V.setSpeed(agents[i], float(v))
+                sim.t = k
+                sim.scenario.control(sim, variant)  # the scenario's trigger calls (lead braking)
+                api.simulationStep()
+                for vid in V.getIDList():
+                    if vid in av_set:
+                        continue
+                    V.getPosition(vid)
+                    V.getAngle(vid)
+                    V.getSpeed(vid)
+                    V.getAcceleration(vid)
+                    V.getLaneIndex(vid)
+                for pid in P.getIDList():
+                    P.getPosition(pid)
+                    P.getAngle(pid)
+                    P.getSpeed(pid)
+                nxt = plan[k + 1] if k + 1 < len(plan) else np.zeros(n_av, dtype=bool)
+                for i in np.flatnonzero(alive & ~nxt & ~removed):
+                    removed[i] = True
+                    try:
+                        V.remove(agents[i])
+                    except Exception:  # noqa: BLE001 - already gone (off-road)
+                        pass
+            total += time.perf_counter() - t0
+            n += len(plan)
+    finally:
+        sim.close()
+    return total, n
+
+
+def bench_pettingzoo(scenario: str, n_av: int, seeds: list[int], steps: int) -> tuple[float, int]:
+    """(ii): MASCSParallelEnv with the hold action for every live agent."""
+    from drs_torchrl.envs import MASCSParallelEnv
+
+    env = MASCSParallelEnv(scenario, n_av=n_av, horizon=steps)
+    total, n = 0.0, 0
+    try:
+        for seed in seeds:
+            env.reset(seed=seed)
+            t0 = time.perf_counter()
+            while env.agents:
+                env.step({agent: 0 for agent in env.agents})
+                n += 1
+            total += time.perf_counter() - t0
+    finally:
+        env.close()
+    return total, n
+
+
+def _torchrl_loop(env, seeds: list[int]) -> tuple[float, int]:
+    from drs_torchrl.contract import Keys
+
+    total, n = 0.0, 0
+    n_av = env.full_action_spec[Keys.action].shape[-1]
+    hold = torch.zeros(n_av, dtype=torch.int64)
+    for seed in seeds:
+        td = env.reset(seed=seed)
+        t0 = time.perf_counter()
+        while True:
+            td.set(Keys.action, hold)
+            td = env.step(td)
+            nxt = td["next"]
+            n += 1
+            if bool(nxt["done"]):
+                break
+            td = env.step_mdp(td)
+        total += time.perf_counter() - t0
+    return total, n
+
+
+def bench_wrapper(scenario: str, n_av: int, seeds: list[int], steps: int) -> tuple[float, int]:
+    """(iii): MASCSParallelEnv through TorchRL's PettingZooWrapper."""
+    from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+
+    from drs_torchrl.envs import MASCSParallelEnv
+
+    pz = MASCSParallelEnv(scenario, n_av=n_av, horizon=steps)
+    env = PettingZooWrapper(pz, group_map={"agents": pz.possible_agents}, use_mask=True, done_on_any=False,
+                            categorical_actions=True)
+    try:
+        return _torchrl_loop(env, seeds)
+    finally:
+        env.close()
+
+
+def bench_native(scenario: str, n_av: int, seeds: list[int], steps: int) -> tuple[float, int]:
+    """(iv): the native MASCSEnv."""
+    from drs_torchrl.envs import make_env
+
+    env = make_env(scenario, n_av=n_av, horizon=steps)
+    try:
+        return _torchrl_loop(env, seeds)
+    finally:
+        env.close()
+
+
+def profile_core(scenario: str, n_av: int, seeds: list[int], steps: int, top: int = 25) -> str:
+    """cProfile of the core's step (the hold action) over the same episodes."""
+    from drs_torchrl.envs import MASCSSimulation
+
+    sim = MASCSSimulation(scenario, n_av, horizon=steps)
+    prof = cProfile.Profile()
+    try:
+        for seed in seeds:
+            sim.reset(seed=seed)
+            act = np.zeros(n_av, dtype=np.int64)
+            prof.enable()
+            while sim.alive.any() and sim.t < sim.horizon:
+                res = sim.step(act)
+                if (res.terminated | res.truncated).all():
+                    break
+            prof.disable()
+    finally:
+        sim.close()
+    out = io.StringIO()
+    pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(top)
+    return out.getvalue()
+
+
+def main(argv: list[str] | None = None) -> dict[str, float]:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--scenario", default="lveb")
+    parser.add_argument("--n-av", type=int, default=2)
+    parser.add_argument("--episodes", type=int, default=6)
+    parser.add_argument("--steps", type=int, default=150, help="episode length cap (horizon) in steps")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved repetitions; the best round counts")
+    parser.add_argument("--profile", action="store_true", help="print a cProfile of the core's step")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    seeds = list(range(args.seed, args.seed + args.episodes))
+
+    plans = _episode_plan(args.scenario, args.n_av, seeds, args.steps)
+    loops = {
+        "(i) raw libsumo": lambda: bench_raw(args.scenario, args.n_av, seeds, plans),
+        "(ii) PettingZoo env": lambda: bench_pettingzoo(args.scenario, args.n_av, seeds, args.steps),
+        "(iii) PettingZooWrapper": lambda: bench_wrapper(args.scenario, args.n_av, seeds, args.steps),
+        "(iv) native MASCSEnv": lambda: bench_native(args.scenario, args.n_av, seeds, args.steps),
+    }
+    # interleaved rounds, best round per loop: robust to other load on the machine
+    results: dict[str, tuple[float, int]] = {}
+    for _ in range(args.rounds):
+        for name, loop in loops.items():
+            sec, n = loop()
+            if name not in results or sec < results[name][0]:
+                results[name] = (sec, n)
+    steps = {name: n for name, (_, n) in results.items()}
+    if len(set(steps.values())) != 1:
+        raise RuntimeError(f"the loops ran different numbers of steps: {steps}")
+    base_ms = 1e3 * results["(i) raw libsumo"][0] / steps["(i) raw libsumo"]
+    print(f"{args.scenario.upper()}, {args.n_av} AVs, {len(seeds)} episodes, {steps['(i) raw libsumo']} steps per loop "
+          f"(hold action), best of {args.rounds} interleaved rounds, torch threads = 1")
+    print(f"{'loop':<26}{'steps/s':>10}{'ms/step':>10}{'cost / (i)':>12}")
+    ms = {}
+    for name, (sec, n) in results.items():
+        ms[name] = 1e3 * sec / n
+        print(f"{name:<26}{n / sec:>10.0f}{ms[name]:>10.3f}{ms[name] / base_ms:>12.2f}")
+    iii, iv = ms["(iii) PettingZooWrapper"], ms["(iv) native MASCSEnv"]
+    print(f"(iv)/(i) = {iv / base_ms:.2f}  (target <= 5)")
+    print(f"(iii)/(iv) = {iii / iv:.2f}  (target >= 3)")
+    pz = ms["(ii) PettingZoo env"]
+    print(f"over the PettingZoo env: the wrapper adds {iii - pz:.3f} ms/step, the native face {iv - pz:+.3f} ms/step")
+    if args.profile:
+        print(profile_core(args.scenario, args.n_av, seeds, args.steps))
+    return ms
+
+
+if __name__ == "__main__":
+    main()
