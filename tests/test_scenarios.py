@@ -86,3 +86,77 @@ def test_lveb_lead_really_brakes():
             assert onset * 0.1 == pytest.approx(v["brake_time"], abs=0.15)
     finally:
         sim.close()
+
+
+def _run_hold(sim, seed, steps):
+    """Hold for ``steps``; yields (ids, world kinematics) after every step."""
+    sim.reset(seed=seed)
+    for _ in range(steps):
+        sim.step(np.zeros(sim.n_av, dtype=np.int64))
+        yield sim.world_kinematics()
+        if not sim.alive.any():
+            return
+
+
+def test_opi_pedestrian_emerges_from_behind_parked_cars():
+    sim = MASCSSimulation("opi", n_av=2, horizon=110, obs_mode="local")
+    try:
+        for seed in range(5):
+            obs = sim.reset(seed=seed)
+            ids, w = sim.world_kinematics()
+            parked = [i for i in ids if i.startswith("parked_")]
+            assert len(parked) == sim._variant["n_parked"] >= 4
+            px = w[[ids.index(p) for p in parked], Kin.X]
+            ped = w[ids.index("ped_0")]
+            front = px.max() + 2.25  # front bumper of the last parked car
+            assert front < ped[Kin.X] < front + 5  # the pedestrian waits just beyond it
+            # hidden from both AVs at the start: its line of sight is blocked by the parked row
+            assert not (obs["kinematics"][..., Kin.KIND] == NodeKind.PED).any()
+            entered = False
+            for ids, w in _run_hold(sim, seed, 110):
+                if "ped_0" in ids:
+                    p = w[ids.index("ped_0")]
+                    entered |= bool(p[Kin.ON_ROAD]) and 199.0 < p[Kin.X] < 203.0
+                if entered:
+                    break
+            assert entered, f"seed {seed}: the pedestrian never stepped onto the carriageway"
+    finally:
+        sim.close()
+
+
+def test_rpc_parked_car_really_cuts_in():
+    sim = MASCSSimulation("rpc", n_av=2, horizon=90)
+    try:
+        for seed in range(5):
+            y0 = None
+            cut = False
+            for ids, w in _run_hold(sim, seed, 90):
+                c = w[ids.index("parked_0")]
+                y0 = c[Kin.Y] if y0 is None else y0
+                if c[Kin.Y] > -5.2 and c[Kin.SPEED] > 1.0:  # on the right driving lane (centre -4.8), moving
+                    av = w[w[:, Kin.KIND] == NodeKind.AV]
+                    # an AV approaches from behind in that lane when it happens
+                    assert ((c[Kin.X] - av[:, Kin.X] > 0) & (c[Kin.X] - av[:, Kin.X] < 40)).any()
+                    cut = True
+                    break
+            assert y0 is not None and y0 < -7.0 and cut, f"seed {seed}: no cut-in"
+    finally:
+        sim.close()
+
+
+def test_ij_group_really_crosses():
+    sim = MASCSSimulation("ij", n_av=2, horizon=110)
+    try:
+        for seed in range(5):
+            sim.reset(seed=seed)
+            n = sim._variant["n_peds"]
+            assert 3 <= n <= 5
+            on_road = np.zeros(n, dtype=bool)
+            for ids, w in _run_hold(sim, seed, 110):
+                for k in range(n):
+                    if f"ped_{k}" in ids:
+                        p = w[ids.index(f"ped_{k}")]
+                        on_road[k] |= bool(p[Kin.ON_ROAD]) and 3.0 < p[Kin.X] < 8.0
+            assert on_road.all(), f"seed {seed}: only {on_road.sum()} of {n} pedestrians entered the road"
+    finally:
+        sim.close()

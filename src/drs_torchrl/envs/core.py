@@ -223,6 +223,7 @@ class MASCSSimulation:
 
     def add_vehicle(self, vid: str, route: str, vtype: str, lane: int, pos: float, speed: float) -> None:
         """Insert a vehicle now; ``pos`` is its front bumper along the first edge of ``route`` (m)."""
+        self._added.append(vid)
         self.api.vehicle.add(vid, route, typeID=vtype, depart="now", departLane=str(int(lane)), departPos=f"{pos:.3f}",
                              departSpeed=f"{max(speed, 0.0):.3f}")
 
@@ -284,6 +285,7 @@ class MASCSSimulation:
         self._dims: dict[str, tuple[float, float]] = {}
         self._prev_heading: dict[str, float] = {}
         self._lc_timer = np.full(self.n_av, 1e9)
+        self._added: list[str] = []
         self._variant = self.scenario.sample(rng, self.n_av)
         self.scenario.populate(self, self._variant)
         for i, av in enumerate(self.agents):
@@ -291,9 +293,13 @@ class MASCSSimulation:
             self.add_vehicle(av, "r_main", "av", self.scenario.first_drive_lane + lane, pos, v)
         self.api.simulationStep()
         V = self.api.vehicle
-        missing = [a for a in self.agents if a not in set(V.getIDList())]
+        present = set(V.getIDList())
+        missing = [a for a in self._added if a not in present]
         if missing:
-            raise RuntimeError(f"SUMO did not insert {missing} at reset (seed {seed}); the scenario placement is invalid")
+            raise RuntimeError(
+                f"SUMO did not insert {missing} at reset of {self.scenario.name!r} (seed {seed}): the placement of the "
+                "variant overlaps; check the scenario's position ranges"
+            )
         self._av = np.zeros((self.n_av, 4))  # x, y, psi, v (centre of box)
         self._av_len, self._av_wid = np.zeros(self.n_av), np.zeros(self.n_av)
         for i, av in enumerate(self.agents):

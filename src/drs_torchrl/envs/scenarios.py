@@ -201,4 +201,256 @@ class LVEB(Scenario):
             st["phase"] = "done"
 
 
-SCENARIO_CLASSES: dict[str, type[Scenario]] = {"lveb": LVEB}
+def _release(sim, pids, speeds) -> None:
+    P = sim.api.person
+    live = set(P.getIDList())
+    for pid, v in zip(pids, speeds):
+        if pid in live:
+            P.setSpeed(pid, v)
+
+
+class OPI(Scenario):
+    """Occluded pedestrian intrusion on a one-way urban road (two 3.2 m lanes, parking strip, sidewalk; 400 m).
+
+    A row of ``n_parked`` cars stands on the parking strip right upstream of an unmarked mid-block crossing at
+    x = 199.5..202.5 m; a pedestrian waits on the footpath behind them (hidden from the AVs' line of sight). When the
+    first AV in the right lane is ``trigger_tta`` s from the crossing, the pedestrian walks at ``ped_speed`` across
+    the strip and both lanes (``jmIgnoreFoeProb=1``: it does not wait for cars). av_0 drives in the right lane, av_1
+    in the left lane (offset ``side_dx``), av_2 / av_3 behind them. BVs: one ahead in the left lane, one behind the
+    last AV of each lane.
+    """
+
+    name = "opi"
+    horizon = 300
+    hazard_steps = 110
+    v_des = 11.0
+    v_max = 16.0
+    first_drive_lane = 2
+    av_edges = ("W", "E")
+    goal_x = 380.0
+    crossing_x = 199.5
+    defaults = {
+        "av_speed": (8.5, 11.5),
+        "av_x": (125.0, 140.0),
+        "n_parked": (4, 6),
+        "parked_gap": (0.8, 1.5),
+        "trigger_tta": (3.6, 4.6),
+        "ped_speed": (1.7, 2.3),
+        "av_spacing": (12.0, 20.0),
+        "side_dx": (-15.0, -5.0),
+        "bv_ahead_gap": (25.0, 45.0),
+        "bv_behind_gap": (12.0, 25.0),
+    }
+
+    def max_participants(self, n_av):
+        return n_av + int(self.params["n_parked"][1]) + 3 + 1
+
+    def sample(self, rng, n_av):
+        p = {k: self.u(rng, k) for k in ("av_speed", "av_x", "trigger_tta", "ped_speed")}
+        lo, hi = self.params["n_parked"]
+        p["n_parked"] = int(rng.integers(int(lo), int(hi) + 1))
+        front, parked = 198.5 - rng.uniform(0.2, 0.8), []
+        for _ in range(p["n_parked"]):
+            parked.append(front)
+            front -= _CAR_LEN + self.u(rng, "parked_gap")
+        p["parked"] = parked
+        lanes, pos = _formation(rng, n_av, 2, p["av_x"], 0, self.params["av_spacing"], self.params["side_dx"])
+        p["av"] = [(ln, x, p["av_speed"]) for ln, x in zip(lanes, pos)]
+        bvs = [(1, max(pos) + _CAR_LEN + self.u(rng, "bv_ahead_gap"), p["av_speed"])]
+        for ln in (0, 1):
+            rear = min(x for l_, x in zip(lanes, pos) if l_ == ln) if ln in lanes else p["av_x"]
+            bvs.append((ln, rear - _CAR_LEN - self.u(rng, "bv_behind_gap"), p["av_speed"]))
+        p["bvs"] = [b for b in bvs if b[1] > _CAR_LEN + 1.0]
+        p["state"] = {"released_at": None}
+        return p
+
+    def populate(self, sim, v):
+        for k, x in enumerate(v["parked"]):
+            sim.add_vehicle(f"parked_{k}", "r_main", "parked", 1, x, 0.0)
+            sim._parked.add(f"parked_{k}")
+        for k, (ln, x, spd) in enumerate(v["bvs"]):
+            sim.add_vehicle(f"bv_{k}", "r_main", "bv", self.first_drive_lane + ln, x, spd)
+        sim.add_person("ped_0", ["SM", "MN"], 17.5, speed=0.0, arrival_pos=20.0)
+
+    def after_insert(self, sim, v):
+        V = sim.api.vehicle
+        for pid in sim._parked:
+            V.setSpeed(pid, 0.0)
+
+    def control(self, sim, v):
+        st = v["state"]
+        if st["released_at"] is None and sim.time_to_arrival(self.crossing_x, lanes=[0]) <= v["trigger_tta"]:
+            st["released_at"] = sim.t * sim.step_length
+            _release(sim, ["ped_0"], [v["ped_speed"]])
+
+
+class RPC(Scenario):
+    """Roadside parking cut-in on a one-way road (parking strip + two 3.2 m lanes; 300 m).
+
+    ``n_parked`` cars stand on the strip; the front one is the cut-in car (front at ``cut_x``). When the first AV
+    in the right lane is ``trigger_tta`` s from the cut-in car's rear, it pulls out: it accelerates at
+    ``cut_accel`` to ``cut_speed`` while moving 2.85 m left onto the right lane's centre within ``cut_duration`` s
+    (a smooth-step lateral profile, heading along its velocity, driven by the environment with ``moveToXY``), then
+    drives on straight. AVs and BVs as in OPI.
+    """
+
+    name = "rpc"
+    horizon = 300
+    hazard_steps = 90
+    v_des = 12.0
+    v_max = 16.0
+    first_drive_lane = 1
+    av_edges = ("AB",)
+    goal_x = 285.0
+    defaults = {
+        "av_speed": (10.0, 13.0),
+        "av_x": (60.0, 80.0),
+        "cut_x": (150.0, 170.0),
+        "n_parked": (2, 4),
+        "parked_gap": (1.0, 3.0),
+        "trigger_tta": (2.0, 2.8),
+        "cut_accel": (2.5, 4.0),
+        "cut_speed": (5.0, 8.0),
+        "cut_duration": (1.6, 2.4),
+        "av_spacing": (12.0, 20.0),
+        "side_dx": (-15.0, -5.0),
+        "bv_ahead_gap": (25.0, 45.0),
+        "bv_behind_gap": (12.0, 25.0),
+    }
+    strip_y, lane_y0 = -7.65, -4.8
+
+    def max_participants(self, n_av):
+        return n_av + int(self.params["n_parked"][1]) + 3
+
+    def sample(self, rng, n_av):
+        p = {k: self.u(rng, k) for k in ("av_speed", "av_x", "cut_x", "trigger_tta", "cut_accel", "cut_speed", "cut_duration")}
+        lo, hi = self.params["n_parked"]
+        p["n_parked"] = int(rng.integers(int(lo), int(hi) + 1))
+        front, parked = p["cut_x"], []
+        for _ in range(p["n_parked"]):
+            parked.append(front)
+            front -= _CAR_LEN + self.u(rng, "parked_gap")
+        p["parked"] = parked
+        lanes, pos = _formation(rng, n_av, 2, p["av_x"], 0, self.params["av_spacing"], self.params["side_dx"])
+        p["av"] = [(ln, x, p["av_speed"]) for ln, x in zip(lanes, pos)]
+        bvs = [(1, max(pos) + _CAR_LEN + self.u(rng, "bv_ahead_gap"), p["av_speed"])]
+        for ln in (0, 1):
+            rear = min(x for l_, x in zip(lanes, pos) if l_ == ln) if ln in lanes else p["av_x"]
+            bvs.append((ln, rear - _CAR_LEN - self.u(rng, "bv_behind_gap"), p["av_speed"]))
+        p["bvs"] = [b for b in bvs if b[1] > _CAR_LEN + 1.0]
+        p["state"] = {"t0": None, "x": p["cut_x"] - 0.5 * _CAR_LEN, "v": 0.0}
+        return p
+
+    def populate(self, sim, v):
+        for k, x in enumerate(v["parked"]):
+            sim.add_vehicle(f"parked_{k}", "r_main", "parked", 0, x, 0.0)
+            sim._parked.add(f"parked_{k}")
+        for k, (ln, x, spd) in enumerate(v["bvs"]):
+            sim.add_vehicle(f"bv_{k}", "r_main", "bv", self.first_drive_lane + ln, x, spd)
+
+    def after_insert(self, sim, v):
+        V = sim.api.vehicle
+        for pid in sim._parked:
+            V.setSpeed(pid, 0.0)
+        V.setSpeedMode("parked_0", 0)
+        V.setLaneChangeMode("parked_0", 0)
+
+    def control(self, sim, v):
+        st, dt = v["state"], sim.step_length
+        if st["t0"] is None:
+            if sim.time_to_arrival(v["cut_x"] - _CAR_LEN, lanes=[0]) > v["trigger_tta"]:
+                return
+            st["t0"] = sim.t
+            sim._parked.discard("parked_0")  # it moves: no longer a parked occluder
+        if "parked_0" not in sim.api.vehicle.getIDList():
+            return
+        tau = (sim.t + 1 - st["t0"]) * dt  # time since the pull-out began, at the end of this step
+        v_new = min(st["v"] + v["cut_accel"] * dt, v["cut_speed"])
+        st["x"] += 0.5 * (st["v"] + v_new) * dt
+        st["v"] = v_new
+        u = min(tau / v["cut_duration"], 1.0)
+        dy = self.lane_y0 - self.strip_y
+        y = self.strip_y + dy * (3 * u**2 - 2 * u**3)
+        vy = dy * 6 * u * (1 - u) / v["cut_duration"] if u < 1 else 0.0
+        h = math.atan2(vy, max(v_new, 0.1))
+        fx, fy = st["x"] + 0.5 * _CAR_LEN * math.cos(h), y + 0.5 * _CAR_LEN * math.sin(h)
+        V = sim.api.vehicle
+        V.moveToXY("parked_0", "", -1, fx, fy, 90.0 - math.degrees(h), keepRoute=6)
+        V.setSpeed("parked_0", v_new)
+
+
+class IJ(Scenario):
+    """Intersection jaywalking: a group of pedestrians crosses the AVs' exit arm of a priority intersection.
+
+    AVs approach the junction eastbound (2 lanes) and go straight. ``n_peds`` pedestrians wait at the south-east
+    corner; when the first AV is ``trigger_tta`` s from the unmarked crossing of the east arm (x = 4.2 m), each
+    starts after its own delay (``ped_delay``) at its own speed (``ped_speed``) and walks north across all four lanes
+    of the east arm, ignoring vehicles (``jmIgnoreFoeProb=1``). BVs: westbound traffic on the east arm, one car on
+    each minor approach (yielding to the main road), one behind the last AV of each lane.
+    """
+
+    name = "ij"
+    horizon = 250
+    hazard_steps = 110
+    v_des = 11.0
+    v_max = 16.0
+    safety_kind = "brake"
+    first_drive_lane = 1
+    av_edges = ("WC", "CE")
+    goal_x = 150.0
+    crossing_x = 4.2
+    edge_start = -200.0
+    defaults = {
+        "av_speed": (9.0, 12.0),
+        "av_x": (-70.0, -55.0),
+        "n_peds": (3, 5),
+        "trigger_tta": (5.0, 6.5),
+        "ped_speed": (1.4, 2.2),
+        "ped_delay": (0.0, 1.5),
+        "av_spacing": (12.0, 20.0),
+        "side_dx": (-15.0, -5.0),
+        "bv_behind_gap": (12.0, 25.0),
+    }
+
+    def max_participants(self, n_av):
+        return n_av + int(self.params["n_peds"][1]) + 6
+
+    def sample(self, rng, n_av):
+        p = {k: self.u(rng, k) for k in ("av_speed", "av_x", "trigger_tta")}
+        lo, hi = self.params["n_peds"]
+        p["n_peds"] = n = int(rng.integers(int(lo), int(hi) + 1))
+        p["peds"] = [(139.5 - rng.uniform(0.0, 1.5), self.u(rng, "ped_speed"), self.u(rng, "ped_delay")) for _ in range(n)]
+        lanes, pos = _formation(rng, n_av, 2, p["av_x"], int(rng.integers(2)), self.params["av_spacing"], self.params["side_dx"])
+        p["av"] = [(ln, x - self.edge_start, p["av_speed"]) for ln, x in zip(lanes, pos)]
+        bvs = []
+        for ln in (0, 1):
+            rear = min(x for l_, x in zip(lanes, pos) if l_ == ln) if ln in lanes else p["av_x"]
+            bvs.append(("r_main", 1 + ln, rear - _CAR_LEN - self.u(rng, "bv_behind_gap") - self.edge_start, p["av_speed"]))
+        bvs.append(("r_west", 1 + int(rng.integers(2)), rng.uniform(100.0, 150.0), rng.uniform(8.0, 12.0)))
+        bvs.append(("r_west", 1 + int(rng.integers(2)), rng.uniform(20.0, 60.0), rng.uniform(8.0, 12.0)))
+        bvs.append(("r_north", 1, rng.uniform(90.0, 120.0), rng.uniform(6.0, 10.0)))
+        bvs.append(("r_south", 1, rng.uniform(90.0, 120.0), rng.uniform(6.0, 10.0)))
+        p["bvs"] = bvs
+        p["state"] = {"t0": None, "released": set()}
+        return p
+
+    def populate(self, sim, v):
+        for k, (route, ln, x, spd) in enumerate(v["bvs"]):
+            sim.add_vehicle(f"bv_{k}", route, "bv", ln, x, spd)
+        for k, (pos, _, _) in enumerate(v["peds"]):
+            sim.add_person(f"ped_{k}", ["SC", "CN"], pos, speed=0.0, arrival_pos=20.0)
+
+    def control(self, sim, v):
+        st = v["state"]
+        t = sim.t * sim.step_length
+        if st["t0"] is None:
+            if sim.time_to_arrival(self.crossing_x) > v["trigger_tta"]:
+                return
+            st["t0"] = t
+        for k, (_, spd, delay) in enumerate(v["peds"]):
+            if k not in st["released"] and t - st["t0"] + 1e-9 >= delay:
+                st["released"].add(k)
+                _release(sim, [f"ped_{k}"], [spd])
+
+
+SCENARIO_CLASSES: dict[str, type[Scenario]] = {"lveb": LVEB, "opi": OPI, "rpc": RPC, "ij": IJ}
