@@ -174,6 +174,40 @@ def bench_native(scenario: str, n_av: int, seeds: list[int], steps: int) -> tupl
         env.close()
 
 
+class _ConstantCore:
+    """Stands in for the core after a real step: returns that step's result again (for the face's own cost)."""
+
+    def __init__(self, sim, result) -> None:
+        self.n_av, self.alive, self._result = sim.n_av, np.ones(sim.n_av, dtype=bool), result
+        self._result.terminated[:] = False
+        self._result.truncated[:] = False
+
+    def step(self, actions):
+        return self._result
+
+
+def bench_native_face_only(scenario: str, n_av: int, n_steps: int = 600) -> tuple[float, int]:
+    """The native face's own cost per step (EnvBase.step + step_mdp) with the core replaced by a constant result."""
+    from drs_torchrl.contract import Keys
+    from drs_torchrl.envs import make_env
+
+    env = make_env(scenario, n_av=n_av, horizon=10_000)
+    real = env.sim
+    try:
+        td = env.reset(seed=0)
+        result = real.step(np.zeros(n_av, dtype=np.int64))
+        env._sim = _ConstantCore(real, result)  # benchmark-only swap; restored below
+        hold = torch.zeros(n_av, dtype=torch.int64)
+        t0 = time.perf_counter()
+        for _ in range(n_steps):
+            td.set(Keys.action, hold)
+            td = env.step_mdp(env.step(td))
+        return time.perf_counter() - t0, n_steps
+    finally:
+        env._sim = real
+        env.close()
+
+
 def profile_core(scenario: str, n_av: int, seeds: list[int], steps: int, top: int = 25) -> str:
     """cProfile of the core's step (the hold action) over the same episodes."""
     from drs_torchrl.envs import MASCSSimulation
@@ -238,6 +272,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     iii, iv = ms["(iii) PettingZooWrapper"], ms["(iv) native MASCSEnv"]
     print(f"(iv)/(i) = {iv / base_ms:.2f}  (target <= 5)")
     print(f"(iii)/(iv) = {iii / iv:.2f}  (target >= 3)")
+    face_sec, face_n = min(bench_native_face_only(args.scenario, args.n_av) for _ in range(args.rounds))
+    face = 1e3 * face_sec / face_n
+    print(f"native face alone (core replaced by a constant result): {face:.3f} ms/step = {face / base_ms:.1f} x (i)")
     pz = ms["(ii) PettingZoo env"]
     print(f"over the PettingZoo env: the wrapper adds {iii - pz:.3f} ms/step, the native face {iv - pz:+.3f} ms/step")
     if args.profile:

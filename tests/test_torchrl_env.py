@@ -50,6 +50,16 @@ def test_check_env_specs(scenario, n_av):
         env.close()
 
 
+def test_local_observation_mode_specs():
+    env = make_env("opi", n_av=2, obs_mode="local", horizon=HORIZON)
+    try:
+        check_env_specs(env, seed=0)
+        td = env.rollout(HORIZON, MaskedRandomPolicy(seed=0))
+        assert _legal(td).all()
+    finally:
+        env.close()
+
+
 def test_rollout_keys_shapes_and_mask_semantics(lveb_env):
     env = lveb_env
     td = env.rollout(40, MaskedRandomPolicy(seed=0), break_when_any_done=False)
@@ -242,11 +252,13 @@ def test_collector_with_masked_random_policy():
 
 
 def test_parallel_env_two_workers():
-    penv = ParallelEnv(2, EnvFactory("lveb", n_av=2, horizon=20), mp_start_method="spawn")
+    factory = EnvFactory("lveb", n_av=2, horizon=20, transform_factories=[StepCounter])
+    penv = ParallelEnv(2, factory, mp_start_method="spawn")
     try:
         penv.set_seed(0)
         td = penv.rollout(6, MaskedRandomPolicy(seed=0), break_when_any_done=False)
         assert td.shape == (2, 6)
+        assert td["next", "step_count"][:, :, 0].tolist() == [list(range(1, 7))] * 2
         assert _legal(td).all()
         # the two workers got different seeds, hence different episodes
         assert not torch.equal(td.get(Keys.kinematics)[0, 0], td.get(Keys.kinematics)[1, 0])
