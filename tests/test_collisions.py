@@ -103,3 +103,47 @@ def test_off_road_ends_the_av():
         assert r.obs["action_mask"][0].tolist() == [True] + [False] * 22
     finally:
         sim.close()
+
+
+def test_pedestrian_crash_agrees_with_sumo_and_braking_near_miss_is_clean():
+    import sys
+
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).parent))
+    from test_scenarios import brake_policy
+
+    sim = MASCSSimulation("ij", n_av=2, horizon=110)
+    try:
+        for seed in range(1, 5):
+            sim.reset(seed=seed)
+            ours, sumo = set(), set()
+            for _ in range(110):
+                r = sim.step(np.zeros(2, dtype=np.int64))
+                for i in np.flatnonzero(r.info["collided"]):
+                    assert r.info["collided_with"][i] == NodeKind.PED
+                    ours.add((sim.t, sim.agents[i]))
+                for c in sim.api.simulation.getCollisions():
+                    if c.type == "crossing" and c.collider.startswith("av_"):
+                        sumo.add((sim.t, c.collider))
+                if not sim.alive.any():
+                    break
+            assert ours and ours == sumo, f"seed {seed}: ours {sorted(ours)} vs SUMO {sorted(sumo)}"
+        # braking in time: no collision from either detector, although the AV gets close to the group
+        closest = np.inf
+        for seed in range(1, 4):
+            obs = sim.reset(seed=seed)
+            for _ in range(110):
+                r = sim.step(brake_policy(obs))
+                obs = r.obs
+                assert not r.info["collided"].any()
+                assert not [c for c in sim.api.simulation.getCollisions() if c.collider.startswith("av_")]
+                ids, w = sim.world_kinematics()
+                ped = w[:, Kin.KIND] == NodeKind.PED
+                av = w[:, Kin.KIND] == NodeKind.AV
+                if ped.any() and av.any():
+                    d = np.hypot(w[av, None, Kin.X] - w[None, ped, Kin.X], w[av, None, Kin.Y] - w[None, ped, Kin.Y])
+                    closest = min(closest, d.min())
+                if not sim.alive.any():
+                    break
+        assert closest < 10.0  # centre distance: the AV stops a few metres short of the group
+    finally:
+        sim.close()
