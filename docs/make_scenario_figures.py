@@ -122,7 +122,7 @@ def update_page(name: str, block: str) -> None:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("scenarios", nargs="*", default=list(SCENARIOS))
-    parser.add_argument("--max-steps", type=int, default=120)
+    parser.add_argument("--max-steps", type=int, default=200)
     args = parser.parse_args(argv)
     IMG.mkdir(parents=True, exist_ok=True)
     for name in args.scenarios:

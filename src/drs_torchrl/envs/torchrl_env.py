@@ -21,8 +21,17 @@ from drs_torchrl.envs.core import MASCSSimulation
 
 __all__ = ["MASCSEnv"]
 
-_OBS_NAMES = ("nodes", "adjacency", "node_mask", "kinematics")
-_OBS_KEYS = {"nodes": Keys.nodes, "adjacency": Keys.adjacency, "node_mask": Keys.node_mask, "kinematics": Keys.kinematics}
+# Entry names inside the agent group, read off the key contract (the core's observation dict uses the leaf names).
+_OBS_KEYS = (Keys.nodes, Keys.adjacency, Keys.node_mask, Keys.kinematics)
+_OBS_NAMES = tuple(key[-1] for key in _OBS_KEYS)
+_OBS = Keys.nodes[1]
+_ACTION_MASK, _MASK, _INFO = Keys.action_mask[1], Keys.mask[1], Keys.info[1]
+_REWARD, _SAFETY_REWARD = Keys.reward[1], Keys.safety_reward[1]
+_DONE, _TERMINATED, _TRUNCATED = Keys.done[1], Keys.terminated[1], Keys.truncated[1]
+if any(k[0] != AGENT_GROUP for k in (*_OBS_KEYS, Keys.action_mask, Keys.mask, Keys.reward, Keys.done)) or any(
+    k[:2] != (AGENT_GROUP, _OBS) for k in _OBS_KEYS
+):  # pragma: no cover - guards a contract change this face does not support
+    raise RuntimeError("MASCSEnv expects every key of contract.Keys it writes under the one agent group")
 _TORCH_DTYPE = {np.dtype(np.float32): torch.float32, np.dtype(np.bool_): torch.bool, np.dtype(np.int64): torch.int64}
 
 
@@ -196,11 +205,11 @@ class MASCSEnv(EnvBase):
             seed, self._pending_seed = self._pending_seed, None
         obs = self._sim.reset(seed=seed)
         n_av = self._sim.n_av
-        self._action_leaf.update_mask(torch.from_numpy(obs["action_mask"].copy()))
+        self._action_leaf.update_mask(torch.from_numpy(obs[_ACTION_MASK].copy()))
         false_av = torch.zeros(n_av, 1, dtype=torch.bool)
         false_root = torch.zeros(1, dtype=torch.bool)
         group = self._group_td(obs, reset_info(obs), torch.from_numpy(self._sim.alive.copy()))
-        group._tensordict.update({"done": false_av, "terminated": false_av.clone(), "truncated": false_av.clone()})
+        group._tensordict.update({_DONE: false_av, _TERMINATED: false_av.clone(), _TRUNCATED: false_av.clone()})
         return self._root_td(group, false_root, false_root.clone(), false_root.clone())
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -208,16 +217,16 @@ class MASCSEnv(EnvBase):
         res = self._sim.step(action.detach().cpu().numpy().astype(np.int64, copy=False))
         term, trunc = np.asarray(res.terminated), np.asarray(res.truncated)
         done_all, term_all, trunc_all = episode_done_flags(term, trunc)
-        self._action_leaf.update_mask(torch.from_numpy(res.obs["action_mask"].copy()))
+        self._action_leaf.update_mask(torch.from_numpy(res.obs[_ACTION_MASK].copy()))
         done_av = term | trunc
         group = self._group_td(res.obs, res.info, torch.from_numpy(~done_av))
         group._tensordict.update(
             {
-                "reward": torch.from_numpy(np.asarray(res.reward, dtype=np.float32)).unsqueeze(-1),
-                "safety_reward": torch.from_numpy(np.asarray(res.safety_reward, dtype=np.float32)).unsqueeze(-1),
-                "done": torch.from_numpy(done_av).unsqueeze(-1),
-                "terminated": torch.from_numpy(term.copy()).unsqueeze(-1),
-                "truncated": torch.from_numpy(trunc.copy()).unsqueeze(-1),
+                _REWARD: torch.from_numpy(np.asarray(res.reward, dtype=np.float32)).unsqueeze(-1),
+                _SAFETY_REWARD: torch.from_numpy(np.asarray(res.safety_reward, dtype=np.float32)).unsqueeze(-1),
+                _DONE: torch.from_numpy(done_av).unsqueeze(-1),
+                _TERMINATED: torch.from_numpy(term.copy()).unsqueeze(-1),
+                _TRUNCATED: torch.from_numpy(trunc.copy()).unsqueeze(-1),
             }
         )
         return self._root_td(group, torch.tensor([done_all]), torch.tensor([term_all]), torch.tensor([trunc_all]))
@@ -229,10 +238,10 @@ class MASCSEnv(EnvBase):
         """The ``"agents"`` sub-TensorDict (batch ``[A]``) from the core's arrays, without copies."""
         return TensorDict._new_unsafe(
             {
-                Keys.nodes[1]: {name: torch.from_numpy(obs[name]) for name in _OBS_NAMES},
-                Keys.action_mask[1]: torch.from_numpy(obs["action_mask"]),
-                Keys.mask[1]: alive,
-                Keys.info[1]: {name: torch.from_numpy(np.asarray(info[name])) for name in INFO_FIELDS},
+                _OBS: {name: torch.from_numpy(obs[name]) for name in _OBS_NAMES},
+                _ACTION_MASK: torch.from_numpy(obs[_ACTION_MASK]),
+                _MASK: alive,
+                _INFO: {name: torch.from_numpy(np.asarray(info[name])) for name in INFO_FIELDS},
             },
             batch_size=self._group_shape,
             device=self._cpu_or_none,
@@ -248,7 +257,10 @@ class MASCSEnv(EnvBase):
 
     # ------------------------------------------------------------------ misc
     def render(self, **kwargs: Any) -> np.ndarray:
-        """Top-down RGB frame ``[H, W, 3]`` uint8 of the current world state (see :mod:`drs_torchrl.envs.render`)."""
+        """Top-down RGB frame ``[H, W, 3]`` uint8 of the current world state (see :mod:`drs_torchrl.envs.render`).
+
+        ``kwargs`` (``size``, ``bounds``, ...) configure the renderer on the first call only.
+        """
         from drs_torchrl.envs.render import TopDownRenderer
 
         if getattr(self, "_renderer", None) is None:
