@@ -105,6 +105,13 @@ def test_cut_in_event_from_heading_and_from_yaw_rate():
     assert ev({**right, Kin.HEADING: 0.1}) and not ev({**right, Kin.HEADING: -0.1})  # mirrored on the right
 
 
+def test_cut_in_is_measured_in_the_road_frame_not_the_ego_heading():
+    kin = _kin(lead=[{Kin.X: 20.0, Kin.Y: 3.2, Kin.LAT_OFFSET: 3.2, Kin.SPEED: 15.0}])  # straight, adjacent lane
+    kin[0, Kin.HEADING] = 0.2  # the ego itself steers left
+    assert not _annotate(kin)["events"][0, 2]  # road frame (heading 0): the neighbour is not cutting in
+    assert _annotate(kin, road_heading=None)["events"][0, 2]  # in the ego's own frame it would look like one
+
+
 def test_padding_and_masked_nodes_never_count():
     kin = _kin(n_nodes=5, lead=[{Kin.X: 100.0, Kin.SPEED: 15.0}])
     # padding rows (kind 0) full of values that would be a crash, a braking lead and a pedestrian on the road

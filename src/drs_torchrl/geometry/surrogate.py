@@ -37,9 +37,66 @@ from torch import Tensor
 
 from drs_torchrl.contract import Kin
 
-__all__ = ["swept_box_ttc", "ttc_from_kinematics", "strip_occupancy", "swept_box_pet", "pet_from_kinematics"]
+__all__ = [
+    "swept_box_ttc",
+    "ttc_from_kinematics",
+    "strip_occupancy",
+    "swept_box_pet",
+    "swept_box_ttc_pet",
+    "pet_from_kinematics",
+    "ttc_pet_from_kinematics",
+]
 
 _EPS = 1e-9
+_FLIP = torch.tensor([-1.0, 1.0])
+_STATE_COLS = int(Kin.WIDTH) + 1
+assert (Kin.X, Kin.Y, Kin.HEADING, Kin.SPEED, Kin.ACCEL, Kin.LENGTH, Kin.WIDTH) == tuple(range(_STATE_COLS))
+
+
+def _sat_windows(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Overlap windows of two constant-velocity boxes on the four candidate separating axes.
+
+    ``a`` and ``b`` are broadcastable ``[..., 7]`` states in ``Kin`` column order (x, y, heading, speed, accel,
+    length, width; accel unused). The axes are ``[u1, n1, u2, n2]`` (heading and normal of each box). On axis
+    ``i`` the centre distance is ``dist + rate * t`` and the boxes overlap while ``|dist + rate * t| <= r``.
+
+    Returns:
+        ``(t_enter, t_exit, sin12)``: ``[..., 4]`` windows (``(-inf, inf)`` on an axis without relative motion
+        that overlaps, ``(inf, -inf)`` on one that never does) and ``sin(h1 - h2)``. Axis ``n2`` (index 3) is the
+        window of box 1 inside the strip swept by box 2, axis ``n1`` (index 1) that of box 2 inside the strip of
+        box 1. Written as a few batched products so that the tiny per-step batches need few kernel launches.
+    """
+    ax_a, ax_b = torch.broadcast_tensors(_box_axes(a), _box_axes(b))  # [..., 4]: (cos, sin, -sin, cos) each
+    axes = torch.stack((ax_a, ax_b), -2).unflatten(-1, (2, 2)).flatten(-3, -2)  # [..., 4, 2]: u1, n1, u2, n2
+    gram = axes @ axes.transpose(-1, -2)  # [..., 4, 4] axis-by-axis cosines
+    half = torch.cat(torch.broadcast_tensors(a[..., 5:7], b[..., 5:7]), -1) * 0.5  # (l1, w1, l2, w2) / 2
+    r = (gram.abs() @ half.unsqueeze(-1)).squeeze(-1)  # summed projected half extents per axis
+    rel_v = b[..., 3:4] * ax_b[..., :2] - a[..., 3:4] * ax_a[..., :2]
+    sq = axes @ torch.stack((b[..., :2] - a[..., :2], rel_v), -1)  # [..., 4, 2]: distance and closing rate per axis
+    dist, rate = sq[..., 0], sq[..., 1]
+    static = rate.abs() <= _EPS
+    inv = 1.0 / rate.masked_fill(static, 1.0)
+    ta, tb = (r + dist) * -inv, (r - dist) * inv
+    # an axis without relative motion either always overlaps (no constraint: -inf, inf) or never does (inf, -inf)
+    always = torch.where(dist.abs() <= r, -torch.inf, torch.inf)
+    return torch.where(static, always, torch.minimum(ta, tb)), torch.where(static, -always, torch.maximum(ta, tb)), \
+        gram[..., 0, 3]
+
+
+def _box_axes(state: Tensor) -> Tensor:
+    h = state[..., 2]
+    c, s = torch.cos(h), torch.sin(h)
+    return torch.stack((c, s, -s, c), -1)
+
+
+def _pack(x: Tensor, y: Tensor, h: Tensor, v: Tensor, l: Tensor, w: Tensor) -> Tensor:
+    x, y, h, v, l, w = torch.broadcast_tensors(x, y, h, v, l, w)
+    return torch.stack((x, y, h, v, torch.zeros_like(x), l, w), -1)
+
+
+def _ttc_from_windows(t_enter: Tensor, t_exit: Tensor) -> Tensor:
+    t_in, t_out = t_enter.amax(-1), t_exit.amin(-1)
+    return t_in.clamp_min(0.0).masked_fill_((t_in > t_out) | (t_out < 0), torch.inf)
 
 
 def swept_box_ttc(
@@ -54,32 +111,8 @@ def swept_box_ttc(
     Returns:
         A tensor of the broadcast shape: 0 where the boxes overlap now, ``inf`` where they never will.
     """
-    c1, s1, c2, s2 = torch.cos(h1), torch.sin(h1), torch.cos(h2), torch.sin(h2)
-    dx, dy = x2 - x1, y2 - y1
-    dvx, dvy = v2 * c2 - v1 * c1, v2 * s2 - v1 * s1
-    # the four candidate separating axes: (c1, s1), (-s1, c1), (c2, s2), (-s2, c2)
-    ax = torch.stack(torch.broadcast_tensors(c1, -s1, c2, -s2), dim=-1)
-    ay = torch.stack(torch.broadcast_tensors(s1, c1, s2, c2), dim=-1)
-    u1 = lambda a_x, a_y: (0.5 * l1).unsqueeze(-1) * (c1.unsqueeze(-1) * a_x + s1.unsqueeze(-1) * a_y).abs() + (
-        0.5 * w1
-    ).unsqueeze(-1) * (-s1.unsqueeze(-1) * a_x + c1.unsqueeze(-1) * a_y).abs()
-    u2 = lambda a_x, a_y: (0.5 * l2).unsqueeze(-1) * (c2.unsqueeze(-1) * a_x + s2.unsqueeze(-1) * a_y).abs() + (
-        0.5 * w2
-    ).unsqueeze(-1) * (-s2.unsqueeze(-1) * a_x + c2.unsqueeze(-1) * a_y).abs()
-    r = u1(ax, ay) + u2(ax, ay)
-    s = dx.unsqueeze(-1) * ax + dy.unsqueeze(-1) * ay
-    q = dvx.unsqueeze(-1) * ax + dvy.unsqueeze(-1) * ay
-    moving = q.abs() > _EPS
-    q_safe = torch.where(moving, q, torch.ones_like(q))
-    ta, tb = (-r - s) / q_safe, (r - s) / q_safe
-    t_enter = torch.where(moving, torch.minimum(ta, tb), torch.full_like(q, -torch.inf))
-    t_exit = torch.where(moving, torch.maximum(ta, tb), torch.full_like(q, torch.inf))
-    # an axis with no relative motion either always overlaps (no constraint) or never does
-    never = (~moving) & (s.abs() > r)
-    t_in = t_enter.amax(-1)
-    t_out = t_exit.amin(-1)
-    hit = (~never.any(-1)) & (t_in <= t_out) & (t_out >= 0)
-    return torch.where(hit, t_in.clamp_min(0.0), torch.full_like(t_in, torch.inf))
+    t_enter, t_exit, _ = _sat_windows(_pack(x1, y1, h1, v1, l1, w1), _pack(x2, y2, h2, v2, l2, w2))
+    return _ttc_from_windows(t_enter, t_exit)
 
 
 def ttc_from_kinematics(kinematics: Tensor, node_mask: Tensor | None = None, ego_index: int = 0) -> Tensor:
@@ -97,16 +130,12 @@ def ttc_from_kinematics(kinematics: Tensor, node_mask: Tensor | None = None, ego
     k = kinematics
     if node_mask is None:
         node_mask = k[..., Kin.KIND] != 0
-    ego = k[..., ego_index : ego_index + 1, :]
-    col = lambda t, c: t[..., c]
-    ttc = swept_box_ttc(
-        col(ego, Kin.X), col(ego, Kin.Y), col(ego, Kin.HEADING), col(ego, Kin.SPEED),
-        col(ego, Kin.LENGTH), col(ego, Kin.WIDTH),
-        col(k, Kin.X), col(k, Kin.Y), col(k, Kin.HEADING), col(k, Kin.SPEED), col(k, Kin.LENGTH), col(k, Kin.WIDTH),
-    )
+    state = k[..., :_STATE_COLS]  # x, y, heading, speed, accel, length, width
+    t_enter, t_exit, _ = _sat_windows(state[..., ego_index : ego_index + 1, :], state)
+    ttc = _ttc_from_windows(t_enter, t_exit)
     valid = node_mask.clone()
     valid[..., ego_index] = False
-    return torch.where(valid, ttc, torch.full_like(ttc, torch.inf))
+    return torch.where(valid, ttc, torch.inf)
 
 
 def strip_occupancy(
@@ -154,7 +183,6 @@ def swept_box_pet(
     min_crossing_angle: float = 0.2618,
     min_speed: float = 0.1,
     crossing_only: bool = False,
-    ttc: Tensor | None = None,
 ) -> Tensor:
     """Predicted PET (s) of two participants on constant-velocity straight paths.
 
@@ -170,8 +198,8 @@ def swept_box_pet(
       whose same-direction conflicts the TTC covers) degenerate pairs are ``inf``.
 
     A conflict only counts when its encroachment (the later entry into the area, the collision for degenerate
-    paths) starts within ``horizon`` seconds. ``ttc`` may pass an already computed :func:`swept_box_ttc` of the
-    same pairs (it is only needed for degenerate paths) to save recomputing it.
+    paths) starts within ``horizon`` seconds. :func:`swept_box_ttc_pet` returns the TTC of the same pairs as well,
+    at almost no extra cost (both come from the same separating-axis windows).
 
     Returns:
         A tensor of the broadcast shape (``inf`` when no conflict).
@@ -183,26 +211,65 @@ def swept_box_pet(
         >>> swept_box_pet(z - 30, z, z, z + 10, z + 4, z + 2, z, z - 8, z + torch.pi / 2, z + 1.5, z + 0.5, z + 0.5)
         tensor([1.2750])
     """
-    t1_in, t1_out = strip_occupancy(x1, y1, h1, v1, l1, w1, x2, y2, h2, w2)
-    t2_in, t2_out = strip_occupancy(x2, y2, h2, v2, l2, w2, x1, y1, h1, w1)
-    inf = torch.full_like(t1_in, torch.inf)
-    first_1 = t1_out <= t2_in  # 1 clears the area before 2 arrives
-    first_2 = t2_out <= t1_in
-    gap = torch.where(first_1, t2_in - t1_out, torch.where(first_2, t1_in - t2_out, torch.zeros_like(t1_in)))
-    t_enc = torch.maximum(t1_in, t2_in)  # the encroachment: the second participant entering the area
-    empty = (t1_in > t1_out) | (t2_in > t2_out)
-    over = torch.maximum(t1_out, t2_out) < 0
-    pet_cross = torch.where(empty | over | (t_enc > horizon), inf, gap)
+    return swept_box_ttc_pet(
+        x1, y1, h1, v1, l1, w1, x2, y2, h2, v2, l2, w2,
+        horizon=horizon, min_crossing_angle=min_crossing_angle, min_speed=min_speed, crossing_only=crossing_only,
+    )[1]
 
-    moving = (v1.abs() > min_speed) & (v2.abs() > min_speed)
-    crossing = moving & (torch.sin(h1 - h2).abs() >= math.sin(min_crossing_angle))
-    if crossing_only:
-        pet_degen = inf
-    else:
-        if ttc is None:
-            ttc = swept_box_ttc(x1, y1, h1, v1, l1, w1, x2, y2, h2, v2, l2, w2)
-        pet_degen = torch.where(torch.isfinite(ttc) & (ttc <= horizon), torch.zeros_like(ttc), inf)
-    return torch.where(crossing, pet_cross, pet_degen)
+
+def swept_box_ttc_pet(
+    x1: Tensor, y1: Tensor, h1: Tensor, v1: Tensor, l1: Tensor, w1: Tensor,
+    x2: Tensor, y2: Tensor, h2: Tensor, v2: Tensor, l2: Tensor, w2: Tensor,
+    *,
+    horizon: float = float("inf"),
+    min_crossing_angle: float = 0.2618,
+    min_speed: float = 0.1,
+    crossing_only: bool | Tensor = False,
+) -> tuple[Tensor, Tensor]:
+    """``(swept_box_ttc(...), swept_box_pet(...))`` of the same pairs from one separating-axis computation.
+
+    ``crossing_only`` may also be a bool tensor broadcasting to the pairs (e.g. True for vehicle pairs, False
+    for pedestrians), so that mixed participants need a single call.
+
+    Examples:
+        >>> import torch
+        >>> z = torch.zeros(1)
+        >>> ttc, pet = swept_box_ttc_pet(z - 30, z, z, z + 10, z + 4, z + 2, z, z - 8, z + torch.pi / 2, z + 1.5,
+        ...                              z + 0.5, z + 0.5)
+        >>> ttc, pet  # the pedestrian crosses 1.275 s behind the car: no collision, a PET
+        (tensor([inf]), tensor([1.2750]))
+    """
+    return _ttc_pet_packed(
+        _pack(x1, y1, h1, v1, l1, w1), _pack(x2, y2, h2, v2, l2, w2),
+        horizon=horizon, min_crossing_angle=min_crossing_angle, min_speed=min_speed, crossing_only=crossing_only,
+    )
+
+
+def _ttc_pet_packed(
+    a: Tensor, b: Tensor, *, horizon: float, min_crossing_angle: float, min_speed: float,
+    crossing_only: bool | Tensor,
+) -> tuple[Tensor, Tensor]:
+    t_enter, t_exit, sin12 = _sat_windows(a, b)
+    ttc = _ttc_from_windows(t_enter, t_exit)
+    # windows of box 2 inside the strip of box 1 (axis n1) and of box 1 inside the strip of box 2 (axis n2)
+    w_in, w_out = t_enter[..., 1::2], t_exit[..., 1::2]  # [..., 2]: (box 2, box 1)
+    # PET = max(t2_in - t1_out, t1_in - t2_out, 0): whoever comes second enters after the first has left
+    pet = (w_in - w_out.flip(-1)).amax(-1).clamp_min(0.0)
+    dead = (w_in > w_out).any(-1) | (w_out.amax(-1) < 0)  # no shared area, or the conflict is over
+    if math.isfinite(horizon):
+        dead |= w_in.amax(-1) > horizon  # the encroachment starts beyond the horizon
+    pet = pet.masked_fill_(dead, torch.inf)
+    # crossing paths: both moving and headings at least `min_crossing_angle` apart; else degenerate
+    degenerate = (sin12.abs() < math.sin(min_crossing_angle)) | (
+        torch.minimum(a[..., 3].abs(), b[..., 3].abs()) <= min_speed)
+    if isinstance(crossing_only, Tensor) or not crossing_only:
+        # degenerate paths: 0 when the swept boxes collide within the horizon, else inf
+        lim = horizon if math.isfinite(horizon) else torch.finfo(ttc.dtype).max  # ttc is inf for no collision
+        degen = torch.where(ttc <= lim, 0.0, torch.inf)
+        if isinstance(crossing_only, Tensor):
+            degen = degen.masked_fill(crossing_only, torch.inf)
+        return ttc, torch.where(degenerate, degen, pet)
+    return ttc, pet.masked_fill_(degenerate, torch.inf)
 
 
 def pet_from_kinematics(
@@ -214,7 +281,6 @@ def pet_from_kinematics(
     min_crossing_angle: float = 0.2618,
     min_speed: float = 0.1,
     crossing_only: bool = False,
-    ttc: Tensor | None = None,
 ) -> Tensor:
     """Predicted PET from the ego node to every node of an ego-centric kinematics tensor.
 
@@ -224,8 +290,6 @@ def pet_from_kinematics(
             ``kinematics[..., Kin.KIND] != 0``.
         ego_index: the ego node; its own entry is ``inf``.
         horizon, min_crossing_angle, min_speed, crossing_only: see :func:`swept_box_pet`.
-        ttc: optional ``[..., N]`` output of :func:`ttc_from_kinematics` on the same tensor, reused for degenerate
-            paths instead of being recomputed.
 
     Returns:
         ``[..., N]`` PET in seconds (``inf`` when no conflict).
@@ -242,18 +306,43 @@ def pet_from_kinematics(
         >>> pet_from_kinematics(kin)
         tensor([   inf, 1.2750])
     """
+    return ttc_pet_from_kinematics(
+        kinematics, node_mask, ego_index,
+        horizon=horizon, min_crossing_angle=min_crossing_angle, min_speed=min_speed, crossing_only=crossing_only,
+    )[1]
+
+
+def ttc_pet_from_kinematics(
+    kinematics: Tensor,
+    node_mask: Tensor | None = None,
+    ego_index: int = 0,
+    *,
+    horizon: float = float("inf"),
+    min_crossing_angle: float = 0.2618,
+    min_speed: float = 0.1,
+    crossing_only: bool | Tensor = False,
+) -> tuple[Tensor, Tensor]:
+    """``(ttc_from_kinematics(...), pet_from_kinematics(...))`` from one separating-axis computation.
+
+    ``crossing_only`` may be a ``[..., N]`` bool tensor (per node), see :func:`swept_box_ttc_pet`.
+
+    Examples:
+        >>> import torch
+        >>> from drs_torchrl.contract import KIN_FEATURES, Kin, NodeKind
+        >>> kin = torch.zeros(2, KIN_FEATURES)
+        >>> kin[:, Kin.KIND], kin[:, Kin.LENGTH], kin[:, Kin.WIDTH] = float(NodeKind.AV), 4.5, 1.8
+        >>> kin[0, Kin.SPEED], kin[1, Kin.X], kin[1, Kin.SPEED] = 20.0, 14.5, 10.0  # 10 m gap, closing 10 m/s
+        >>> ttc_pet_from_kinematics(kin)
+        (tensor([inf, 1.]), tensor([inf, 0.]))
+    """
     k = kinematics
     if node_mask is None:
         node_mask = k[..., Kin.KIND] != 0
-    ego = k[..., ego_index : ego_index + 1, :]
-    col = lambda t, c: t[..., c]
-    pet = swept_box_pet(
-        col(ego, Kin.X), col(ego, Kin.Y), col(ego, Kin.HEADING), col(ego, Kin.SPEED),
-        col(ego, Kin.LENGTH), col(ego, Kin.WIDTH),
-        col(k, Kin.X), col(k, Kin.Y), col(k, Kin.HEADING), col(k, Kin.SPEED), col(k, Kin.LENGTH), col(k, Kin.WIDTH),
+    state = k[..., :_STATE_COLS]  # x, y, heading, speed, accel, length, width
+    ttc, pet = _ttc_pet_packed(
+        state[..., ego_index : ego_index + 1, :], state,
         horizon=horizon, min_crossing_angle=min_crossing_angle, min_speed=min_speed, crossing_only=crossing_only,
-        ttc=ttc,
     )
     valid = node_mask.clone()
     valid[..., ego_index] = False
-    return torch.where(valid, pet, torch.full_like(pet, torch.inf))
+    return torch.where(valid, ttc, torch.inf), torch.where(valid, pet, torch.inf)

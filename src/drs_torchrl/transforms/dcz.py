@@ -7,6 +7,7 @@ vectorised pass over batch, agents and nodes. The formulas and defaults are docu
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -16,7 +17,7 @@ from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
 from drs_torchrl.contract import EVENT_NAMES, Keys, Kin, NodeKind
-from drs_torchrl.geometry import pet_from_kinematics, ttc_from_kinematics
+from drs_torchrl.geometry import ttc_pet_from_kinematics
 
 __all__ = ["DCZRiskAnnotator", "forbidden_under_low_ttc"]
 
@@ -39,7 +40,10 @@ def forbidden_under_low_ttc(action_table: Tensor) -> Tensor:
         >>> forbidden_under_low_ttc(table)
         tensor([ True,  True, False, False])
     """
-    table = torch.as_tensor(action_table, dtype=torch.float32)
+    if isinstance(action_table, Tensor):
+        table = action_table.detach().to(torch.float32).clone()
+    else:
+        table = torch.tensor(action_table, dtype=torch.float32)
     if table.ndim != 2 or table.shape[-1] != 2:
         raise ValueError(f"action_table must have shape [n_actions, 2] (accel, steering), got {tuple(table.shape)}.")
     accel, steer = table[:, 0], table[:, 1]
@@ -86,6 +90,10 @@ class DCZRiskAnnotator(Transform):
         vehicle_pet: also take the PET of vehicles on crossing paths (intersections) into ``pet``.
         min_crossing_angle: heading difference (rad) above which two paths count as crossing for PET.
         lane_width: lane width (m) used to decide "in the ego lane" from ``Kin.LAT_OFFSET``.
+        road_heading: heading (rad) of the road frame in which the env measures ``Kin.LAT_OFFSET`` (0: roads along
+            +x, as in every MASCS scenario); "ahead" and lateral speeds are taken in this frame, so an ego that is
+            itself steering does not see straight-driving neighbours as cutting in. ``None`` uses each ego's own
+            heading instead.
         lead_decel_threshold: acceleration (m/s^2, negative) at or below which a lead vehicle brakes hard.
         lead_range: longitudinal range (m, centre to centre) of the lead-braking event.
         ped_range: longitudinal range (m) of the pedestrian-on-road event.
@@ -134,6 +142,7 @@ class DCZRiskAnnotator(Transform):
         vehicle_pet: bool = False,
         min_crossing_angle: float = 0.2618,
         lane_width: float = 3.2,
+        road_heading: float | None = 0.0,
         lead_decel_threshold: float = -4.0,
         lead_range: float = 50.0,
         ped_range: float = 30.0,
@@ -177,6 +186,7 @@ class DCZRiskAnnotator(Transform):
         self.pet_horizon, self.vehicle_pet, self.min_crossing_angle = float(pet_horizon), bool(vehicle_pet), float(
             min_crossing_angle)
         self.lane_width = float(lane_width)
+        self.road_heading = None if road_heading is None else float(road_heading)
         self.lead_decel_threshold, self.lead_range = float(lead_decel_threshold), float(lead_range)
         self.ped_range, self.ped_lateral_range = float(ped_range), float(ped_lateral_range)
         self.cut_in_range, self.cut_in_lateral_range = float(cut_in_range), float(cut_in_lateral_range)
@@ -187,6 +197,25 @@ class DCZRiskAnnotator(Transform):
         self.kinematics_key, self.node_mask_key, self.action_mask_key = kinematics_key, node_mask_key, action_mask_key
         self.risk_key, self.ttc_key, self.pet_key, self.events_key = risk_key, ttc_key, pet_key, events_key
         self.register_buffer("betas", torch.tensor([float(b) for b in betas]))
+        # constants of the vectorised computation
+        l1, l2, l3 = self.lambdas
+        self.register_buffer("_weights", torch.tensor([l1, l2] + [l3 * float(b) for b in betas]), persistent=False)
+        self.register_buffer("_scales", torch.tensor([self.ttc_scale, self.pet_scale]), persistent=False)
+        self.register_buffer("_taus", torch.tensor([self.tau_v2v, self.tau_v2p]), persistent=False)
+        rh = 0.0 if self.road_heading is None else self.road_heading
+        self.register_buffer("_road_dir", torch.tensor([math.cos(rh), math.sin(rh)]), persistent=False)
+        inf, tiny = math.inf, 1e-6
+        # per event: bounds on [lon, |lat|, accel, on_road, v_toward]; lon > 0 is "ahead" (tiny: strictly ahead)
+        self.register_buffer("_event_lo", torch.tensor([
+            [tiny, -inf, -inf, -inf, -inf],  # lead_braking
+            [tiny, -inf, -inf, 0.5, -inf],  # ped_on_road
+            [tiny, self.cut_in_min_offset, -inf, -inf, self.cut_in_lat_speed],  # cut_in
+        ]), persistent=False)
+        self.register_buffer("_event_hi", torch.tensor([
+            [self.lead_range, 0.5 * self.lane_width, self.lead_decel_threshold, inf, inf],
+            [self.ped_range, self.ped_lateral_range, inf, inf, inf],
+            [self.cut_in_range, self.cut_in_lateral_range, inf, inf, inf],
+        ]), persistent=False)
         if self.ttc_mask_threshold is not None:
             if action_table is None:
                 from drs_torchrl.envs.actions import ACTION_TABLE as action_table  # envs is a lower room
@@ -207,77 +236,82 @@ class DCZRiskAnnotator(Transform):
             per-node ``ttc_nodes``, ``pet_nodes`` (``[..., N]``) and ``mask_ttc`` (``[..., 1]``, the TTC constraint
             (e) looks at).
         """
-        k = kinematics
-        kind = k[..., Kin.KIND]
-        if node_mask is None:
-            node_mask = kind != NodeKind.PAD
-        node_mask = node_mask & (kind != NodeKind.PAD)
-        node_mask = node_mask.clone()
-        node_mask[..., 0] = False  # the ego itself
-        is_veh = node_mask & ((kind == NodeKind.AV) | (kind == NodeKind.BV))
-        is_ped = node_mask & (kind == NodeKind.PED)
-        inf = torch.tensor(torch.inf, dtype=k.dtype, device=k.device)
+        # inference mode skips autograd bookkeeping (these tiny per-step kernels are overhead-bound); the outputs are
+        # cloned out of it so that they behave as ordinary tensors downstream (e.g. alpha inside a loss)
+        with torch.inference_mode():
+            out = self._annotate(kinematics, node_mask)
+        return {key: val.clone() for key, val in out.items()}
 
-        ttc_all = ttc_from_kinematics(k, node_mask)
-        ttc_veh = torch.where(is_veh, ttc_all, inf)
-        pet_kw = dict(horizon=self.pet_horizon, min_crossing_angle=self.min_crossing_angle)
-        pet_nodes = torch.where(is_ped, pet_from_kinematics(k, is_ped, ttc=ttc_all, **pet_kw), inf)
-        if self.vehicle_pet:
-            pet_v = pet_from_kinematics(k, is_veh, crossing_only=True, **pet_kw)
-            pet_nodes = torch.minimum(pet_nodes, torch.where(is_veh, pet_v, inf))
+    def _annotate(self, k: Tensor, node_mask: Tensor | None) -> dict[str, Tensor]:
+        kind = k[..., Kin.KIND]
+        not_ego = torch.ones(k.shape[-2], dtype=torch.bool, device=k.device)
+        not_ego[0] = False
+        node_mask = (kind != NodeKind.PAD) & not_ego if node_mask is None else node_mask & (kind != NodeKind.PAD) & not_ego
+        is_ped = node_mask & (kind == NodeKind.PED)
+        is_veh = node_mask ^ is_ped  # AVs and BVs
+
+        # one separating-axis pass gives the TTC and the PET to every node; vehicle pairs only keep crossing PETs
+        ttc_all, pet_all = ttc_pet_from_kinematics(
+            k, node_mask, horizon=self.pet_horizon, min_crossing_angle=self.min_crossing_angle, crossing_only=is_veh)
+        ttc_veh = ttc_all.masked_fill(~is_veh, torch.inf)
+        pet_nodes = pet_all if self.vehicle_pet else pet_all.masked_fill(is_veh, torch.inf)
         ttc = ttc_veh.amin(-1, keepdim=True)
         pet = pet_nodes.amin(-1, keepdim=True)
 
-        # ego frame: longitudinal position along the ego heading; lateral from the env's lane-relative offset
+        # hazard events, each a box constraint on per-node features in the ego's road frame:
+        # [lon (m ahead along the road), |lat| (m from the ego lane centre), accel, on_road, v_toward (m/s)]
         ego = k[..., :1, :]
-        h0 = ego[..., Kin.HEADING]
-        lon = (k[..., Kin.X] - ego[..., Kin.X]) * torch.cos(h0) + (k[..., Kin.Y] - ego[..., Kin.Y]) * torch.sin(h0)
+        if self.road_heading is None:
+            h0 = ego[..., Kin.HEADING]
+            lon = (k[..., Kin.X] - ego[..., Kin.X]) * torch.cos(h0) + (k[..., Kin.Y] - ego[..., Kin.Y]) * torch.sin(h0)
+        else:
+            h0 = self.road_heading
+            lon = (k[..., : Kin.Y + 1] - ego[..., : Kin.Y + 1]) @ self._road_dir.to(k)
         lat = k[..., Kin.LAT_OFFSET]
-        ahead = lon > 0
-        in_lane = lat.abs() <= 0.5 * self.lane_width
-        lead_braking = is_veh & ahead & (lon <= self.lead_range) & in_lane & (
-            k[..., Kin.ACCEL] <= self.lead_decel_threshold)
-        ped_on_road = is_ped & ahead & (lon <= self.ped_range) & (k[..., Kin.ON_ROAD] > 0.5) & (
-            lat.abs() <= self.ped_lateral_range)
+        # lateral speed towards the ego lane centre, now or after `cut_in_lookahead` s of the current yaw rate
         rel_h = k[..., Kin.HEADING] - h0
-        speed = k[..., Kin.SPEED]
-        v_lat = torch.maximum(
-            speed * torch.sin(rel_h) * -torch.sign(lat),
-            speed * torch.sin(rel_h + k[..., Kin.YAW_RATE] * self.cut_in_lookahead) * -torch.sign(lat),
-        )  # lateral speed towards the ego lane centre, now or shortly (yaw rate)
-        cut_in = is_veh & ahead & (lon <= self.cut_in_range) & (lat.abs() >= self.cut_in_min_offset) & (
-            lat.abs() <= self.cut_in_lateral_range) & (v_lat >= self.cut_in_lat_speed)
-        events = torch.stack([lead_braking.any(-1), ped_on_road.any(-1), cut_in.any(-1)], dim=-1)
+        sin_h = torch.sin(torch.stack((rel_h, rel_h + k[..., Kin.YAW_RATE] * self.cut_in_lookahead), -1))
+        v_toward = k[..., Kin.SPEED] * torch.where(lat > 0, -sin_h.amin(-1), sin_h.amax(-1))
+        feats = torch.stack((lon, lat.abs(), k[..., Kin.ACCEL], k[..., Kin.ON_ROAD], v_toward), -1).unsqueeze(-2)
+        lo, hi = self._event_lo.to(k), self._event_hi.to(k)
+        inside = ((feats >= lo) & (feats <= hi)).all(-1)  # [..., N, 3]
+        events = (inside & torch.stack((is_veh, is_ped, is_veh), -1)).any(-2)
 
         risk = self.risk_from(ttc, pet, events)
-        mask_ttc = torch.where(ahead, ttc_veh, inf).amin(-1, keepdim=True) if self.mask_front_only else ttc
+        if self.mask_front_only:
+            mask_ttc = ttc_veh.masked_fill(lon <= 0, torch.inf).amin(-1, keepdim=True)
+        else:
+            mask_ttc = ttc
         return {"risk": risk, "ttc": ttc, "pet": pet, "events": events, "ttc_nodes": ttc_veh, "pet_nodes": pet_nodes,
                 "mask_ttc": mask_ttc}
 
     def risk_from(self, ttc: Tensor, pet: Tensor, events: Tensor) -> Tensor:
         """``risk = clip(lambda1 * TTC_norm + lambda2 * PET_norm + lambda3 * sum_k beta_k * event_k, w0, 1)``.
 
+        ``TTC_norm = min(1, ttc_scale / TTC)`` where ``TTC <= tau_v2v`` else 0 (likewise for PET).
+
         Args:
             ttc: ``[..., 1]`` min TTC (s). pet: ``[..., 1]`` min PET (s). events: ``[..., 3]`` indicators.
         """
-        ttc_norm = torch.where(ttc <= self.tau_v2v, (self.ttc_scale / ttc).clamp(max=1.0), torch.zeros_like(ttc))
-        pet_norm = torch.where(pet <= self.tau_v2p, (self.pet_scale / pet).clamp(max=1.0), torch.zeros_like(pet))
-        ev = (events.to(ttc.dtype) * self.betas.to(ttc.dtype)).sum(-1, keepdim=True)
-        l1, l2, l3 = self.lambdas
-        return (l1 * ttc_norm + l2 * pet_norm + l3 * ev).clamp(self.w0, 1.0)
+        tp = torch.cat((ttc, pet), -1)
+        norm = (self._scales.to(tp) / tp).clamp_max_(1.0).masked_fill_(tp > self._taus.to(tp), 0.0)
+        weights = self._weights.to(tp)
+        score = norm @ weights[:2].unsqueeze(-1) + events.to(tp.dtype) @ weights[2:].unsqueeze(-1)
+        return score.clamp_(self.w0, 1.0)
 
     def _call(self, tensordict: TensorDictBase) -> TensorDictBase:
         kin = tensordict.get(self.kinematics_key)
         mask = tensordict.get(self.node_mask_key, None)
-        out = self.annotate(kin, mask)
-        tensordict.set(self.risk_key, out["risk"])
-        tensordict.set(self.ttc_key, out["ttc"])
-        tensordict.set(self.pet_key, out["pet"])
-        tensordict.set(self.events_key, out["events"])
-        if self.forbidden is not None:
-            action_mask = tensordict.get(self.action_mask_key, None)
-            if action_mask is not None:
-                tensordict.set(self.action_mask_key, self.apply_action_mask(action_mask, out["mask_ttc"]))
+        action_mask = tensordict.get(self.action_mask_key, None) if self.forbidden is not None else None
+        with torch.inference_mode():
+            out = self._annotate(kin, mask)
+            new_mask = None if action_mask is None else self.apply_action_mask(action_mask, out["mask_ttc"])
+        tensordict.set(self.risk_key, out["risk"].clone())
+        tensordict.set(self.ttc_key, out["ttc"].clone())
+        tensordict.set(self.pet_key, out["pet"].clone())
+        tensordict.set(self.events_key, out["events"].clone())
+        if new_mask is not None:
+            tensordict.set(self.action_mask_key, new_mask.clone())
         return tensordict
 
     def apply_action_mask(self, action_mask: Tensor, ttc: Tensor) -> Tensor:
