@@ -99,3 +99,17 @@ def test_renderer_pixels_are_where_boxes_are_and_errors(tmp_path):
         TopDownRenderer(tmp_path / "missing.net.xml")
     with pytest.raises(ValueError, match="kind"):
         TopDownRenderer(net_path("lveb")).draw({"x": {"kind": 9, "x": 0, "y": 0, "heading": 0, "length": 1, "width": 1}})
+
+
+def test_native_env_render():
+    from drs_torchrl.envs import make_env
+
+    env = make_env("rpc", n_av=2, seed=2, horizon=20)
+    try:
+        env.reset()
+        frame = env.render(size=(500, 200))
+        assert frame.shape == (200, 500, 3) and frame.dtype == np.uint8
+        found = _assert_centres_coloured(frame, env._renderer, env.sim.participants()["participants"])
+        assert KIND_COLOURS[int(NodeKind.AV)] in found and PARKED_COLOUR in found
+    finally:
+        env.close()

@@ -93,7 +93,9 @@ class EnvFactory:
     """Picklable zero-argument env constructor for :class:`~torchrl.envs.ParallelEnv` and multi-process collectors.
 
     Each call builds a fresh env in the calling process (one SUMO per worker). Transforms are passed as factories
-    (zero-argument callables) so that every env gets its own transform instances.
+    (zero-argument callables) so that every env gets its own transform instances. ``seed`` is the same for every env
+    the factory builds: seed a batch with ``ParallelEnv.set_seed(s)`` (or the collector's ``set_seed``), which gives
+    each worker its own seed.
 
     Args:
         scenario, n_av, seed, **kwargs: as :func:`make_env`.
