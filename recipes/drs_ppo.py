@@ -49,6 +49,7 @@ def main(cfg: DictConfig) -> None:
         loss_critic_type=cfg.loss.loss_critic_type, normalize_advantage=cfg.loss.normalize_advantage,
         gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda,
     )
+    loss.make_value_estimator(gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda)  # both GAEs, built before any resume
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
     projection = None
     if cfg.projection.enabled:

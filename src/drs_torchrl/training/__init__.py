@@ -12,9 +12,9 @@ from drs_torchrl.training.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from drs_torchrl.training.collector import iteration_seed, make_collector, seed_iteration
+from drs_torchrl.training.collector import DeterministicEpisodes, SeededEnvFactory, iteration_seed, make_collector, seed_iteration
 from drs_torchrl.training.logger import BACKENDS, RunLogger, make_logger, run_name
-from drs_torchrl.training.recipe import Checkpointer, evaluate_checkpoint, final_evaluation, hydra_run_dir, seed_everything, start_run
+from drs_torchrl.training.recipe import Checkpointer, ReplayContents, evaluate_checkpoint, final_evaluation, hydra_run_dir, seed_everything, start_run
 from drs_torchrl.training.stats import LossAverager, TrainingStats, parameter_norms
 
 __all__ = [
@@ -31,7 +31,10 @@ __all__ = [
     "BACKENDS",
     "CHECKPOINT_FORMAT",
     "CheckpointError",
+    "DeterministicEpisodes",
+    "ReplayContents",
     "RunLogger",
+    "SeededEnvFactory",
     "LossAverager",
     "TrainingStats",
     "parameter_norms",

@@ -52,13 +52,16 @@ def _plain(x: Any) -> Any:
 def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None):
     """The picklable env factory of a run (``cfg.env``, ``cfg.risk``, ``cfg.alpha``).
 
+    The env it builds is a :class:`~drs_torchrl.training.DeterministicEpisodes` (every reset seeded from the
+    collector's per-iteration seed), so training data is reproducible.
+
     Args:
         cfg: run config with ``env.{scenario, n_av, obs_mode, backend, horizon, max_nodes, kwargs}``, ``risk`` (the
             DCZRiskAnnotator's keyword arguments) and, for DRS-PPO, ``alpha`` (AlphaScheduler keyword arguments).
         algorithm: the run's algorithm (decides whether alpha is scheduled).
         seed: seed of the first reset (collectors reseed per iteration anyway).
     """
-    from drs_torchrl.envs import EnvFactory
+    from drs_torchrl.training.collector import SeededEnvFactory
     from drs_torchrl.transforms import AlphaScheduler, DCZRiskAnnotator
 
     env_kw = {"obs_mode": cfg_get(cfg, "env.obs_mode", "fused"), "backend": cfg_get(cfg, "env.backend", "libsumo")}
@@ -69,7 +72,7 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None):
     transforms = [functools.partial(DCZRiskAnnotator, **(_plain(cfg_get(cfg, "risk", {})) or {}))]
     if algorithm in USES_ALPHA:
         transforms.append(functools.partial(AlphaScheduler, **(_plain(cfg_get(cfg, "alpha", {})) or {})))
-    return EnvFactory(
+    return SeededEnvFactory(
         str(cfg_get(cfg, "env.scenario", "lveb")),
         int(cfg_get(cfg, "env.n_av", 2)),
         seed,
@@ -117,5 +120,10 @@ def build_policy(algorithm: str, cfg: Any, action_spec: Any = None) -> tuple[nn.
     if algorithm in ("cppo", "ppo_lag"):
         actor = make_task_actor(task_net)
         critic = make_value_module(ValueNet(gcn_hidden=gcn, mlp_hidden=mlp))
-        return actor, {"task_actor": task_net, "critic": critic}
+        modules = {"task_actor": task_net, "critic": critic}
+        if algorithm == "ppo_lag":
+            from drs_torchrl.objectives.ppo_lagrangian import make_cost_critic
+
+            modules["cost_critic"] = make_cost_critic(net=ValueNet(gcn_hidden=gcn, mlp_hidden=mlp))
+        return actor, modules
     raise ValueError(f"unknown algorithm {algorithm!r}; choose one of {ALGORITHMS}.")

@@ -17,7 +17,7 @@ from drs_torchrl.evaluation import EvaluationResult, evaluate_policy, summary_ma
 from drs_torchrl.training.builders import build_policy, cfg_get, make_env_factory
 from drs_torchrl.training.checkpoint import load_checkpoint, save_checkpoint
 
-__all__ = ["seed_everything", "hydra_run_dir", "Checkpointer", "final_evaluation", "evaluate_checkpoint", "start_run"]
+__all__ = ["seed_everything", "hydra_run_dir", "Checkpointer", "final_evaluation", "evaluate_checkpoint", "start_run", "ReplayContents"]
 
 
 def seed_everything(seed: int) -> None:
@@ -165,3 +165,30 @@ def start_run(cfg: Any, algorithm: str) -> tuple[Path, Any, int, int]:
     if start:
         run_logger.truncate(frames)
     return run_dir, run_logger, start, frames
+
+
+class ReplayContents:
+    """Checkpoint adapter for a replay buffer: stores its items (in storage order) as plain tensors.
+
+    ``load_state_dict`` empties the buffer and extends it with the stored items, so priorities set at insertion
+    (the risk priorities of :class:`~drs_torchrl.data.RiskPrioritizedSampler`) are recomputed identically. The write
+    cursor of a wrapped circular buffer and the sampler's random stream are not restored: a resumed DQN run continues
+    with the same replay contents, not with bit-identical sampling (PPO-family recipes resume exactly).
+    """
+
+    def __init__(self, buffer: Any) -> None:
+        self.buffer = buffer
+
+    def state_dict(self) -> dict[str, Any]:
+        n = len(self.buffer)
+        if n == 0:
+            return {"n": 0}
+        items = self.buffer[torch.arange(n)]
+        return {"n": n, "items": items.exclude("index", "priority_weight").to_dict()}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        from tensordict import TensorDict
+
+        self.buffer.empty()
+        if state["n"]:
+            self.buffer.extend(TensorDict.from_dict(state["items"], batch_size=[state["n"]]))

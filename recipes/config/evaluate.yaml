@@ -1,0 +1,15 @@
+# Evaluate checkpoints on a scenario's fixed evaluation seeds and aggregate over training seeds.
+checkpoints: []          # checkpoint paths or glob patterns, e.g. '[multirun/*/s*/checkpoints/last.pt]'
+episodes: 200            # evaluation episodes per checkpoint (the fixed evaluation seeds of the scenario)
+scenario: null           # evaluate on another scenario than the one trained on
+deterministic: true      # arg-max / greedy actions
+overrides: {}            # stored-config overrides, e.g. {env.horizon: 100}
+confidence: 0.95         # Student-t interval over training seeds
+stem: results            # output files <stem>.md/.json/.csv in the output dir
+progress: true
+torch_threads: 1
+hydra:
+  run:
+    dir: outputs/evaluate_${now:%Y%m%d-%H%M%S}
+  job:
+    chdir: false

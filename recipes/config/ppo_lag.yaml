@@ -1,0 +1,25 @@
+# PPO-Lagrangian: the constrained-RL baseline (cost = collision + low-TTC steps), same GCN networks as CPPO.
+defaults:
+  - base
+  - _self_
+algorithm: ppo_lag
+loss:
+  gamma: 0.9
+  lmbda: 0.95
+  clip_epsilon: 0.2
+  entropy_coeff: 0.01
+  critic_coeff: 0.5
+  cost_critic_coeff: 0.5
+  loss_critic_type: smooth_l1
+  normalize_advantage: true
+  cost_limit: 0.02        # allowed mean cost per alive AV-step
+  lagrange_init: 0.0
+  lagrange_lr: 0.05
+  lagrange_max: 100.0
+  ttc_threshold: 1.5      # s; null = collision-only cost
+  ttc_cost_weight: 0.5
+optim:
+  lr: 7.5e-4
+  epochs: 3
+  minibatch_size: 64
+  max_grad_norm: 1.0

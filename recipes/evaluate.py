@@ -1,0 +1,68 @@
+"""Evaluate checkpoints with the paper's metrics and aggregate over training seeds (Table I style).
+
+    python recipes/evaluate.py 'checkpoints=[outputs/drs_ppo_lveb_s0_*/checkpoints/last.pt]'
+    python recipes/evaluate.py 'checkpoints=[multirun/*/s*/checkpoints/last.pt]' episodes=200
+
+Each checkpoint is rebuilt from the config stored in it (same env, transforms and network sizes), run on the first
+`episodes` fixed evaluation seeds of its scenario with deterministic actions, and scored with
+drs_torchrl.evaluation (CR, AS, TT, ALA, ALO, Reward). Checkpoints of one (scenario, algorithm) are aggregated over
+their training seeds: mean and 95 % Student-t interval. Writes <stem>.md/.json/.csv and runs.json in the output dir
+and prints the table.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+
+import hydra
+import torch
+from omegaconf import DictConfig
+
+NAMES = {"drs_ppo": "DRS-PPO", "cppo": "CPPO", "ppo_lag": "PPO-Lag", "cdqn": "CDQN", "cd3qn": "CD3QN"}
+
+
+def expand(patterns) -> list[str]:
+    """Checkpoint paths from paths and glob patterns (sorted, de-duplicated)."""
+    patterns = [patterns] if isinstance(patterns, str) else list(patterns)
+    paths: list[str] = []
+    for p in patterns:
+        hits = sorted(glob.glob(str(p))) if any(c in str(p) for c in "*?[") else [str(p)]
+        if not hits:
+            raise FileNotFoundError(f"checkpoints: the pattern {p!r} matches no file.")
+        paths += [h for h in hits if h not in paths]
+    if not paths:
+        raise ValueError("checkpoints=[...] is empty: pass the ckpt_*.pt / last.pt files to evaluate.")
+    return paths
+
+
+@hydra.main(config_path="config", config_name="evaluate", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    from drs_torchrl.evaluation import aggregate_seeds, markdown_table, summary_markdown, write_results
+    from drs_torchrl.training import evaluate_checkpoint, hydra_run_dir
+
+    torch.set_num_threads(int(cfg.torch_threads))
+    out_dir = hydra_run_dir()
+    runs, grouped = [], {}
+    for path in expand(cfg.checkpoints):
+        res, ckpt = evaluate_checkpoint(path, episodes=int(cfg.episodes), scenario=cfg.scenario,
+                                        deterministic=bool(cfg.deterministic), progress=bool(cfg.progress),
+                                        overrides=dict(cfg.overrides))
+        c = ckpt["config"] or {}
+        scenario = cfg.scenario or c.get("env", {}).get("scenario", "?")
+        algo = NAMES.get(ckpt["algorithm"], ckpt["algorithm"])
+        print(summary_markdown(res.summary, title=f"{algo} seed {c.get('seed')} ({path})"), flush=True)
+        runs.append({"checkpoint": path, "algorithm": ckpt["algorithm"], "scenario": scenario, "seed": c.get("seed"),
+                     "frames": ckpt["frames"], "episodes": len(res.seeds), "summary": res.summary})
+        grouped.setdefault(scenario, {}).setdefault(algo, []).append(res.summary)
+    results = {s: {a: aggregate_seeds(v, confidence=float(cfg.confidence)) for a, v in by_a.items()}
+               for s, by_a in grouped.items()}
+    paths = write_results(results, out_dir, stem=cfg.stem)
+    (out_dir / "runs.json").write_text(json.dumps(runs, indent=2) + "\n")
+    print(f"\nMean and {100 * cfg.confidence:.0f} % CI over training seeds, {cfg.episodes} evaluation episodes each:\n")
+    print(markdown_table(results), flush=True)
+    print(f"\nwritten: {', '.join(str(p) for p in paths.values())}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,112 @@
+"""PPO-Lagrangian: constrained PPO (task return subject to a mean safety cost), same env and GCN networks as CPPO.
+
+    python recipes/ppo_lag.py
+    python recipes/ppo_lag.py loss.cost_limit=0.01 -m seed=0,1,2
+
+Per iteration: collect -> cost + task/cost GAEs -> dual ascent on the Lagrange multiplier -> clipped PPO on the
+Lagrangian advantage over uniform minibatches. See docs/recipes.md.
+"""
+
+from __future__ import annotations
+
+import time
+
+import hydra
+import torch
+from omegaconf import DictConfig, OmegaConf
+
+
+@hydra.main(config_path="config", config_name="ppo_lag", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
+    from tqdm.auto import tqdm
+
+    from drs_torchrl.evaluation import env_step_length
+    from drs_torchrl.objectives.ppo_lagrangian import PPOLagrangianLoss
+    from drs_torchrl.training import (
+        Checkpointer, LossAverager, TrainingStats, build_policy, final_evaluation, make_collector, make_env_factory,
+        parameter_norms, seed_iteration, start_run,
+    )
+
+    algorithm = cfg.algorithm
+    run_dir, run_logger, start_iter, frames = start_run(cfg, algorithm)
+
+    env_factory = make_env_factory(cfg, algorithm)
+    probe = env_factory()
+    dt = env_step_length(probe)
+    probe.close()
+    actor, modules = build_policy(algorithm, cfg)
+
+    lc = cfg.loss
+    loss = PPOLagrangianLoss(
+        actor, modules["critic"], modules["cost_critic"], cost_limit=lc.cost_limit, lagrange_init=lc.lagrange_init,
+        lagrange_lr=lc.lagrange_lr, lagrange_max=lc.lagrange_max, ttc_threshold=lc.ttc_threshold,
+        ttc_cost_weight=lc.ttc_cost_weight, gamma=lc.gamma, lmbda=lc.lmbda, clip_epsilon=lc.clip_epsilon,
+        entropy_coeff=lc.entropy_coeff, critic_coeff=lc.critic_coeff, cost_critic_coeff=lc.cost_critic_coeff,
+        loss_critic_type=lc.loss_critic_type, normalize_advantage=lc.normalize_advantage,
+    )
+    optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+    fpb = int(cfg.collector.frames_per_batch)
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(fpb), sampler=SamplerWithoutReplacement(),
+                                    batch_size=int(cfg.optim.minibatch_size))
+
+    stats = TrainingStats(dt)
+    components = {**{f"model.{k}": m for k, m in modules.items()}, "loss": loss, "optim": optim, "stats": stats}
+    checkpointer = Checkpointer(run_dir, algorithm, components, OmegaConf.to_container(cfg, resolve=True),
+                                cfg.checkpoint.interval)
+    n_iters = int(cfg.collector.total_frames) // fpb
+    collector = make_collector(env_factory, actor, frames_per_batch=fpb, total_frames=max(n_iters - start_iter, 1) * fpb,
+                               num_workers=int(cfg.collector.num_workers),
+                               reset_at_each_iter=bool(cfg.collector.reset_at_each_iter))
+    if cfg.resume:
+        checkpointer.resume(cfg.resume)
+        collector.update_policy_weights_()
+
+    pbar = tqdm(total=n_iters * fpb, initial=frames, unit="frames", disable=not cfg.progress, desc=algorithm)
+    data_iter = iter(collector)
+    for it in range(start_iter, n_iters):
+        t0 = time.perf_counter()
+        seed_iteration(collector, cfg.seed, it)
+        batch = next(data_iter)
+        t_collect = time.perf_counter() - t0
+        frames += batch.numel()
+        log = stats.update(batch)
+
+        with torch.no_grad():
+            loss.compute_advantages(batch)  # cost, task GAE, cost GAE, Lagrangian advantage
+        log["train/mean_cost"] = float(loss.mean_cost(batch))
+        log["train/lagrange_multiplier"] = float(loss.update_multiplier(batch))
+        buffer.empty()
+        buffer.extend(batch.reshape(-1))
+        losses = LossAverager()
+        for _ in range(cfg.optim.epochs):
+            for minibatch in buffer:
+                out = loss(minibatch)
+                total = sum(v for k, v in out.items() if k.startswith("loss_"))
+                optim.zero_grad()
+                total.backward()
+                grad_norm = torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.max_grad_norm)
+                optim.step()
+                losses.add(out, grad_norm=grad_norm)
+        collector.update_policy_weights_()
+
+        dt_iter = time.perf_counter() - t0
+        log.update(losses.result())
+        log.update(parameter_norms(modules))
+        log.update({"frames": frames, "iteration": it + 1, "time/fps": batch.numel() / dt_iter,
+                    "time/collect_fps": batch.numel() / max(t_collect, 1e-9)})
+        run_logger.log(log, step=frames)
+        checkpointer.maybe_save(it + 1, frames)
+        pbar.update(batch.numel())
+        pbar.set_postfix(ret=f"{log['train/task_return']:.2f}", cr=f"{log['train/collision_rate']:.0f}%",
+                         lam=f"{log['train/lagrange_multiplier']:.2f}")
+    pbar.close()
+    collector.shutdown()
+    last = checkpointer.save(n_iters, frames, name="last.pt")
+    print(f"checkpoint: {last}", flush=True)
+    final_evaluation(cfg, algorithm, actor, run_dir, run_logger, step=frames)
+    run_logger.close()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,150 @@
+"""The recipes end to end on real SUMO (tiny budgets): train, log, checkpoint, evaluate, resume, refuse.
+
+Every recipe runs as a user runs it (``python recipes/<name>.py overrides...`` in a subprocess), two iterations of
+a short LVEB horizon. Resume: 4 iterations in one go, or 2 + resume for 2, give identical final parameters.
+"""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from drs_torchrl.training import CheckpointError, load_checkpoint
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPES = ROOT / "recipes"
+# Tiny but real: 40-step episodes, 2 iterations of 80 frames, small minibatches, 2 evaluation episodes.
+TINY = [
+    "env.horizon=40", "collector.frames_per_batch=80", "collector.total_frames=160", "eval.episodes=2",
+    "checkpoint.interval=1", "progress=false", "logger.backend=csv",
+]
+PPO_TINY = ["optim.epochs=1", "optim.minibatch_size=40"]
+
+
+def run(script, run_dir, *overrides, check=True):
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "PYTHONWARNINGS": "ignore"}
+    cmd = [sys.executable, str(RECIPES / script), f"hydra.run.dir={run_dir}", *overrides]
+    proc = subprocess.run(cmd, cwd=run_dir.parent, env=env, capture_output=True, text=True, timeout=300)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-5000:]}")
+    return proc
+
+
+def history(run_dir):
+    return [json.loads(line) for line in (run_dir / "history.jsonl").read_text().splitlines()]
+
+
+def model_state(path):
+    ckpt = torch.load(path, weights_only=True)
+    return {f"{name}.{k}": v for name, sd in ckpt["state"].items() if name.startswith("model.") for k, v in sd.items()}
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    base = tmp_path_factory.mktemp("recipes")
+    runs = {
+        "drs_ppo": (base / "drs_ppo", run("drs_ppo.py", base / "drs_ppo", *TINY, *PPO_TINY, "logger.backend=wandb")),
+        "cppo": (base / "cppo", run("ppo.py", base / "cppo", *TINY, *PPO_TINY)),
+    }
+    return base, runs
+
+
+def _check_run(run_dir, proc, algorithm, n_iters=2):
+    rows = [r for r in history(run_dir) if "iteration" in r]
+    assert [r["iteration"] for r in rows] == list(range(1, n_iters + 1))
+    assert rows[-1]["frames"] == 80 * n_iters
+    for key in ("train/task_return", "train/collision_rate", "train/mean_speed", "train/risk",
+                "train/high_risk_share", "time/fps"):
+        assert key in rows[-1], key
+    assert any(k.startswith("loss/") for k in rows[-1]) and any(k.startswith("norm/") for k in rows[-1])
+    ckpts = sorted(p.name for p in (run_dir / "checkpoints").glob("*.pt"))
+    assert ckpts == [f"ckpt_{i:06d}.pt" for i in range(1, n_iters + 1)] + ["last.pt"]
+    ckpt = torch.load(run_dir / "checkpoints" / "last.pt", weights_only=True)
+    assert ckpt["algorithm"] == algorithm and ckpt["iteration"] == n_iters and ckpt["frames"] == 80 * n_iters
+    assert "CR (%)" in proc.stdout and "2 evaluation episodes" in proc.stdout
+    summary = json.loads((run_dir / "eval.json").read_text())["summary"]
+    assert summary["episodes"] == 2 and 0.0 <= summary["cr"] <= 100.0 and summary["tt"] <= 4.0 + 1e-6
+
+
+def test_drs_ppo_end_to_end(trained):
+    _, runs = trained
+    run_dir, proc = runs["drs_ppo"]
+    _check_run(run_dir, proc, "drs_ppo")
+    row = history(run_dir)[-2]
+    assert 0.2 - 1e-6 <= row["train/alpha"] <= 0.8 + 1e-6  # alpha in [1 - alpha0, alpha0]
+    assert "loss/loss_objective_safe" in row and "loss/proj_norm_safe" in row
+    assert len(list((run_dir / "wandb").glob("offline-run-*"))) == 1
+
+
+def test_cppo_end_to_end(trained):
+    _, runs = trained
+    run_dir, proc = runs["cppo"]
+    _check_run(run_dir, proc, "cppo")
+    assert (run_dir / "cppo_lveb_s0" / "scalars" / "train" / "task_return.csv").is_file()
+
+
+def test_evaluate_reads_checkpoints(trained):
+    base, runs = trained
+    out = base / "eval"
+    ckpts = [str(runs[a][0] / "checkpoints" / "last.pt") for a in ("drs_ppo", "cppo")]
+    proc = run("evaluate.py", out, f"checkpoints=[{','.join(ckpts)}]", "episodes=3", "progress=false")
+    assert "| LVEB | CR |" in proc.stdout
+    res = json.loads((out / "results.json").read_text())
+    assert set(res["lveb"]) == {"DRS-PPO", "CPPO"} and res["lveb"]["CPPO"]["cr"]["n"] == 1
+    runs_json = json.loads((out / "runs.json").read_text())
+    assert [r["episodes"] for r in runs_json] == [3, 3]
+    assert (out / "results.md").read_text().startswith("| Scenario | Metric | DRS-PPO | CPPO |")
+
+
+def test_other_algorithm_and_corrupt_checkpoints_are_refused(trained, tmp_path):
+    _, runs = trained
+    cppo_ckpt = runs["cppo"][0] / "checkpoints" / "last.pt"
+    proc = run("drs_ppo.py", tmp_path / "a", *TINY, f"resume={cppo_ckpt}", check=False)
+    assert proc.returncode != 0
+    assert "was written by algorithm 'cppo', not 'drs_ppo'" in proc.stderr and str(cppo_ckpt) in proc.stderr
+    bad = tmp_path / "bad.pt"  # a truncated copy of the real checkpoint (in process: same code path as resume=)
+    bad.write_bytes(cppo_ckpt.read_bytes()[:1000])
+    with pytest.raises(CheckpointError, match="bad.pt.*is not a readable drs_torchrl checkpoint"):
+        load_checkpoint(bad, algorithm="cppo")
+
+
+def test_resume_gives_identical_parameters(tmp_path):
+    common = [*TINY, *PPO_TINY, "checkpoint.interval=2", "eval.episodes=0"]
+    full = tmp_path / "full"
+    run("drs_ppo.py", full, *common, "collector.total_frames=320")
+    half = tmp_path / "half"
+    run("drs_ppo.py", half, *common, "collector.total_frames=160")
+    resumed = tmp_path / "resumed"
+    run("drs_ppo.py", resumed, *common, "collector.total_frames=320", f"resume={half / 'checkpoints' / 'last.pt'}")
+    a, b = model_state(full / "checkpoints" / "last.pt"), model_state(resumed / "checkpoints" / "last.pt")
+    assert a.keys() == b.keys() and len(a) > 10
+    assert all(torch.equal(a[k], b[k]) for k in a), [k for k in a if not torch.equal(a[k], b[k])][:5]
+    # the run really trained: parameters moved away from the first checkpoint
+    first = model_state(half / "checkpoints" / "ckpt_000002.pt")
+    assert any(not torch.equal(a[k], first[k]) for k in a)
+    assert [r["iteration"] for r in history(resumed) if "iteration" in r] == [3, 4]
+
+
+def test_ppo_lag_end_to_end(tmp_path):
+    proc = run("ppo_lag.py", tmp_path / "lag", *TINY, *PPO_TINY)
+    _check_run(tmp_path / "lag", proc, "ppo_lag")
+    row = history(tmp_path / "lag")[-2]
+    assert row["train/lagrange_multiplier"] >= 0.0 and row["train/mean_cost"] >= 0.0
+
+
+@pytest.mark.parametrize("algorithm", ["cdqn", "cd3qn"])
+def test_dqn_end_to_end(tmp_path, algorithm):
+    extra = ["buffer.risk_prioritized=true"] if algorithm == "cd3qn" else []
+    proc = run("dqn.py", tmp_path / algorithm, *TINY, f"algorithm={algorithm}", "optim.updates_per_batch=4", *extra)
+    _check_run(tmp_path / algorithm, proc, algorithm)
+    eps = [r["train/epsilon"] for r in history(tmp_path / algorithm) if "train/epsilon" in r]
+    assert eps[1] < eps[0] <= 1.0
+
+
+def test_two_workers(tmp_path):
+    proc = run("ppo.py", tmp_path / "w2", *TINY, *PPO_TINY, "collector.num_workers=2")
+    _check_run(tmp_path / "w2", proc, "cppo")
