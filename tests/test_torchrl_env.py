@@ -13,7 +13,7 @@ from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 from torchrl.envs.utils import check_env_specs
 
 from drs_torchrl.contract import INFO_FIELDS, KIN_FEATURES, N_ACTIONS, NODE_FEATURES, Keys
-from drs_torchrl.envs import SCENARIOS, EnvFactory, MASCSEnv, MASCSParallelEnv, MaskedRandomPolicy, make_env
+from drs_torchrl.envs import SCENARIOS, EnvFactory, MASCSEnv, MASCSParallelEnv, MaskedRandomPolicy, eval_seeds, make_env
 
 HORIZON = 12
 
@@ -146,15 +146,28 @@ def test_seed_determinism():
         env.close()
 
 
-@pytest.mark.parametrize("scenario", SCENARIOS)
-def test_native_and_pettingzoo_faces_give_identical_trajectories(scenario):
-    steps, seed = 30, 11
+class _Hold:
+    """Keep-speed policy: action 0 for every AV (drives into the hazard, so AVs end mid-episode)."""
+
+    def __call__(self, td):
+        td.set(Keys.action, torch.zeros(td.get(Keys.action_mask).shape[:-1], dtype=torch.int64))
+        return td
+
+
+@pytest.mark.parametrize(
+    "scenario, policy, steps, seed",
+    [(s, "random", 30, 11) for s in SCENARIOS] + [("lveb", "hold", 80, eval_seeds("lveb", 1)[0]),
+                                                   ("ij", "hold", 110, eval_seeds("ij", 1)[0])],
+)
+def test_native_and_pettingzoo_faces_give_identical_trajectories(scenario, policy, steps, seed):
     native = make_env(scenario, n_av=2, horizon=steps)
     try:
-        ref = native.rollout(steps, MaskedRandomPolicy(seed=5), break_when_any_done=False, auto_reset=False,
-                             tensordict=native.reset(seed=seed))
+        ref = native.rollout(steps, MaskedRandomPolicy(seed=5) if policy == "random" else _Hold(),
+                             break_when_any_done=False, auto_reset=False, tensordict=native.reset(seed=seed))
     finally:
         native.close()
+    if policy == "hold":  # the comparison covers AVs that ended before the others
+        assert (~ref["next", "agents", "mask"] & ~ref["next", "done"]).any()
     pz = MASCSParallelEnv(scenario, n_av=2, horizon=steps)
     wrapped = PettingZooWrapper(pz, group_map={"agents": pz.possible_agents}, use_mask=True, done_on_any=False,
                                 categorical_actions=True)
