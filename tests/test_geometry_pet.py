@@ -154,3 +154,33 @@ def test_pet_from_kinematics_batched_and_padding_never_counts():
     mask = kin[..., Kin.KIND] != 0
     mask[..., 1] = False
     assert torch.isinf(pet_from_kinematics(kin, mask)).all()
+
+
+def test_fused_ttc_pet_equals_the_separate_functions_and_per_pair_crossing_only():
+    from drs_torchrl.geometry import swept_box_ttc, swept_box_ttc_pet, ttc_from_kinematics, ttc_pet_from_kinematics
+
+    g = torch.Generator().manual_seed(3)
+    kin = torch.zeros(5, 7, KIN_FEATURES, dtype=torch.float64)
+    kin[..., Kin.X] = torch.rand(5, 7, generator=g, dtype=torch.float64) * 60 - 30
+    kin[..., Kin.Y] = torch.rand(5, 7, generator=g, dtype=torch.float64) * 60 - 30
+    kin[..., Kin.HEADING] = torch.rand(5, 7, generator=g, dtype=torch.float64) * 6.3
+    kin[..., Kin.SPEED] = torch.rand(5, 7, generator=g, dtype=torch.float64) * 12
+    kin[..., Kin.LENGTH], kin[..., Kin.WIDTH] = 4.5, 1.8
+    kin[..., Kin.KIND] = NodeKind.BV
+    ttc, pet = ttc_pet_from_kinematics(kin, horizon=6.0)
+    torch.testing.assert_close(ttc, ttc_from_kinematics(kin))
+    torch.testing.assert_close(pet, pet_from_kinematics(kin, horizon=6.0))
+    per_node = torch.zeros(5, 7, dtype=torch.bool)
+    per_node[:, 3:] = True  # crossing-only for nodes 3..6
+    _, pet_mixed = ttc_pet_from_kinematics(kin, horizon=6.0, crossing_only=per_node)
+    _, pet_cross = ttc_pet_from_kinematics(kin, horizon=6.0, crossing_only=True)
+    torch.testing.assert_close(pet_mixed[:, :3], pet[:, :3])
+    torch.testing.assert_close(pet_mixed[:, 3:], pet_cross[:, 3:])
+    # the 12-argument forms agree with the kinematics forms
+    cols = [kin[..., c] for c in (Kin.X, Kin.Y, Kin.HEADING, Kin.SPEED, Kin.LENGTH, Kin.WIDTH)]
+    ego = [c[:, :1] for c in cols]
+    t12, p12 = swept_box_ttc_pet(*ego, *cols, horizon=6.0)
+    torch.testing.assert_close(t12[:, 1:], ttc[:, 1:])
+    torch.testing.assert_close(p12[:, 1:], pet[:, 1:])
+    torch.testing.assert_close(swept_box_ttc(*ego, *cols)[:, 1:], ttc[:, 1:])
+    assert torch.isfinite(pet).any() and torch.isfinite(ttc).any()  # the random sample has conflicts of both kinds

@@ -297,3 +297,11 @@ def test_specs_reset_and_step_in_a_transformed_env():
     assert risk[:4].eq(0.1).all() and risk[6:].max() > 0.5
     alpha = roll["next", *Keys.alpha][:, 0, 0]
     torch.testing.assert_close(alpha, torch.where(risk >= 0.5, 0.8, 0.2))
+
+
+def test_outputs_are_ordinary_tensors_usable_in_autograd():
+    kin = _kin(lead=[{Kin.X: 10.0 + L, Kin.SPEED: 5.0}])
+    td = AlphaScheduler()(DCZRiskAnnotator()(_td(kin)))
+    w = torch.ones(1, requires_grad=True)
+    (td["agents", "alpha"] * w * td["agents", "risk"]).sum().backward()  # would fail on inference-mode tensors
+    assert w.grad is not None and not td["agents", "risk"].is_inference()
