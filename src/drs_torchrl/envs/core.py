@@ -68,6 +68,7 @@ _POS_SCALE, _SPEED_SCALE = SENSING_RANGE, 20.0
 LANE_CHANGE_COOLDOWN = 3.0
 #: maximum heading deviation from the road direction (rad) of constraint (c)
 MAX_HEADING_DEV = math.radians(30.0)
+_CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
 _EVAL_BASE = 1_000_000
 _EVAL_OFFSET = {s: i * 10_000 for i, s in enumerate(SCENARIOS)}
 
@@ -189,10 +190,25 @@ class MASCSSimulation:
         for edge in net.getEdges(withInternal=True):
             if edge.getFunction() in ("crossing", "walkingarea"):
                 continue
-            for lane in edge.getLanes():
-                if not lane.allows("passenger"):
-                    continue
-                shape = np.asarray(lane.getShape(), dtype=np.float64)
+            lanes = [ln for ln in edge.getLanes() if ln.allows("passenger")]
+            if not lanes:
+                continue
+            shapes = [np.asarray(ln.getShape(), dtype=np.float64) for ln in lanes]
+            idx = [ln.getIndex() for ln in lanes]
+            straight = all(len(sh) == 2 for sh in shapes)
+            if straight and idx == list(range(idx[0], idx[0] + len(idx))) and len(lanes) > 1:
+                # contiguous straight lanes of one edge: one rectangle spanning all of them
+                d = shapes[0][1] - shapes[0][0]
+                h = math.atan2(d[1], d[0])
+                nx, ny = -math.sin(h), math.cos(h)
+                offs = [float((sh[0] - shapes[0][0]) @ (nx, ny)) for sh in shapes]
+                wid = [ln.getWidth() for ln in lanes]
+                lo = min(o - 0.5 * w_ for o, w_ in zip(offs, wid))
+                hi = max(o + 0.5 * w_ for o, w_ in zip(offs, wid))
+                mid = 0.5 * (shapes[0][0] + shapes[0][1]) + 0.5 * (lo + hi) * np.array([nx, ny])
+                rects.append((mid[0], mid[1], h, float(np.hypot(*d)) + 0.5, hi - lo))
+                continue
+            for lane, shape in zip(lanes, shapes):
                 for p0, p1 in zip(shape[:-1], shape[1:]):
                     d = p1 - p0
                     ln = float(np.hypot(*d))
@@ -200,6 +216,8 @@ class MASCSSimulation:
                         continue
                     rects.append(((p0[0] + p1[0]) / 2, (p0[1] + p1[1]) / 2, math.atan2(d[1], d[0]), ln + 0.5, lane.getWidth()))
         self._road = np.asarray(rects, dtype=np.float64)  # [R, 5]: cx, cy, h, length, width
+        r = self._road
+        self._road_fast = (r[:, 0], r[:, 1], np.cos(r[:, 2]), np.sin(r[:, 2]), 0.5 * r[:, 3] + 1e-9, 0.5 * r[:, 4] + 1e-9)
         first = net.getEdge(self.scenario.av_edges[0])
         lanes = [ln for ln in first.getLanes() if ln.allows("passenger")]
         self.lane_y = np.array([ln.getShape()[0][1] for ln in lanes])  # driving lanes of the AV road, right to left
@@ -207,9 +225,10 @@ class MASCSSimulation:
 
     def on_road(self, px, py) -> np.ndarray:
         """Whether points lie on a lane open to passenger cars (the drivable area)."""
-        r = self._road
-        px, py = np.asarray(px, dtype=np.float64), np.asarray(py, dtype=np.float64)
-        return points_in_boxes(px[..., None], py[..., None], r[:, 0], r[:, 1], r[:, 2], r[:, 3], r[:, 4]).any(-1)
+        cx, cy, c, s, hl, hw = self._road_fast
+        dx = np.asarray(px, dtype=np.float64)[..., None] - cx
+        dy = np.asarray(py, dtype=np.float64)[..., None] - cy
+        return ((np.abs(dx * c + dy * s) <= hl) & (np.abs(dy * c - dx * s) <= hw)).any(-1)
 
     def av_lane_index(self, y) -> np.ndarray:
         """Driving-lane index (0 = rightmost) of the AV road nearest to ``y``."""
@@ -397,23 +416,32 @@ class MASCSSimulation:
         gap = np.abs(lon) - 0.5 * (ln[:, None] + ln[None, :])
         lw = self.lane_width
         cand = (w[:, Kin.ON_ROAD] > 0)[None, :] & ~np.eye(m, dtype=bool) & (gap < SENSING_RANGE)
-        same = np.abs(lat) < 0.5 * lw
-        left = (lat >= 0.5 * lw) & (lat < 1.5 * lw)
-        right = (lat <= -0.5 * lw) & (lat > -1.5 * lw)
+        # neighbour category of every pair: 0 front, 1 rear, 2 left-front, 3 left-rear, 4 right-front, 5 right-rear
+        side = np.where(np.abs(lat) < 0.5 * lw, 0, np.where(lat > 0, 1, 2))
+        ok = cand & (np.abs(lat) < 1.5 * lw)
         ahead = lon > 0
-        feats = np.zeros((m, 12))
+        cat = 2 * side + (~ahead)
         gap_c = np.clip(gap, 0.0, SENSING_RANGE)
         dv = v[None, :] * np.cos(h[None, :] - h[:, None]) - v[:, None]
-        front_gap = np.full(m, np.inf)
-        for k, sel in enumerate((same & ahead, same & ~ahead, left & ahead, left & ~ahead, right & ahead, right & ~ahead)):
-            sel = sel & cand
-            g = np.where(sel, gap_c, np.inf)
-            j = g.argmin(1)
-            has = np.isfinite(g[np.arange(m), j])
-            feats[:, 2 * k] = np.where(has, g[np.arange(m), j], SENSING_RANGE) / _POS_SCALE
-            feats[:, 2 * k + 1] = np.where(has, dv[np.arange(m), j], 0.0) / _SPEED_SCALE
-            if k == 0:
-                front_gap = np.where(has, np.clip(gap[np.arange(m), j], 0.0, None), np.inf)
+        ar = np.arange(m)
+        g6 = np.full((m, 6, m), np.inf)
+        ri, ci = np.nonzero(ok)
+        g6[ri, cat[ri, ci], ci] = gap_c[ri, ci]
+        j = g6.argmin(2)  # [m, 6]
+        best = np.take_along_axis(g6, j[..., None], 2)[..., 0]
+        has = np.isfinite(best)
+        feats = np.empty((m, 12))
+        feats[:, 0::2] = np.where(has, best, SENSING_RANGE) / _POS_SCALE
+        feats[:, 1::2] = np.where(has, dv[ar[:, None], j], 0.0) / _SPEED_SCALE
+        front_gap = np.where(has[:, 0], np.clip(gap[ar, j[:, 0]], 0.0, None), np.inf)
+        # leading obstacle (avoidance reward): nearest participant ahead overlapping the row's corridor
+        wd = w[:, Kin.WIDTH]
+        corridor = cand & ahead & (np.abs(lat) < 0.5 * (wd[:, None] + wd[None, :]) + 0.5)
+        g = np.where(corridor, gap_c, np.inf)
+        jo = g.argmin(1)
+        og = g[ar, jo]
+        fin = np.isfinite(og)
+        self._obstacle = {"gap": og, "closing": np.where(fin, -dv[ar, jo], 0.0), "lat": np.where(fin, lat[ar, jo], 0.0)}
         return feats, front_gap
 
     def _observe(self, feats: np.ndarray | None = None) -> dict[str, np.ndarray]:
@@ -510,8 +538,12 @@ class MASCSSimulation:
         vmax = self.scenario.v_max
         xn, yn, pn, vn = bicycle_step(x, y, psi, v, acc, steer, self.step_length, vmax)
         if "a" in self.constraints:  # the whole box stays on the drivable area after the step
-            cor = box_corners(xn, yn, pn, self._av_len[live, None], self._av_wid[live, None])  # [L, 23, 4, 2]
-            ok &= self.on_road(cor[..., 0], cor[..., 1]).all(-1)
+            c, sn = np.cos(pn)[..., None], np.sin(pn)[..., None]
+            dl = _CORNERS[:, 0] * self._av_len[live, None, None]  # [L, 1, 4]
+            dw = _CORNERS[:, 1] * self._av_wid[live, None, None]
+            px = xn[..., None] + dl * c - dw * sn  # [L, 23, 4]
+            py = yn[..., None] + dl * sn + dw * c
+            ok &= self.on_road(px, py).all(-1)
         if "b" in self.constraints:  # no reversing: no braking at standstill; no accelerating beyond v_max
             ok &= ~((acc < 0) & (v <= 1e-3))
             ok &= ~((acc > 0) & (v >= vmax - 1e-6))
@@ -528,11 +560,24 @@ class MASCSSimulation:
 
     # ------------------------------------------------------------------ conflicts (for the safety reward)
     def _conflicts(self) -> dict[str, np.ndarray]:
-        """Most critical participant of every live AV by the shared swept-box TTC (ground truth, not the view)."""
+        """What the safety reward of the next transition needs, per AV (ground truth, not the view).
+
+        ``"avoid"``: the leading obstacle (from the neighbour search). ``"brake"``: the participant with the smallest
+        swept-box TTC (the shared :func:`~drs_torchrl.geometry.swept_box_ttc`), among those within
+        ``SENSING_RANGE``.
+        """
         A = self.n_av
         out = {"ttc": np.full(A, np.inf), "gap": np.full(A, np.inf), "closing": np.zeros(A), "lat": np.zeros(A)}
         w, na = self._w, self._n_live
         if not na or len(w) < 2:
+            return out
+        rows = self._live
+        if self.scenario.safety_kind == "avoid":
+            for k in ("gap", "closing", "lat"):
+                out[k][rows] = self._obstacle[k][:na]
+            return out
+        d = np.hypot(w[:na, None, Kin.X] - w[None, :, Kin.X], w[:na, None, Kin.Y] - w[None, :, Kin.Y])
+        if not (d[:, na:] <= SENSING_RANGE).any() and na < 2:
             return out
         t = torch.from_numpy(w)
         e, o = t[:na, None], t[None, :]
@@ -541,8 +586,8 @@ class MASCSSimulation:
             o[..., Kin.X], o[..., Kin.Y], o[..., Kin.HEADING], o[..., Kin.SPEED], o[..., Kin.LENGTH], o[..., Kin.WIDTH],
         ).numpy()
         ttc[np.arange(na), np.arange(na)] = np.inf
+        ttc[d > SENSING_RANGE] = np.inf
         j = ttc.argmin(1)
-        rows = self._live
         tt = ttc[np.arange(na), j]
         ex, ey, eh, ev, el = (w[:na, c] for c in (Kin.X, Kin.Y, Kin.HEADING, Kin.SPEED, Kin.LENGTH))
         dx, dy = w[j, Kin.X] - ex, w[j, Kin.Y] - ey
@@ -616,14 +661,22 @@ class MASCSSimulation:
         coll_with = np.zeros(A, dtype=np.int64)
         w, na = self._w, self._n_live
         if na:
-            e, o = w[:na, None], w[None, :]
-            hit = boxes_overlap(e[..., Kin.X], e[..., Kin.Y], e[..., Kin.HEADING], e[..., Kin.LENGTH], e[..., Kin.WIDTH],
-                                o[..., Kin.X], o[..., Kin.Y], o[..., Kin.HEADING], o[..., Kin.LENGTH], o[..., Kin.WIDTH])
-            hit[np.arange(na), np.arange(na)] = False
-            rows = self._live
-            anyhit = hit.any(1)
-            collided[rows] = anyhit
-            coll_with[rows] = np.where(anyhit, w[hit.argmax(1), Kin.KIND].astype(np.int64), 0)
+            # boxes can only overlap when the centres are closer than the sum of the half diagonals
+            rad = 0.5 * np.hypot(w[:, Kin.LENGTH], w[:, Kin.WIDTH])
+            d2 = (w[:na, None, Kin.X] - w[None, :, Kin.X]) ** 2 + (w[:na, None, Kin.Y] - w[None, :, Kin.Y]) ** 2
+            near = d2 <= (rad[:na, None] + rad[None, :]) ** 2
+            near[np.arange(na), np.arange(na)] = False
+            if near.any():
+                ia, io = np.nonzero(near)
+                e, o = w[ia], w[io]
+                ov = boxes_overlap(e[:, Kin.X], e[:, Kin.Y], e[:, Kin.HEADING], e[:, Kin.LENGTH], e[:, Kin.WIDTH],
+                                   o[:, Kin.X], o[:, Kin.Y], o[:, Kin.HEADING], o[:, Kin.LENGTH], o[:, Kin.WIDTH])
+                hit = np.zeros((na, len(w)), dtype=bool)
+                hit[ia[ov], io[ov]] = True
+                rows = self._live
+                anyhit = hit.any(1)
+                collided[rows] = anyhit
+                coll_with[rows] = np.where(anyhit, w[hit.argmax(1), Kin.KIND].astype(np.int64), 0)
         arrived = self.alive & ~collided & (s[:, 0] >= self.scenario.goal_x)
         # rewards: following distance after the step, conflict of the state where the action was chosen
         feats, self._front_gap = self._neighbour_features(w)

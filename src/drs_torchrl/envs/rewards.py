@@ -16,9 +16,11 @@ comfort bounds). Safety reward::
     R_avoid = exp(-d / LAMBDA) * max(v - v_f, 0) * clip(delta_away / DELTA0, -1, 1)
     R_brake = exp(-d / LAMBDA) * 1 / (TTC + EPS) * clip(-a / A0, 0, 1)
 
-``d``, ``v_f`` and TTC refer to the AV's most critical participant (smallest swept-box TTC from
-:func:`drs_torchrl.geometry.ttc_from_kinematics`, TTC below ``TTC_HORIZON``) in the state where the action was
-chosen; with no such participant both terms are 0. Signs: the paper writes ``min(|delta| / delta0, 1)`` and
+All terms refer to the state in which the action was chosen. For ``R_avoid`` the obstacle is the leading
+participant: the nearest one ahead whose box overlaps the AV's corridor (lateral offset below the half widths plus
+0.5 m) within ``D_MAX``; ``d`` is the bumper gap, ``v_f`` its speed along the AV's heading; without one the term is
+0. For ``R_brake`` it is the participant with the smallest swept-box TTC (the shared
+:func:`drs_torchrl.geometry.swept_box_ttc`) if that TTC is below ``TTC_HORIZON``, else the term is 0. Signs: the paper writes ``min(|delta| / delta0, 1)`` and
 ``min(|a| / a0, 1)``, which would also pay for steering *towards* an obstacle or *accelerating* at it.
 Here ``delta_away`` is the steering angle signed positive away from the obstacle's side (either side counts when it
 is dead ahead, ``|lat| < 0.25 m``), so steering towards it is penalised, and only braking (``a < 0``) earns the
@@ -74,20 +76,21 @@ def task_reward(collided, speed, v_des, front_gap, lon_accel, lat_accel) -> np.n
     return np.where(np.asarray(collided, dtype=bool), -C0, r).astype(np.float32)
 
 
-def avoid_reward(gap, ttc, closing_speed, obstacle_lat, steer) -> np.ndarray:
+def avoid_reward(gap, closing_speed, obstacle_lat, steer) -> np.ndarray:
     """Avoidance reward ``[A]``: ``exp(-d/LAMBDA) * max(v - v_f, 0) * clip(delta_away/DELTA0, -1, 1)``.
 
     Args:
-        gap: bumper distance ``d`` to the critical participant (m).
-        ttc: TTC to it (s); ``inf`` or above ``TTC_HORIZON`` gives 0.
-        closing_speed: ``v - v_f`` (m/s), the AV speed minus the participant's speed along the AV heading.
+        gap: bumper distance ``d`` to the leading obstacle (m); ``inf`` (no obstacle) or beyond ``D_MAX`` gives 0.
+        closing_speed: ``v - v_f`` (m/s), the AV speed minus the obstacle's speed along the AV heading.
         obstacle_lat: the participant's lateral offset in the AV frame (m, left positive).
         steer: the steering angle the AV applied (rad, left positive).
     """
     lat = np.asarray(obstacle_lat, dtype=np.float64)
     steer = np.asarray(steer, dtype=np.float64)
     away = np.where(np.abs(lat) < 0.25, np.abs(steer), -np.sign(lat) * steer)
-    active = np.isfinite(ttc) & (np.asarray(ttc) <= TTC_HORIZON)
+    gap = np.asarray(gap, dtype=np.float64)
+    active = np.isfinite(gap) & (gap <= D_MAX)
+    gap = np.where(active, gap, D_MAX)
     r = np.exp(-np.maximum(gap, 0.0) / LAMBDA) * np.maximum(closing_speed, 0.0) * np.clip(away / DELTA0, -1.0, 1.0)
     return np.where(active, r, 0.0).astype(np.float32)
 
@@ -97,14 +100,16 @@ def brake_reward(gap, ttc, accel) -> np.ndarray:
     ttc = np.asarray(ttc, dtype=np.float64)
     active = np.isfinite(ttc) & (ttc <= TTC_HORIZON)
     ttc_safe = np.where(active, ttc, 1.0)
+    gap = np.where(np.isfinite(gap), gap, D_MAX)
     r = np.exp(-np.maximum(gap, 0.0) / LAMBDA) / (ttc_safe + EPS) * np.clip(-np.asarray(accel) / A0, 0.0, 1.0)
     return np.where(active, r, 0.0).astype(np.float32)
 
 
-def safety_reward(task, kind: str, *, gap, ttc, closing_speed, obstacle_lat, steer, accel) -> np.ndarray:
+def safety_reward(task, kind: str, *, gap, closing_speed=None, obstacle_lat=None, steer=None, ttc=None,
+                  accel=None) -> np.ndarray:
     """Safety reward ``[A]`` = task reward + ``W_SAFE`` * (avoidance reward, or braking reward when kind='brake')."""
     if kind == "avoid":
-        extra = avoid_reward(gap, ttc, closing_speed, obstacle_lat, steer)
+        extra = avoid_reward(gap, closing_speed, obstacle_lat, steer)
     elif kind == "brake":
         extra = brake_reward(gap, ttc, accel)
     else:
