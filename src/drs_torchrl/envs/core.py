@@ -8,9 +8,10 @@ release, cut-in) come from :mod:`drs_torchrl.envs.scenarios`. Collisions are det
 
 Observations are ego-centric per AV (node 0 = the viewing AV, then the other AVs, BVs, pedestrians, then padding):
 
-* ``nodes`` f32 ``[A, N, 22]``: ``(x - x_ego)/50, (y - y_ego)/50, heading/pi, speed/20``, lane one-hot (3: the
+* ``nodes`` f32 ``[A, N, 22]``, every entry in ``[-1, 1]``: ``(x - x_ego)/100, (y - y_ego)/100`` (clipped),
+  ``heading/pi`` (wrapped to ``[-pi, pi)``), ``speed/20`` (clipped), lane one-hot (3: the
   participant's driving lane counted from the right, lanes beyond the third map to the third; zeros off the driving
-  lanes), type one-hot (AV, BV, pedestrian), then for vehicles ``(gap/50, (v_j - v)/20)`` to the nearest participant
+  lanes), type one-hot (AV, BV, pedestrian), then for vehicles ``(gap/50, clip((v_j - v)/20))`` to the nearest participant
   in each of front, rear, left-front, left-rear, right-front, right-rear within 50 m (defaults 1 and 0);
   pedestrians keep zeros there.
 * ``adjacency`` f32 ``[A, N, N]``: 1 between participants at most ``SENSING_RANGE`` apart, and between all AVs (V2V);
@@ -23,6 +24,7 @@ by a parked vehicle's box. ``obs_mode="local"``: the own perception only; ``"fus
 (V2V), all live AVs always included.
 
 Examples:
+    >>> import numpy as np
     >>> from drs_torchrl.envs.core import MASCSSimulation
     >>> sim = MASCSSimulation("lveb", n_av=2)
     >>> obs = sim.reset(seed=0)
@@ -63,7 +65,8 @@ OBS_MODES = ("fused", "local")
 CONSTRAINTS = ("a", "b", "c", "d")
 #: sensing range (m): perception, adjacency and the neighbour features
 SENSING_RANGE = 50.0
-_POS_SCALE, _SPEED_SCALE = SENSING_RANGE, 20.0
+#: feature scales: relative positions by twice the sensing range (fused views reach past one AV's range), speeds
+_POS_SCALE, _SPEED_SCALE = 2.0 * SENSING_RANGE, 20.0
 #: lane-change cool-down (s) of constraint (d)
 LANE_CHANGE_COOLDOWN = 3.0
 #: maximum heading deviation from the road direction (rad) of constraint (c)
@@ -431,8 +434,8 @@ class MASCSSimulation:
         best = np.take_along_axis(g6, j[..., None], 2)[..., 0]
         has = np.isfinite(best)
         feats = np.empty((m, 12))
-        feats[:, 0::2] = np.where(has, best, SENSING_RANGE) / _POS_SCALE
-        feats[:, 1::2] = np.where(has, dv[ar[:, None], j], 0.0) / _SPEED_SCALE
+        feats[:, 0::2] = np.where(has, best, SENSING_RANGE) / SENSING_RANGE
+        feats[:, 1::2] = np.clip(np.where(has, dv[ar[:, None], j], 0.0) / _SPEED_SCALE, -1.0, 1.0)
         front_gap = np.where(has[:, 0], np.clip(gap[ar, j[:, 0]], 0.0, None), np.inf)
         # leading obstacle (avoidance reward): nearest participant ahead overlapping the row's corridor
         wd = w[:, Kin.WIDTH]
@@ -476,7 +479,7 @@ class MASCSSimulation:
         # node features (absolute part) of every participant
         base = np.zeros((m, NODE_FEATURES))
         base[:, 2] = _wrap(w[:, Kin.HEADING]) / np.pi
-        base[:, 3] = w[:, Kin.SPEED] / _SPEED_SCALE
+        base[:, 3] = np.clip(w[:, Kin.SPEED] / _SPEED_SCALE, 0.0, 1.0)
         ln = self._lane
         on_lane = ln >= 0
         base[np.flatnonzero(on_lane), 4 + np.clip(ln[on_lane], 0, 2)] = 1.0
@@ -505,8 +508,8 @@ class MASCSSimulation:
             rows = self._live
             feat = base[gi]  # [na, nn, 22]
             ego = np.arange(na)
-            feat[..., 0] = (x[gi] - x[ego][:, None]) / _POS_SCALE
-            feat[..., 1] = (y[gi] - y[ego][:, None]) / _POS_SCALE
+            feat[..., 0] = np.clip((x[gi] - x[ego][:, None]) / _POS_SCALE, -1.0, 1.0)
+            feat[..., 1] = np.clip((y[gi] - y[ego][:, None]) / _POS_SCALE, -1.0, 1.0)
             feat *= valid[..., None]
             nodes[rows, :nn] = feat
             a = adj[gi[:, :, None], gi[:, None, :]] & valid[:, :, None] & valid[:, None, :]
