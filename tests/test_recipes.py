@@ -148,3 +148,15 @@ def test_dqn_end_to_end(tmp_path, algorithm):
 def test_two_workers(tmp_path):
     proc = run("ppo.py", tmp_path / "w2", *TINY, *PPO_TINY, "collector.num_workers=2")
     _check_run(tmp_path / "w2", proc, "cppo")
+
+
+def test_diagnose_reads_a_drs_checkpoint(trained):
+    base, runs = trained
+    out = base / "diag"
+    ckpt = runs["drs_ppo"][0] / "checkpoints" / "last.pt"
+    run("diagnose.py", out, f"checkpoint={ckpt}", "episodes=2", "progress=false")
+    rep = json.loads((out / "diagnose.json").read_text())
+    assert rep["algorithm"] == "drs_ppo" and rep["episodes"] == 2 and rep["av_episodes"] == 4
+    steps = rep["all_alive_steps"]
+    assert 0.0 < steps["risk"] <= 1.0 and 0.2 - 1e-6 <= steps["alpha"] <= 0.8 + 1e-6
+    assert 0.0 <= steps["task_head_brakes"] <= 1.0 and 0.0 <= steps["safe_head_brakes"] <= 1.0

@@ -6,7 +6,7 @@ Above ``objectives``/``data`` and below ``training`` and ``recipes``; nothing he
 from drs_torchrl.evaluation.aggregate import SeedStat, aggregate_seeds, t_interval
 from drs_torchrl.evaluation.figures import load_history, plot_training_curves
 from drs_torchrl.evaluation.metrics import METRIC_LABELS, METRICS, EpisodeMetrics, summarize
-from drs_torchrl.evaluation.runner import EvaluationResult, env_step_length, evaluate_policy, evaluation_seeds
+from drs_torchrl.evaluation.runner import EvaluationResult, env_step_length, evaluate_policy, evaluation_seeds, play_episode
 from drs_torchrl.evaluation.tables import (
     BETTER,
     TABLE_METRICS,
@@ -30,6 +30,7 @@ __all__ = [
     "evaluation_seeds",
     "load_history",
     "markdown_table",
+    "play_episode",
     "plot_training_curves",
     "read_results",
     "summarize",

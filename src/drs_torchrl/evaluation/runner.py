@@ -21,7 +21,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from drs_torchrl.evaluation.metrics import EpisodeMetrics, summarize
 
-__all__ = ["EvaluationResult", "evaluate_policy", "evaluation_seeds", "env_step_length"]
+__all__ = ["EvaluationResult", "evaluate_policy", "evaluation_seeds", "env_step_length", "play_episode"]
 
 _VALID = ("collector", "mask")
 
@@ -67,7 +67,11 @@ class EvaluationResult:
     frames: int
 
 
-def _play(env: EnvBase, policy: Callable, seed: int, max_steps: int) -> TensorDictBase:
+def play_episode(env: EnvBase, policy: Callable, seed: int, max_steps: int = 100_000) -> TensorDictBase:
+    """One full episode from ``env.reset(seed=seed)`` until every AV is done, as a ``[T]`` trajectory.
+
+    Acts with whatever exploration type is set by the caller (``evaluate_policy`` sets DETERMINISTIC).
+    """
     td = env.reset(seed=int(seed))
     steps = []
     for _ in range(max_steps):
@@ -145,7 +149,7 @@ def evaluate_policy(
     mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
     with set_exploration_type(mode):
         for s in it:
-            traj = _play(env, policy, s, max_steps)
+            traj = play_episode(env, policy, s, max_steps)
             if keep_keys is not None:
                 traj = traj.select(*keep_keys, strict=False)
             traj.set(_VALID, torch.ones(traj.shape, dtype=torch.bool))

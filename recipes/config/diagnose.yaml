@@ -1,0 +1,13 @@
+# Safety diagnostics of a checkpoint: risk, alpha, actions and the safety-reward signal before collisions.
+checkpoint: ???          # a ckpt_*.pt / last.pt
+episodes: 50             # evaluation episodes (fixed evaluation seeds)
+window: 30               # steps before a collision that are inspected (0.1 s each)
+tau_risk: 0.5            # the high-risk threshold
+deterministic: true
+progress: true
+torch_threads: 1
+hydra:
+  run:
+    dir: outputs/diagnose_${now:%Y%m%d-%H%M%S}
+  job:
+    chdir: false
