@@ -147,3 +147,19 @@ def test_pedestrian_crash_agrees_with_sumo_and_braking_near_miss_is_clean():
         assert closest < 10.0  # centre distance: the AV stops a few metres short of the group
     finally:
         sim.close()
+
+
+def test_line_of_sight_matches_dense_sampling():
+    rng = np.random.default_rng(1)
+    n = 3000
+    a, b = rng.uniform(-5, 5, (n, 2)), rng.uniform(-5, 5, (n, 2))
+    box = [rng.uniform(-2, 2, n), rng.uniform(-2, 2, n), rng.uniform(-3, 3, n), rng.uniform(0.5, 4, n), rng.uniform(0.5, 3, n)]
+    got = segments_hit_boxes(a[:, 0], a[:, 1], b[:, 0], b[:, 1], *box)
+    t = np.linspace(0, 1, 2001)[:, None]
+    want = points_in_boxes(a[:, 0] + t * (b[:, 0] - a[:, 0]), a[:, 1] + t * (b[:, 1] - a[:, 1]), *box).any(0)
+    assert 0.1 < want.mean() < 0.9
+    np.testing.assert_array_equal(got, want)
+    # segments parallel to a box side: through it, beside it, and crossing it
+    assert segments_hit_boxes(0.0, 0.5, 10.0, 0.5, 5.0, 0.0, 0.0, 2.0, 2.0)
+    assert not segments_hit_boxes(0.0, 1.5, 10.0, 1.5, 5.0, 0.0, 0.0, 2.0, 2.0)
+    assert segments_hit_boxes(5.0, -5.0, 5.0, 5.0, 5.0, 0.0, 0.0, 2.0, 2.0)

@@ -219,3 +219,26 @@ def test_eval_seeds_disjoint_from_training():
     assert len(allv) == len(set(allv)) == 800
     assert eval_seeds("opi", 5) == EVAL_SEEDS["opi"][:5]
     assert all(train_seed(s) not in set(allv) for s in range(0, 3_000_000, 7919))
+
+
+def test_mask_predicts_with_the_bicycle_model():
+    """Constraint (a) sees exactly the pose bicycle_step gives: legal actions keep every corner on the road."""
+    from drs_torchrl.envs.actions import bicycle_step
+    from drs_torchrl.geometry import box_corners
+
+    sim = MASCSSimulation("lveb", n_av=1, horizon=50, constraints=("a",), brake_time=(100.0, 100.0))
+    try:
+        rng = np.random.default_rng(3)
+        obs = sim.reset(seed=9)
+        for _ in range(50):
+            x, y, psi, v = sim._av[0]
+            xn, yn, pn, _ = bicycle_step(x, y, psi, v, ACTION_TABLE[:, 0], ACTION_TABLE[:, 1], 0.1, sim.scenario.v_max)
+            cor = box_corners(xn, yn, pn, sim._av_len[0], sim._av_wid[0])
+            on = sim.on_road(cor[..., 0], cor[..., 1]).all(-1)
+            m = obs["action_mask"][0]
+            np.testing.assert_array_equal(m, on | (~on.any() & (np.arange(N_ACTIONS) == 0)))
+            obs = sim.step(np.array([rng.choice(np.flatnonzero(m))])).obs
+            if not sim.alive.any():
+                break
+    finally:
+        sim.close()

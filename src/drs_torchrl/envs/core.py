@@ -72,6 +72,10 @@ LANE_CHANGE_COOLDOWN = 3.0
 #: maximum heading deviation from the road direction (rad) of constraint (c)
 MAX_HEADING_DEV = math.radians(30.0)
 _CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
+_ACC, _STEER = ACTION_TABLE[:, 0].copy(), ACTION_TABLE[:, 1].copy()
+_BETA = np.arctan(0.5 * np.tan(_STEER))
+_COS_B, _SIN_B = np.cos(_BETA), np.sin(_BETA)
+_YAW_GAIN = np.cos(_BETA) * np.tan(_STEER) / WHEELBASE
 _EVAL_BASE = 1_000_000
 _EVAL_OFFSET = {s: i * 10_000 for i, s in enumerate(SCENARIOS)}
 
@@ -304,6 +308,7 @@ class MASCSSimulation:
         self.t = 0
         self.alive = np.ones(self.n_av, dtype=bool)
         self._parked: set[str] = set()
+        self._parked_rows: dict[str, tuple] = {}
         self._dims: dict[str, tuple[float, float]] = {}
         self._prev_heading: dict[str, float] = {}
         self._lc_timer = np.full(self.n_av, 1e9)
@@ -347,64 +352,64 @@ class MASCSSimulation:
         av_set = self._av_set = set(self.agents)
         bv_ids = [v for v in V.getIDList() if v not in av_set]
         ped_ids = list(P.getIDList())
-        nb, npd = len(bv_ids), len(ped_ids)
-        bv = np.zeros((nb, 8))  # x, y, h, v, a, l, w, lane
-        for k, vid in enumerate(bv_ids):
+        prev, dt, lane0 = self._prev_heading, self.step_length, self.scenario.first_drive_lane
+        parked, cache = self._parked, self._parked_rows
+        cos, sin, rad = math.cos, math.sin, math.radians
+        rows = []  # x, y, heading, speed, accel, length, width, kind, on_road, yaw rate, lateral offset, lane, parked
+        for vid in bv_ids:
+            if vid in parked:
+                row = cache.get(vid)
+                if row is None:
+                    ln, wd = V.getLength(vid), V.getWidth(vid)
+                    fx, fy = V.getPosition(vid)
+                    h = rad(90.0 - V.getAngle(vid))
+                    row = cache[vid] = (fx - 0.5 * ln * cos(h), fy - 0.5 * ln * sin(h), h, 0.0, 0.0, ln, wd,
+                                        NodeKind.BV, 0.0, 0.0, 0.0, -1, 1)
+                rows.append(row)
+                continue
             dims = self._dims.get(vid)
             if dims is None:
                 dims = self._dims[vid] = (V.getLength(vid), V.getWidth(vid))
-            fx, fy = V.getPosition(vid)
-            h = math.radians(90.0 - V.getAngle(vid))
             ln = dims[0]
-            parked = vid in self._parked
-            bv[k] = (fx - 0.5 * ln * math.cos(h), fy - 0.5 * ln * math.sin(h), h,
-                     0.0 if parked else V.getSpeed(vid), 0.0 if parked else V.getAcceleration(vid), ln, dims[1],
-                     -1 if parked else V.getLaneIndex(vid) - self.scenario.first_drive_lane)
-        pd = np.zeros((npd, 5))  # x, y, h, v, a
-        for k, pid in enumerate(ped_ids):
+            fx, fy = V.getPosition(vid)
+            h = rad(90.0 - V.getAngle(vid))
+            ph = prev.get(vid)
+            yaw = 0.0 if ph is None else ((h - ph + math.pi) % (2 * math.pi) - math.pi) / dt
+            lane = V.getLaneIndex(vid) - lane0
+            rows.append((fx - 0.5 * ln * cos(h), fy - 0.5 * ln * sin(h), h, V.getSpeed(vid), V.getAcceleration(vid), ln,
+                         dims[1], NodeKind.BV, 1.0, yaw, 0.0, lane, 0))
+        for pid in ped_ids:
             x, y = P.getPosition(pid)
-            pd[k, :4] = (x, y, math.radians(90.0 - P.getAngle(pid)), P.getSpeed(pid))
+            h = rad(90.0 - P.getAngle(pid))
+            ph = prev.get(pid)
+            yaw = 0.0 if ph is None else ((h - ph + math.pi) % (2 * math.pi) - math.pi) / dt
+            rows.append((x, y, h, P.getSpeed(pid), 0.0, 0.3, 0.5, NodeKind.PED, 0.0, yaw, 0.0, -1, 0))
         live = np.flatnonzero(self.alive)
-        na = len(live)
+        na, nb, npd = len(live), len(bv_ids), len(ped_ids)
         m = na + nb + npd
-        w = np.zeros((m, KIN_FEATURES))
-        w[:na, Kin.X] = self._av[live, 0]
-        w[:na, Kin.Y] = self._av[live, 1]
-        w[:na, Kin.HEADING] = self._av[live, 2]
-        w[:na, Kin.SPEED] = self._av[live, 3]
-        w[:na, Kin.ACCEL] = self._av_acc[live]
-        w[:na, Kin.LENGTH] = self._av_len[live]
-        w[:na, Kin.WIDTH] = self._av_wid[live]
-        w[:na, Kin.KIND] = NodeKind.AV
-        w[:na, Kin.ON_ROAD] = 1.0
-        w[:na, Kin.YAW_RATE] = self._av_yaw[live]
-        s = slice(na, na + nb)
-        w[s, Kin.X], w[s, Kin.Y], w[s, Kin.HEADING], w[s, Kin.SPEED] = bv[:, 0], bv[:, 1], bv[:, 2], bv[:, 3]
-        w[s, Kin.ACCEL], w[s, Kin.LENGTH], w[s, Kin.WIDTH] = bv[:, 4], bv[:, 5], bv[:, 6]
-        w[s, Kin.KIND] = NodeKind.BV
-        w[s, Kin.ON_ROAD] = bv[:, 7] >= 0
-        p = slice(na + nb, m)
-        w[p, Kin.X], w[p, Kin.Y], w[p, Kin.HEADING], w[p, Kin.SPEED] = pd[:, 0], pd[:, 1], pd[:, 2], pd[:, 3]
-        w[p, Kin.LENGTH], w[p, Kin.WIDTH] = 0.3, 0.5
-        w[p, Kin.KIND] = NodeKind.PED
+        full = np.empty((m, KIN_FEATURES + 2))
+        if rows:
+            full[na:] = rows
+        s = self._av[live]
+        full[:na, : Kin.ACCEL] = s
+        full[:na, Kin.ACCEL] = self._av_acc[live]
+        full[:na, Kin.LENGTH] = self._av_len[live]
+        full[:na, Kin.WIDTH] = self._av_wid[live]
+        full[:na, Kin.KIND] = NodeKind.AV
+        full[:na, Kin.ON_ROAD] = 1.0
+        full[:na, Kin.YAW_RATE] = self._av_yaw[live]
+        full[:na, Kin.LAT_OFFSET] = 0.0
+        full[:na, KIN_FEATURES] = self._av_lane[live]
+        full[:na, KIN_FEATURES + 1] = 0
+        w = full[:, :KIN_FEATURES]
         if npd:
-            w[p, Kin.ON_ROAD] = self.on_road(pd[:, 0], pd[:, 1])
+            pr = slice(na + nb, m)
+            w[pr, Kin.ON_ROAD] = self.on_road(w[pr, Kin.X], w[pr, Kin.Y])
         ids = [self.agents[i] for i in live] + bv_ids + ped_ids
-        # yaw rates of BVs and pedestrians from the heading change since the last step
-        prev = self._prev_heading
-        ph = np.array([prev.get(i, np.nan) for i in ids[na:]])
-        if m > na:
-            yaw = _wrap(w[na:, Kin.HEADING] - ph) / self.step_length
-            w[na:, Kin.YAW_RATE] = np.where(np.isfinite(yaw), yaw, 0.0)
         self._prev_heading = dict(zip(ids, w[:, Kin.HEADING].tolist()))
-        lane = np.full(m, -1)
-        lane[:na] = self._av_lane[live]
-        lane[na : na + nb] = bv[:, 7]
-        self._w, self._ids, self._lane, self._live = w, ids, lane, live
+        self._w, self._ids, self._lane, self._live = w, ids, full[:, KIN_FEATURES].astype(np.int64), live
         self._n_live, self._nb, self._np = na, nb, npd
-        self._is_parked = np.zeros(m, dtype=bool)
-        if self._parked:
-            self._is_parked[na : na + nb] = [v in self._parked for v in bv_ids]
+        self._is_parked = full[:, KIN_FEATURES + 1] > 0
 
     # ------------------------------------------------------------------ features
     def _neighbour_features(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -535,11 +540,16 @@ class MASCSSimulation:
         if not len(live):
             return mask
         s = self._av[live]
-        acc, steer = ACTION_TABLE[:, 0][None], ACTION_TABLE[:, 1][None]
+        acc, steer = _ACC[None], _STEER[None]
         x, y, psi, v = (s[:, i : i + 1] for i in range(4))
         ok = np.ones((len(live), N_ACTIONS), dtype=bool)
-        vmax = self.scenario.v_max
-        xn, yn, pn, vn = bicycle_step(x, y, psi, v, acc, steer, self.step_length, vmax)
+        vmax, dt = self.scenario.v_max, self.step_length
+        # the bicycle model of actions.bicycle_step, with the per-action constants precomputed
+        cp, sp = np.cos(psi), np.sin(psi)
+        vdt = v * dt
+        xn = x + vdt * (cp * _COS_B - sp * _SIN_B)
+        yn = y + vdt * (sp * _COS_B + cp * _SIN_B)
+        pn = psi + vdt * _YAW_GAIN
         if "a" in self.constraints:  # the whole box stays on the drivable area after the step
             c, sn = np.cos(pn)[..., None], np.sin(pn)[..., None]
             dl = _CORNERS[:, 0] * self._av_len[live, None, None]  # [L, 1, 4]

@@ -83,22 +83,17 @@ def segments_hit_boxes(ax_, ay_, bx_, by_, cx, cy, ch, cl, cw) -> np.ndarray:
     """
     c, s = np.cos(ch), np.sin(ch)
     # segment end points in the box frame
-    ux0 = (ax_ - cx) * c + (ay_ - cy) * s
-    uy0 = -(ax_ - cx) * s + (ay_ - cy) * c
-    ux1 = (bx_ - cx) * c + (by_ - cy) * s
-    uy1 = -(bx_ - cx) * s + (by_ - cy) * c
-    t0 = np.zeros(np.broadcast(ux0, ux1, cl).shape)
-    t1 = np.ones_like(t0)
-    empty = np.zeros(t0.shape, dtype=bool)
+    ex0, ey0, ex1, ey1 = ax_ - cx, ay_ - cy, bx_ - cx, by_ - cy
+    ux0, uy0 = ex0 * c + ey0 * s, ey0 * c - ex0 * s
+    ux1, uy1 = ex1 * c + ey1 * s, ey1 * c - ex1 * s
+    t0, t1 = 0.0, 1.0
     for p0, p1, half in ((ux0, ux1, 0.5 * np.asarray(cl)), (uy0, uy1, 0.5 * np.asarray(cw))):
         d = p1 - p0
-        par = np.abs(d) < 1e-12
-        empty |= par & (np.abs(p0) > half)
-        d_safe = np.where(par, 1.0, d)
-        ta = (-half - p0) / d_safe
-        tb = (half - p0) / d_safe
-        lo = np.where(par, -np.inf, np.minimum(ta, tb))
-        hi = np.where(par, np.inf, np.maximum(ta, tb))
-        t0 = np.maximum(t0, lo)
-        t1 = np.minimum(t1, hi)
-    return (~empty) & (t0 <= t1)
+        # a segment parallel to the slab gets a tiny slope: its entry/exit times go to -/+ huge when it lies
+        # inside the slab and both to the same side (empty intersection) when it lies outside
+        d = np.where(d == 0, 1e-12, d)
+        ta = (-half - p0) / d
+        tb = (half - p0) / d
+        t0 = np.maximum(t0, np.minimum(ta, tb))
+        t1 = np.minimum(t1, np.maximum(ta, tb))
+    return t0 <= t1
