@@ -242,3 +242,22 @@ def test_mask_predicts_with_the_bicycle_model():
                 break
     finally:
         sim.close()
+
+
+def test_small_max_nodes_keeps_the_nearest():
+    sim = MASCSSimulation("lveb", n_av=2, max_nodes=4, horizon=5)
+    try:
+        obs = sim.reset(seed=2)
+        assert obs["nodes"].shape == (2, 4, NODE_FEATURES) and obs["node_mask"].all()
+        ids, w = sim.world_kinematics()
+        for i in range(2):
+            k = obs["kinematics"][i]
+            d_kept = np.hypot(k[:, Kin.X] - k[0, Kin.X], k[:, Kin.Y] - k[0, Kin.Y])
+            d_all = np.sort(np.hypot(w[:, Kin.X] - w[i, Kin.X], w[:, Kin.Y] - w[i, Kin.Y]))
+            np.testing.assert_allclose(np.sort(d_kept), d_all[:4], atol=1e-3)
+        with pytest.raises(ValueError, match="seed must be a non-negative integer"):
+            sim.reset(seed=-1)
+        with pytest.raises(ValueError, match="max_nodes=1 must be at least n_av=2"):
+            MASCSSimulation("lveb", n_av=2, max_nodes=1)
+    finally:
+        sim.close()

@@ -302,6 +302,8 @@ class MASCSSimulation:
         """Start a new episode (a random variant of the scenario drawn from ``seed``); returns the observation."""
         if seed is None:
             seed = int(np.random.SeedSequence().generate_state(1)[0]) % _EVAL_BASE
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
         self._seed = int(seed)
         rng = np.random.default_rng(self._seed)
         self.backend.start_or_load(self._sumo_args(self._seed))
