@@ -7,6 +7,7 @@ from drs_torchrl.contract import INFO_FIELDS, KIN_FEATURES, N_ACTIONS, NODE_FEAT
 from drs_torchrl.envs.actions import ACTION_TABLE
 from drs_torchrl.envs.backends import LibsumoBusyError
 from drs_torchrl.envs.core import EVAL_SEEDS, SCENARIOS, MASCSSimulation, eval_seeds, train_seed
+from drs_torchrl.geometry import boxes_overlap
 
 
 @pytest.fixture
@@ -168,14 +169,24 @@ def test_horizon_truncates():
         sim.close()
 
 
-@pytest.mark.parametrize("n_av", [3, 4])
-def test_three_and_four_avs(n_av):
-    sim = MASCSSimulation("lveb", n_av=n_av, horizon=10)
+@pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.parametrize("n_av", [1, 3, 4])
+def test_one_three_and_four_avs(scenario, n_av):
+    sim = MASCSSimulation(scenario, n_av=n_av, horizon=10)
     try:
-        obs = sim.reset(seed=7)
-        assert obs["node_mask"].shape[0] == n_av and obs["node_mask"][:, :n_av].all()
-        r = sim.step(np.zeros(n_av, dtype=np.int64))
-        assert r.reward.shape == (n_av,)
+        for seed in (7, 8):
+            obs = sim.reset(seed=seed)
+            assert obs["node_mask"].shape[0] == n_av and obs["node_mask"][:, 0].all()
+            ids, w = sim.world_kinematics()
+            assert ids[:n_av] == list(sim.agents) and (w[:n_av, Kin.KIND] == NodeKind.AV).all()
+            # every participant starts on its own spot: no two boxes overlap; the AVs are on the road
+            assert sim.on_road(w[:n_av, Kin.X], w[:n_av, Kin.Y]).all()
+            b = [w[:, c] for c in (Kin.X, Kin.Y, Kin.HEADING, Kin.LENGTH, Kin.WIDTH)]
+            ov = boxes_overlap(*(c[:, None] for c in b), *(c[None, :] for c in b))
+            np.fill_diagonal(ov, False)
+            assert not ov.any()
+            r = sim.step(np.zeros(n_av, dtype=np.int64))
+            assert r.reward.shape == (n_av,) and r.obs["nodes"].shape[0] == n_av
     finally:
         sim.close()
 

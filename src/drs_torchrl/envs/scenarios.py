@@ -382,8 +382,8 @@ class RPC(Scenario):
 class IJ(Scenario):
     """Intersection jaywalking: a group of pedestrians crosses the AVs' exit arm of a priority intersection.
 
-    AVs approach the junction eastbound (2 lanes) and go straight. ``n_peds`` pedestrians wait at the south-east
-    corner; when the first AV is ``trigger_tta`` s from the unmarked crossing of the east arm (x = 4.2 m), each
+    AVs approach the junction eastbound (2 lanes) and go straight. ``n_peds`` pedestrians wait in a queue on the
+    sidewalk at the south-east corner; when the first AV is ``trigger_tta`` s from the unmarked crossing of the east arm (x = 4.2 m), each
     starts after its own delay (``ped_delay``) at its own speed (``ped_speed``) and walks north across all four lanes
     of the east arm, ignoring vehicles (``jmIgnoreFoeProb=1``). BVs: westbound traffic on the east arm, one car on
     each minor approach (yielding to the main road), one behind the last AV of each lane.
@@ -419,7 +419,9 @@ class IJ(Scenario):
         p = {k: self.u(rng, k) for k in ("av_speed", "av_x", "trigger_tta")}
         lo, hi = self.params["n_peds"]
         p["n_peds"] = n = int(rng.integers(int(lo), int(hi) + 1))
-        p["peds"] = [(139.5 - rng.uniform(0.0, 1.5), self.u(rng, "ped_speed"), self.u(rng, "ped_delay")) for _ in range(n)]
+        # the group waits in a queue on the sidewalk near the corner, 0.6..0.9 m apart
+        pos = 139.5 - np.cumsum(np.r_[0.0, rng.uniform(0.6, 0.9, n - 1)])
+        p["peds"] = [(float(x), self.u(rng, "ped_speed"), self.u(rng, "ped_delay")) for x in rng.permutation(pos)]
         lanes, pos = _formation(rng, n_av, 2, p["av_x"], int(rng.integers(2)), self.params["av_spacing"], self.params["side_dx"])
         p["av"] = [(ln, x - self.edge_start, p["av_speed"]) for ln, x in zip(lanes, pos)]
         bvs = []
