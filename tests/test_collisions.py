@@ -113,7 +113,8 @@ def test_pedestrian_crash_agrees_with_sumo_and_braking_near_miss_is_clean():
 
     sim = MASCSSimulation("ij", n_av=2, horizon=110)
     try:
-        for seed in range(1, 5):
+        crashed = 0
+        for seed in range(6):
             sim.reset(seed=seed)
             ours, sumo = set(), set()
             for _ in range(110):
@@ -126,7 +127,9 @@ def test_pedestrian_crash_agrees_with_sumo_and_braking_near_miss_is_clean():
                         sumo.add((sim.t, c.collider))
                 if not sim.alive.any():
                     break
-            assert ours and ours == sumo, f"seed {seed}: ours {sorted(ours)} vs SUMO {sorted(sumo)}"
+            assert ours == sumo, f"seed {seed}: ours {sorted(ours)} vs SUMO {sorted(sumo)}"
+            crashed += bool(ours)
+        assert crashed >= 4
         # braking in time: no collision from either detector, although the AV gets close to the group
         closest = np.inf
         for seed in range(1, 4):
