@@ -305,3 +305,29 @@ def test_outputs_are_ordinary_tensors_usable_in_autograd():
     w = torch.ones(1, requires_grad=True)
     (td["agents", "alpha"] * w * td["agents", "risk"]).sum().backward()  # would fail on inference-mode tensors
     assert w.grad is not None and not td["agents", "risk"].is_inference()
+
+
+def test_numpy_and_torch_backends_agree():
+    """CPU steps run the DCZ code on NumPy views, other tensors (grad, devices) on torch: same numbers."""
+    g = torch.Generator().manual_seed(5)
+    B, A, N = 4, 2, 10
+    kin = torch.zeros(B, A, N, KIN_FEATURES)
+    kin[..., Kin.X] = torch.rand(B, A, N, generator=g) * 60 - 10
+    kin[..., Kin.Y] = torch.rand(B, A, N, generator=g) * 10 - 5
+    kin[..., Kin.HEADING] = torch.randn(B, A, N, generator=g)
+    kin[..., Kin.SPEED] = torch.rand(B, A, N, generator=g) * 15
+    kin[..., Kin.ACCEL] = torch.randn(B, A, N, generator=g) * 4
+    kin[..., Kin.LENGTH], kin[..., Kin.WIDTH] = 4.5, 1.8
+    kin[..., Kin.KIND] = torch.randint(0, 4, (B, A, N), generator=g).float()
+    kin[..., 0, Kin.KIND] = NodeKind.AV
+    kin[..., Kin.ON_ROAD] = 1.0
+    kin[..., Kin.LAT_OFFSET] = kin[..., Kin.Y]
+    am = torch.rand(B, A, N_ACTIONS, generator=g) > 0.3
+    ann = DCZRiskAnnotator(ttc_mask_threshold=2.0, action_table=_table(), vehicle_pet=True)
+    fast = ann._compute(kin, None, am)
+    slow = ann._compute(kin.clone().requires_grad_(), None, am)  # autograd input: the torch path
+    for key in ("risk", "ttc", "pet", "events", "action_mask", "ttc_nodes", "pet_nodes"):
+        torch.testing.assert_close(fast[key], slow[key].detach(), msg=key)
+    assert all(fast[key].dtype == torch.float32 for key in ("risk", "ttc", "pet", "ttc_nodes", "pet_nodes"))
+    assert fast["events"].dtype == torch.bool and fast["action_mask"].dtype == torch.bool
+    assert (fast["risk"] > 0.1).any() and torch.isfinite(fast["pet"]).any() and fast["events"].any()

@@ -31,7 +31,9 @@ Examples:
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -48,6 +50,30 @@ __all__ = [
 ]
 
 _EPS = 1e-9
+
+
+def _np_unbind(x):
+    return tuple(np.moveaxis(x, -1, 0))
+
+
+#: the array functions the implementation needs, for torch tensors and for NumPy arrays (same code, two backends:
+#: NumPy has a far lower per-call overhead on the tiny arrays of one env step)
+_TORCH = SimpleNamespace(
+    cos=torch.cos, sin=torch.sin, abs=torch.abs, sign=torch.sign, where=torch.where, stack=torch.stack,
+    concat=torch.cat, minimum=torch.minimum, maximum=torch.maximum, amax=torch.amax, amin=torch.amin,
+    broadcast=torch.broadcast_tensors, swapaxes=torch.swapaxes, full_like=torch.full_like, clip=torch.clamp,
+    finfo=torch.finfo, unbind=lambda x: x.unbind(-1), astype=lambda x, like: x.to(like.dtype),
+)
+_NUMPY = SimpleNamespace(
+    cos=np.cos, sin=np.sin, abs=np.abs, sign=np.sign, where=np.where, stack=np.stack,
+    concat=np.concatenate, minimum=np.minimum, maximum=np.maximum, amax=np.amax, amin=np.amin,
+    broadcast=np.broadcast_arrays, swapaxes=np.swapaxes, full_like=np.full_like, clip=np.clip,
+    finfo=np.finfo, unbind=_np_unbind, astype=lambda x, like: x.astype(like.dtype),
+)
+
+
+def _ns(x) -> SimpleNamespace:
+    return _NUMPY if isinstance(x, np.ndarray) else _TORCH
 _FLIP = torch.tensor([-1.0, 1.0])
 _STATE_COLS = int(Kin.WIDTH) + 1
 assert (Kin.X, Kin.Y, Kin.HEADING, Kin.SPEED, Kin.ACCEL, Kin.LENGTH, Kin.WIDTH) == tuple(range(_STATE_COLS))
@@ -66,27 +92,31 @@ def _sat_windows(a: Tensor, b: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         window of box 1 inside the strip swept by box 2, axis ``n1`` (index 1) that of box 2 inside the strip of
         box 1. Written as a few batched products so that the tiny per-step batches need few kernel launches.
     """
-    ax_a, ax_b = torch.broadcast_tensors(_box_axes(a), _box_axes(b))  # [..., 4]: (cos, sin, -sin, cos) each
-    axes = torch.stack((ax_a, ax_b), -2).unflatten(-1, (2, 2)).flatten(-3, -2)  # [..., 4, 2]: u1, n1, u2, n2
-    gram = axes @ axes.transpose(-1, -2)  # [..., 4, 4] axis-by-axis cosines
-    half = torch.cat(torch.broadcast_tensors(a[..., 5:7], b[..., 5:7]), -1) * 0.5  # (l1, w1, l2, w2) / 2
-    r = (gram.abs() @ half.unsqueeze(-1)).squeeze(-1)  # summed projected half extents per axis
+    xp = _ns(a)
+    ax_a, ax_b = xp.broadcast(_box_axes(a, xp), _box_axes(b, xp))  # [..., 4]: (cos, sin, -sin, cos) each
+    axes = xp.stack((ax_a, ax_b), -2)
+    axes = axes.reshape(axes.shape[:-2] + (4, 2))  # [..., 4, 2]: rows u1, n1, u2, n2
+    gram = axes @ xp.swapaxes(axes, -1, -2)  # [..., 4, 4] axis-by-axis cosines
+    half = xp.concat(xp.broadcast(a[..., 5:7], b[..., 5:7]), -1) * 0.5  # (l1, w1, l2, w2) / 2
+    r = (xp.abs(gram) @ half[..., None])[..., 0]  # summed projected half extents per axis
     rel_v = b[..., 3:4] * ax_b[..., :2] - a[..., 3:4] * ax_a[..., :2]
-    sq = axes @ torch.stack((b[..., :2] - a[..., :2], rel_v), -1)  # [..., 4, 2]: distance and closing rate per axis
+    sq = axes @ xp.stack((b[..., :2] - a[..., :2], rel_v), -1)  # [..., 4, 2]: distance and closing rate per axis
     dist, rate = sq[..., 0], sq[..., 1]
-    static = rate.abs() <= _EPS
-    inv = 1.0 / rate.masked_fill(static, 1.0)
+    static = xp.abs(rate) <= _EPS
+    inv = 1.0 / xp.where(static, 1.0, rate)
     ta, tb = (r + dist) * -inv, (r - dist) * inv
     # an axis without relative motion either always overlaps (no constraint: -inf, inf) or never does (inf, -inf)
-    always = torch.where(dist.abs() <= r, -torch.inf, torch.inf)
-    return torch.where(static, always, torch.minimum(ta, tb)), torch.where(static, -always, torch.maximum(ta, tb)), \
-        gram[..., 0, 3]
+    inf = xp.full_like(dist, math.inf)
+    always = xp.where(xp.abs(dist) <= r, -inf, inf)
+    t_enter = xp.where(static, always, xp.minimum(ta, tb))
+    t_exit = xp.where(static, -always, xp.maximum(ta, tb))
+    return t_enter, t_exit, gram[..., 0, 3]
 
 
-def _box_axes(state: Tensor) -> Tensor:
+def _box_axes(state, xp):
     h = state[..., 2]
-    c, s = torch.cos(h), torch.sin(h)
-    return torch.stack((c, s, -s, c), -1)
+    c, s = xp.cos(h), xp.sin(h)
+    return xp.stack((c, s, -s, c), -1)
 
 
 def _pack(x: Tensor, y: Tensor, h: Tensor, v: Tensor, l: Tensor, w: Tensor) -> Tensor:
@@ -94,9 +124,10 @@ def _pack(x: Tensor, y: Tensor, h: Tensor, v: Tensor, l: Tensor, w: Tensor) -> T
     return torch.stack((x, y, h, v, torch.zeros_like(x), l, w), -1)
 
 
-def _ttc_from_windows(t_enter: Tensor, t_exit: Tensor) -> Tensor:
-    t_in, t_out = t_enter.amax(-1), t_exit.amin(-1)
-    return t_in.clamp_min(0.0).masked_fill_((t_in > t_out) | (t_out < 0), torch.inf)
+def _ttc_from_windows(t_enter, t_exit):
+    xp = _ns(t_enter)
+    t_in, t_out = xp.amax(t_enter, -1), xp.amin(t_exit, -1)
+    return xp.where((t_in > t_out) | (t_out < 0), math.inf, xp.clip(t_in, 0.0, None))
 
 
 def swept_box_ttc(
@@ -115,13 +146,13 @@ def swept_box_ttc(
     return _ttc_from_windows(t_enter, t_exit)
 
 
-def ttc_from_kinematics(kinematics: Tensor, node_mask: Tensor | None = None, ego_index: int = 0) -> Tensor:
+def ttc_from_kinematics(kinematics: Tensor, node_mask: Tensor | None | bool = None, ego_index: int = 0) -> Tensor:
     """TTC from the ego node to every node of an ego-centric kinematics tensor.
 
     Args:
         kinematics: ``[..., N, K]`` raw kinematics (columns :class:`drs_torchrl.contract.Kin`).
         node_mask: ``[..., N]`` bool, True for real participants; padding gets ``inf``. Defaults to
-            ``kinematics[..., Kin.KIND] != 0``.
+            ``kinematics[..., Kin.KIND] != 0``; ``False`` skips masking (the caller masks).
         ego_index: the ego node (0 in the contract); its own entry is ``inf``.
 
     Returns:
@@ -133,9 +164,11 @@ def ttc_from_kinematics(kinematics: Tensor, node_mask: Tensor | None = None, ego
     state = k[..., :_STATE_COLS]  # x, y, heading, speed, accel, length, width
     t_enter, t_exit, _ = _sat_windows(state[..., ego_index : ego_index + 1, :], state)
     ttc = _ttc_from_windows(t_enter, t_exit)
-    valid = node_mask.clone()
+    if node_mask is False:  # raw values for every node, the caller masks
+        return ttc
+    valid = node_mask & True  # a copy, for torch and NumPy alike
     valid[..., ego_index] = False
-    return torch.where(valid, ttc, torch.inf)
+    return _ns(ttc).where(valid, ttc, math.inf)
 
 
 def strip_occupancy(
@@ -249,27 +282,28 @@ def _ttc_pet_packed(
     a: Tensor, b: Tensor, *, horizon: float, min_crossing_angle: float, min_speed: float,
     crossing_only: bool | Tensor,
 ) -> tuple[Tensor, Tensor]:
+    xp = _ns(a)
     t_enter, t_exit, sin12 = _sat_windows(a, b)
     ttc = _ttc_from_windows(t_enter, t_exit)
     # windows of box 2 inside the strip of box 1 (axis n1) and of box 1 inside the strip of box 2 (axis n2)
     w_in, w_out = t_enter[..., 1::2], t_exit[..., 1::2]  # [..., 2]: (box 2, box 1)
     # PET = max(t2_in - t1_out, t1_in - t2_out, 0): whoever comes second enters after the first has left
-    pet = (w_in - w_out.flip(-1)).amax(-1).clamp_min(0.0)
-    dead = (w_in > w_out).any(-1) | (w_out.amax(-1) < 0)  # no shared area, or the conflict is over
+    pet = xp.clip(xp.amax(w_in - w_out[..., [1, 0]], -1), 0.0, None)
+    dead = (w_in > w_out).any(-1) | (xp.amax(w_out, -1) < 0)  # no shared area, or the conflict is over
     if math.isfinite(horizon):
-        dead |= w_in.amax(-1) > horizon  # the encroachment starts beyond the horizon
-    pet = pet.masked_fill_(dead, torch.inf)
+        dead = dead | (xp.amax(w_in, -1) > horizon)  # the encroachment starts beyond the horizon
+    pet = xp.where(dead, math.inf, pet)
     # crossing paths: both moving and headings at least `min_crossing_angle` apart; else degenerate
-    degenerate = (sin12.abs() < math.sin(min_crossing_angle)) | (
-        torch.minimum(a[..., 3].abs(), b[..., 3].abs()) <= min_speed)
-    if isinstance(crossing_only, Tensor) or not crossing_only:
-        # degenerate paths: 0 when the swept boxes collide within the horizon, else inf
-        lim = horizon if math.isfinite(horizon) else torch.finfo(ttc.dtype).max  # ttc is inf for no collision
-        degen = torch.where(ttc <= lim, 0.0, torch.inf)
-        if isinstance(crossing_only, Tensor):
-            degen = degen.masked_fill(crossing_only, torch.inf)
-        return ttc, torch.where(degenerate, degen, pet)
-    return ttc, pet.masked_fill_(degenerate, torch.inf)
+    degenerate = (xp.abs(sin12) < math.sin(min_crossing_angle)) | (
+        xp.minimum(xp.abs(a[..., 3]), xp.abs(b[..., 3])) <= min_speed)
+    if crossing_only is True:
+        return ttc, xp.where(degenerate, math.inf, pet)
+    # degenerate paths: 0 when the swept boxes collide within the horizon, else inf (ttc is inf for no collision)
+    lim = horizon if math.isfinite(horizon) else float(xp.finfo(ttc.dtype).max)
+    hit = ttc <= lim
+    if crossing_only is not False:  # per pair
+        hit = hit & ~crossing_only
+    return ttc, xp.where(degenerate & hit, 0.0, xp.where(degenerate, math.inf, pet))
 
 
 def pet_from_kinematics(
@@ -314,7 +348,7 @@ def pet_from_kinematics(
 
 def ttc_pet_from_kinematics(
     kinematics: Tensor,
-    node_mask: Tensor | None = None,
+    node_mask: Tensor | None | bool = None,
     ego_index: int = 0,
     *,
     horizon: float = float("inf"),
@@ -325,6 +359,9 @@ def ttc_pet_from_kinematics(
     """``(ttc_from_kinematics(...), pet_from_kinematics(...))`` from one separating-axis computation.
 
     ``crossing_only`` may be a ``[..., N]`` bool tensor (per node), see :func:`swept_box_ttc_pet`.
+    ``node_mask=False`` skips masking (the ego's and padding entries are then meaningless; the caller masks).
+    ``kinematics`` may also be a NumPy array (then so are the results): the same code, with NumPy's much lower
+    per-call overhead on the tiny arrays of a single env step.
 
     Examples:
         >>> import torch
@@ -336,13 +373,16 @@ def ttc_pet_from_kinematics(
         (tensor([inf, 1.]), tensor([inf, 0.]))
     """
     k = kinematics
-    if node_mask is None:
-        node_mask = k[..., Kin.KIND] != 0
     state = k[..., :_STATE_COLS]  # x, y, heading, speed, accel, length, width
     ttc, pet = _ttc_pet_packed(
         state[..., ego_index : ego_index + 1, :], state,
         horizon=horizon, min_crossing_angle=min_crossing_angle, min_speed=min_speed, crossing_only=crossing_only,
     )
-    valid = node_mask.clone()
+    if node_mask is False:  # raw values for every node, the caller masks (used by the risk annotator)
+        return ttc, pet
+    if node_mask is None:
+        node_mask = k[..., Kin.KIND] != 0
+    valid = node_mask & True  # a copy, for torch and NumPy alike
     valid[..., ego_index] = False
-    return torch.where(valid, ttc, torch.inf), torch.where(valid, pet, torch.inf)
+    xp = _ns(ttc)
+    return xp.where(valid, ttc, math.inf), xp.where(valid, pet, math.inf)

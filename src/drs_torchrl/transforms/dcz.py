@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torch import Tensor
@@ -17,7 +18,8 @@ from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
 from drs_torchrl.contract import EVENT_NAMES, Keys, Kin, NodeKind
-from drs_torchrl.geometry import ttc_pet_from_kinematics
+from drs_torchrl.geometry import ttc_from_kinematics, ttc_pet_from_kinematics
+from drs_torchrl.geometry.surrogate import _ns
 
 __all__ = ["DCZRiskAnnotator", "forbidden_under_low_ttc"]
 
@@ -203,7 +205,7 @@ class DCZRiskAnnotator(Transform):
         self.register_buffer("_scales", torch.tensor([self.ttc_scale, self.pet_scale]), persistent=False)
         self.register_buffer("_taus", torch.tensor([self.tau_v2v, self.tau_v2p]), persistent=False)
         rh = 0.0 if self.road_heading is None else self.road_heading
-        self.register_buffer("_road_dir", torch.tensor([math.cos(rh), math.sin(rh)]), persistent=False)
+        self._road_dir_f = (math.cos(rh), math.sin(rh))
         inf, tiny = math.inf, 1e-6
         # per event: bounds on [lon, |lat|, accel, on_road, v_toward]; lon > 0 is "ahead" (tiny: strictly ahead)
         self.register_buffer("_event_lo", torch.tensor([
@@ -236,54 +238,95 @@ class DCZRiskAnnotator(Transform):
             per-node ``ttc_nodes``, ``pet_nodes`` (``[..., N]``) and ``mask_ttc`` (``[..., 1]``, the TTC constraint
             (e) looks at).
         """
-        # inference mode skips autograd bookkeeping (these tiny per-step kernels are overhead-bound); the outputs are
-        # cloned out of it so that they behave as ordinary tensors downstream (e.g. alpha inside a loss)
+        return self._compute(kinematics, node_mask)
+
+    def _compute(self, kin: Tensor, mask: Tensor | None, action_mask: Tensor | None = None) -> dict[str, Tensor]:
+        """Runs :meth:`_annotate` (and constraint (e) if ``action_mask`` is given) and returns torch tensors.
+
+        CPU tensors that need no gradient go through NumPy views of the same memory: the arrays of one env step are
+        tiny, so the cost is per-call overhead, which NumPy has far less of than torch. Other tensors (other devices)
+        run the same code on torch, in inference mode, and are cloned out of it so that they behave as ordinary
+        tensors downstream (e.g. alpha inside a loss).
+        """
+        if kin.device.type == "cpu" and not kin.requires_grad and kin.dtype in (torch.float32, torch.float64):
+            with np.errstate(all="ignore"):  # inf - inf in windows that the masks discard anyway
+                out = self._annotate(kin.numpy(), None if mask is None else mask.numpy())
+                if action_mask is not None:
+                    out["action_mask"] = self._mask_e(action_mask.numpy(), out["mask_ttc"])
+            return {key: torch.from_numpy(np.ascontiguousarray(val)) for key, val in out.items()}
         with torch.inference_mode():
-            out = self._annotate(kinematics, node_mask)
+            out = self._annotate(kin, mask)
+            if action_mask is not None:
+                out["action_mask"] = self._mask_e(action_mask, out["mask_ttc"])
         return {key: val.clone() for key, val in out.items()}
 
-    def _annotate(self, k: Tensor, node_mask: Tensor | None) -> dict[str, Tensor]:
-        kind = k[..., Kin.KIND]
-        not_ego = torch.ones(k.shape[-2], dtype=torch.bool, device=k.device)
-        not_ego[0] = False
-        node_mask = (kind != NodeKind.PAD) & not_ego if node_mask is None else node_mask & (kind != NodeKind.PAD) & not_ego
-        is_ped = node_mask & (kind == NodeKind.PED)
-        is_veh = node_mask ^ is_ped  # AVs and BVs
+    def _consts(self, ref) -> dict:
+        """The constant arrays of the computation, cached per backend, dtype and device."""
+        numpy = isinstance(ref, np.ndarray)
+        key = ("numpy", ref.dtype) if numpy else (ref.dtype, ref.device)
+        cache = self.__dict__.setdefault("_const_cache", {})
+        if key not in cache:
+            names = ("_weights", "_scales", "_taus", "_event_lo", "_event_hi")
+            cache[key] = {n: getattr(self, n).numpy().astype(ref.dtype) if numpy else getattr(self, n).to(ref)
+                          for n in names}
+            if self.forbidden is not None:
+                cache[key]["forbidden"] = self.forbidden.numpy() if numpy else self.forbidden.to(ref.device)
+        return cache[key]
+
+    def _annotate(self, k, node_mask) -> dict:
+        """The whole DCZ computation on a torch tensor or a NumPy array ``[..., N, K]`` (same code, both backends)."""
+        xp = _ns(k)
+        c = self._consts(k)
+        x, y, heading, speed, accel, _, _, kind, on_road, yaw_rate, lat = xp.unbind(k)
+        real = kind != NodeKind.PAD
+        real[..., 0] = False  # the ego itself
+        if node_mask is not None:
+            real = real & node_mask
+        is_ped = real & (kind == NodeKind.PED)
+        is_veh = real ^ is_ped  # AVs and BVs
 
         # one separating-axis pass gives the TTC and the PET to every node; vehicle pairs only keep crossing PETs
-        ttc_all, pet_all = ttc_pet_from_kinematics(
-            k, node_mask, horizon=self.pet_horizon, min_crossing_angle=self.min_crossing_angle, crossing_only=is_veh)
-        ttc_veh = ttc_all.masked_fill(~is_veh, torch.inf)
-        pet_nodes = pet_all if self.vehicle_pet else pet_all.masked_fill(is_veh, torch.inf)
-        ttc = ttc_veh.amin(-1, keepdim=True)
-        pet = pet_nodes.amin(-1, keepdim=True)
+        if self.vehicle_pet or bool(is_ped.any()):
+            ttc_all, pet_all = ttc_pet_from_kinematics(
+                k, False, horizon=self.pet_horizon, min_crossing_angle=self.min_crossing_angle, crossing_only=is_veh)
+            pet_nodes = xp.where(real if self.vehicle_pet else is_ped, pet_all, math.inf)
+        else:  # no pedestrian in any view: PET is inf everywhere, only the TTC is needed
+            ttc_all = ttc_from_kinematics(k, False)
+            pet_nodes = xp.full_like(ttc_all, math.inf)
+        ttc_veh = xp.where(is_veh, ttc_all, math.inf)
+        tp = xp.stack((xp.amin(ttc_veh, -1), xp.amin(pet_nodes, -1)), -1)  # [..., 2]: min TTC, min PET
 
         # hazard events, each a box constraint on per-node features in the ego's road frame:
         # [lon (m ahead along the road), |lat| (m from the ego lane centre), accel, on_road, v_toward (m/s)]
-        ego = k[..., :1, :]
+        dx, dy = x - x[..., :1], y - y[..., :1]
         if self.road_heading is None:
-            h0 = ego[..., Kin.HEADING]
-            lon = (k[..., Kin.X] - ego[..., Kin.X]) * torch.cos(h0) + (k[..., Kin.Y] - ego[..., Kin.Y]) * torch.sin(h0)
+            h0 = heading[..., :1]
+            lon = dx * xp.cos(h0) + dy * xp.sin(h0)
         else:
             h0 = self.road_heading
-            lon = (k[..., : Kin.Y + 1] - ego[..., : Kin.Y + 1]) @ self._road_dir.to(k)
-        lat = k[..., Kin.LAT_OFFSET]
+            lon = dx * self._road_dir_f[0] + dy * self._road_dir_f[1]
+        rel_h = heading - h0
         # lateral speed towards the ego lane centre, now or after `cut_in_lookahead` s of the current yaw rate
-        rel_h = k[..., Kin.HEADING] - h0
-        sin_h = torch.sin(torch.stack((rel_h, rel_h + k[..., Kin.YAW_RATE] * self.cut_in_lookahead), -1))
-        v_toward = k[..., Kin.SPEED] * torch.where(lat > 0, -sin_h.amin(-1), sin_h.amax(-1))
-        feats = torch.stack((lon, lat.abs(), k[..., Kin.ACCEL], k[..., Kin.ON_ROAD], v_toward), -1).unsqueeze(-2)
-        lo, hi = self._event_lo.to(k), self._event_hi.to(k)
-        inside = ((feats >= lo) & (feats <= hi)).all(-1)  # [..., N, 3]
-        events = (inside & torch.stack((is_veh, is_ped, is_veh), -1)).any(-2)
+        sin_h = xp.sin(xp.stack((rel_h, rel_h + yaw_rate * self.cut_in_lookahead), -1))
+        v_toward = xp.amax(sin_h * (speed * -xp.sign(lat))[..., None], -1)
+        feats = xp.stack((lon, xp.abs(lat), accel, on_road, v_toward), -1)[..., None, :]  # [..., N, 1, 5]
+        inside = ((feats >= c["_event_lo"]) & (feats <= c["_event_hi"])).all(-1)  # [..., N, 3]
+        events = (inside & xp.stack((is_veh, is_ped, is_veh), -1)).any(-2)
 
-        risk = self.risk_from(ttc, pet, events)
+        risk = self._risk(tp, events, c)
         if self.mask_front_only:
-            mask_ttc = ttc_veh.masked_fill(lon <= 0, torch.inf).amin(-1, keepdim=True)
+            mask_ttc = xp.amin(xp.where(lon > 0, ttc_veh, math.inf), -1)[..., None]
         else:
-            mask_ttc = ttc
-        return {"risk": risk, "ttc": ttc, "pet": pet, "events": events, "ttc_nodes": ttc_veh, "pet_nodes": pet_nodes,
-                "mask_ttc": mask_ttc}
+            mask_ttc = tp[..., :1]
+        return {"risk": risk, "ttc": tp[..., :1], "pet": tp[..., 1:], "events": events, "ttc_nodes": ttc_veh,
+                "pet_nodes": pet_nodes, "mask_ttc": mask_ttc}
+
+    def _risk(self, tp, events, c):
+        xp = _ns(tp)
+        norm = xp.clip(c["_scales"] / tp, None, 1.0)  # TTC_norm, PET_norm ...
+        norm = xp.where(tp > c["_taus"], 0.0, norm)  # ... only inside the DCZ
+        terms = xp.concat((norm, xp.astype(events, tp)), -1)
+        return xp.clip((terms @ c["_weights"])[..., None], self.w0, 1.0)
 
     def risk_from(self, ttc: Tensor, pet: Tensor, events: Tensor) -> Tensor:
         """``risk = clip(lambda1 * TTC_norm + lambda2 * PET_norm + lambda3 * sum_k beta_k * event_k, w0, 1)``.
@@ -292,41 +335,45 @@ class DCZRiskAnnotator(Transform):
 
         Args:
             ttc: ``[..., 1]`` min TTC (s). pet: ``[..., 1]`` min PET (s). events: ``[..., 3]`` indicators.
+
+        Returns:
+            ``[..., 1]`` risk in ``[w0, 1]``.
         """
-        tp = torch.cat((ttc, pet), -1)
-        norm = (self._scales.to(tp) / tp).clamp_max_(1.0).masked_fill_(tp > self._taus.to(tp), 0.0)
-        weights = self._weights.to(tp)
-        score = norm @ weights[:2].unsqueeze(-1) + events.to(tp.dtype) @ weights[2:].unsqueeze(-1)
-        return score.clamp_(self.w0, 1.0)
+        tp = _ns(ttc).concat((ttc, pet), -1)
+        return self._risk(tp, events, self._consts(tp))
 
     def _call(self, tensordict: TensorDictBase) -> TensorDictBase:
         kin = tensordict.get(self.kinematics_key)
         mask = tensordict.get(self.node_mask_key, None)
         action_mask = tensordict.get(self.action_mask_key, None) if self.forbidden is not None else None
-        with torch.inference_mode():
-            out = self._annotate(kin, mask)
-            new_mask = None if action_mask is None else self.apply_action_mask(action_mask, out["mask_ttc"])
-        tensordict.set(self.risk_key, out["risk"].clone())
-        tensordict.set(self.ttc_key, out["ttc"].clone())
-        tensordict.set(self.pet_key, out["pet"].clone())
-        tensordict.set(self.events_key, out["events"].clone())
-        if new_mask is not None:
-            tensordict.set(self.action_mask_key, new_mask.clone())
+        out = self._compute(kin, mask, action_mask)
+        tensordict.set(self.risk_key, out["risk"])
+        tensordict.set(self.ttc_key, out["ttc"])
+        tensordict.set(self.pet_key, out["pet"])
+        tensordict.set(self.events_key, out["events"])
+        if action_mask is not None:
+            tensordict.set(self.action_mask_key, out["action_mask"])
         return tensordict
 
     def apply_action_mask(self, action_mask: Tensor, ttc: Tensor) -> Tensor:
         """Constraint (e): forbid accelerating and holding where ``ttc < ttc_mask_threshold``.
 
-        Rows that would lose their last legal action keep the original mask.
+        Args:
+            action_mask: ``[..., n_actions]`` bool legal actions. ttc: ``[..., 1]`` TTC (s) it is judged on.
+
+        Returns:
+            The new mask; rows that would lose their last legal action keep the original mask.
         """
         if self.forbidden is None:
             raise RuntimeError("apply_action_mask needs ttc_mask_threshold set at construction.")
+        return self._mask_e(action_mask, ttc)
+
+    def _mask_e(self, action_mask, ttc):
         if action_mask.shape[-1] != self.forbidden.shape[0]:
             raise ValueError(f"action mask has {action_mask.shape[-1]} actions but the action table has "
                              f"{self.forbidden.shape[0]}; pass the env's action_table.")
-        low = ttc < self.ttc_mask_threshold  # [..., 1]
-        new = action_mask & ~(low & self.forbidden.to(action_mask.device))
-        return torch.where(new.any(-1, keepdim=True), new, action_mask)
+        new = action_mask & ~((ttc < self.ttc_mask_threshold) & self._consts(ttc)["forbidden"])
+        return _ns(new).where(new.any(-1)[..., None], new, action_mask)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Annotates an offline batch (e.g. a replay-buffer sample) holding the kinematics key."""
