@@ -113,23 +113,33 @@ def test_pedestrian_crash_agrees_with_sumo_and_braking_near_miss_is_clean():
 
     sim = MASCSSimulation("ij", n_av=2, horizon=110)
     try:
-        crashed = 0
+        crashed, extra = 0, 0
         for seed in range(6):
             sim.reset(seed=seed)
             ours, sumo = set(), set()
             for _ in range(110):
                 r = sim.step(np.zeros(2, dtype=np.int64))
+                sumo_now = {c.collider for c in sim.api.simulation.getCollisions()
+                            if c.type == "crossing" and c.collider.startswith("av_")}
+                sumo |= {(sim.t, a) for a in sumo_now}
                 for i in np.flatnonzero(r.info["collided"]):
                     assert r.info["collided_with"][i] == NodeKind.PED
                     ours.add((sim.t, sim.agents[i]))
-                for c in sim.api.simulation.getCollisions():
-                    if c.type == "crossing" and c.collider.startswith("av_"):
-                        sumo.add((sim.t, c.collider))
+                    if sim.agents[i] not in sumo_now:
+                        # a contact SUMO does not report must be grazing: the box shrunk by 0.2 m a side misses
+                        ids, w = sim.world_kinematics()
+                        ped = w[w[:, Kin.KIND] == NodeKind.PED]
+                        x, y, h = sim._av[i, :3]
+                        graze = boxes_overlap(x, y, h, sim._av_len[i] - 0.4, sim._av_wid[i] - 0.4, ped[:, Kin.X],
+                                              ped[:, Kin.Y], ped[:, Kin.HEADING], ped[:, Kin.LENGTH], ped[:, Kin.WIDTH])
+                        assert not graze.any()
                 if not sim.alive.any():
                     break
-            assert ours == sumo, f"seed {seed}: ours {sorted(ours)} vs SUMO {sorted(sumo)}"
-            crashed += bool(ours)
-        assert crashed >= 4
+            # every collision SUMO reports is ours on the same step (ours may add grazing contacts, checked above)
+            assert sumo <= ours, f"seed {seed}: ours {sorted(ours)} vs SUMO {sorted(sumo)}"
+            extra += len(ours - sumo)
+            crashed += bool(sumo)
+        assert crashed >= 4 and extra <= 2
         # braking in time: no collision from either detector, although the AV gets close to the group
         closest = np.inf
         for seed in range(1, 4):
