@@ -277,3 +277,19 @@ def test_parallel_env_two_workers():
         assert not torch.equal(td.get(Keys.kinematics)[0, 0], td.get(Keys.kinematics)[1, 0])
     finally:
         penv.close()
+
+
+def test_multi_sync_collector_with_seeded_policy():
+    """Worker processes get the factory and a seeded policy (its generator must survive torch's pickler)."""
+    from torchrl.collectors import MultiSyncCollector
+
+    collector = MultiSyncCollector([EnvFactory("opi", n_av=2, horizon=30)] * 2, MaskedRandomPolicy(seed=0),
+                                   frames_per_batch=40, total_frames=40, auto_register_policy_transforms=False)
+    try:
+        collector.set_seed(0)
+        batches = list(collector)
+    finally:
+        collector.shutdown()
+    assert len(batches) == 1 and batches[0].shape == (2, 20)
+    assert _legal(batches[0]).all()
+    assert not torch.equal(batches[0].get(Keys.kinematics)[0, 0], batches[0].get(Keys.kinematics)[1, 0])

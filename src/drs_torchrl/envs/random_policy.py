@@ -77,5 +77,24 @@ class MaskedRandomPolicy(TensorDictModuleBase):
         tensordict.set(self.action_key, action)
         return tensordict
 
+    # The generator travels as plain bytes: torch's multiprocessing pickler would ship its state tensor through
+    # shared memory, which fails for worker processes of multi-process collectors.
+    def __getstate__(self) -> dict:
+        state = super().__getstate__() if hasattr(super(), "__getstate__") else self.__dict__
+        state = dict(state)
+        gen = state.pop("generator", None)
+        state["_generator_state"] = None if gen is None else bytes(gen.get_state().numpy().tobytes())
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        raw = state.pop("_generator_state", None)
+        self.__dict__.update(state)
+        gen = None
+        if raw is not None:
+            gen = torch.Generator()
+            gen.set_state(torch.frombuffer(bytearray(raw), dtype=torch.uint8))
+        self.__dict__["generator"] = gen
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}(action_mask_key={self.action_mask_key!r}, action_key={self.action_key!r}, seed={self.seed})"
