@@ -10,8 +10,10 @@ for every live AV, episodes cut at ``--steps`` steps):
 (iii) the PettingZoo env through TorchRL's ``PettingZooWrapper`` (``use_mask=True, done_on_any=False``);
 (iv)  the native TorchRL env :class:`~drs_torchrl.envs.MASCSEnv`.
 
-Resets are done outside the timed regions (every face resets with the same core call). Prints steps/s, ms/step
-and the cost ratio to (i); ``--profile`` adds a cProfile of the core's step.
+Resets are done outside the timed regions (every face resets with the same core call). Times are this process's
+CPU time (``time.process_time``), so other jobs on the machine disturb them little. Prints steps/s, ms/step and the
+cost ratio to (i), and the native face's own cost with the core replaced by a constant step result; ``--profile``
+adds a cProfile of the core's step.
 
 Run: ``python benchmarks/env_throughput.py [--scenario lveb] [--n-av 2] [--episodes 6] [--steps 150]``.
 Targets: (iv)/(i) <= 5 and (iv) at least 3x faster than (iii).
@@ -28,6 +30,9 @@ import time
 
 import numpy as np
 import torch
+
+# CPU time of this process (SUMO runs in-process through libsumo): robust to other jobs sharing the machine's cores.
+_clock = time.process_time
 
 
 def _episode_plan(scenario: str, n_av: int, seeds: list[int], steps: int):
@@ -70,7 +75,7 @@ def bench_raw(scenario: str, n_av: int, seeds: list[int], plans) -> tuple[float,
             variant = sim._variant
             dt = sim.step_length
             removed = np.zeros(n_av, dtype=bool)
-            t0 = time.perf_counter()
+            t0 = _clock()
             for k, alive in enumerate(plan):
                 for i in np.flatnonzero(alive):
                     x, y, h, v = state[i]
@@ -82,8 +87,9 @@ def bench_raw(scenario: str, n_av: int, seeds: list[int], plans) -> tuple[float,
                 sim.t = k
                 sim.scenario.control(sim, variant)  # the scenario's trigger calls (lead braking)
                 api.simulationStep()
+                parked = sim._parked  # the core reads parked cars once and caches them
                 for vid in V.getIDList():
-                    if vid in av_set:
+                    if vid in av_set or vid in parked:
                         continue
                     V.getPosition(vid)
                     V.getAngle(vid)
@@ -101,7 +107,7 @@ def bench_raw(scenario: str, n_av: int, seeds: list[int], plans) -> tuple[float,
                         V.remove(agents[i])
                     except Exception:  # noqa: BLE001 - already gone (off-road)
                         pass
-            total += time.perf_counter() - t0
+            total += _clock() - t0
             n += len(plan)
     finally:
         sim.close()
@@ -117,11 +123,11 @@ def bench_pettingzoo(scenario: str, n_av: int, seeds: list[int], steps: int) -> 
     try:
         for seed in seeds:
             env.reset(seed=seed)
-            t0 = time.perf_counter()
+            t0 = _clock()
             while env.agents:
                 env.step({agent: 0 for agent in env.agents})
                 n += 1
-            total += time.perf_counter() - t0
+            total += _clock() - t0
     finally:
         env.close()
     return total, n
@@ -135,7 +141,7 @@ def _torchrl_loop(env, seeds: list[int]) -> tuple[float, int]:
     hold = torch.zeros(n_av, dtype=torch.int64)
     for seed in seeds:
         td = env.reset(seed=seed)
-        t0 = time.perf_counter()
+        t0 = _clock()
         while True:
             td.set(Keys.action, hold)
             td = env.step(td)
@@ -144,7 +150,7 @@ def _torchrl_loop(env, seeds: list[int]) -> tuple[float, int]:
             if bool(nxt["done"]):
                 break
             td = env.step_mdp(td)
-        total += time.perf_counter() - t0
+        total += _clock() - t0
     return total, n
 
 
@@ -198,11 +204,11 @@ def bench_native_face_only(scenario: str, n_av: int, n_steps: int = 600) -> tupl
         result = real.step(np.zeros(n_av, dtype=np.int64))
         env._sim = _ConstantCore(real, result)  # benchmark-only swap; restored below
         hold = torch.zeros(n_av, dtype=torch.int64)
-        t0 = time.perf_counter()
+        t0 = _clock()
         for _ in range(n_steps):
             td.set(Keys.action, hold)
             td = env.step_mdp(env.step(td))
-        return time.perf_counter() - t0, n_steps
+        return _clock() - t0, n_steps
     finally:
         env._sim = real
         env.close()
