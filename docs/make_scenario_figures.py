@@ -5,7 +5,8 @@ AV), so the hazard unfolds undisturbed. The figure shows the scene at the hazard
 last step before the first AV ends (its crash, usually), or, when no AV ends within ``--max-steps`` steps, the step
 of the closest approach of an AV to a pedestrian (to any other participant in scenarios without pedestrians). The parameter table of
 each scenario (its randomisation ranges and fixed values, read from the scenario definition) is written between
-the ``<!-- scenario:<name> -->`` markers of ``docs/scenarios.md``, so the page always matches the code.
+the ``<!-- scenario:<name> -->`` markers of ``docs/scenarios.md`` together with the definition's docstring, so the
+page always matches the code.
 
 Run from the repository root: ``python docs/make_scenario_figures.py [lveb opi rpc ij]``.
 """
@@ -13,6 +14,7 @@ Run from the repository root: ``python docs/make_scenario_figures.py [lveb opi r
 from __future__ import annotations
 
 import argparse
+import inspect
 import re
 from pathlib import Path
 
@@ -128,7 +130,9 @@ def main(argv: list[str] | None = None) -> None:
     for name in args.scenarios:
         seed = eval_seeds(name, 1)[0]
         path, summary, sc = play_and_save(name, seed, args.max_steps, IMG / f"scenario_{name}.png")
+        description = " ".join(inspect.getdoc(type(sc)).split())  # the scenario definition's own docstring
         block = (
+            f"{description}\n\n"
             f"![{name}](img/scenario_{name}.png)\n\n"
             f"*Eval seed {seed}, every AV keeps its speed (action 0); frame at t = {summary['t']:.1f} s, "
             f"{summary['why']}.*\n\n" + parameter_table(sc, summary)

@@ -27,6 +27,7 @@ _EXPORTS = {
     "SCENARIOS": "core",
     "EVAL_SEEDS": "core",
     "eval_seeds": "core",
+    "train_seed": "core",
     "ACTION_TABLE": "actions",
     "MASCSEnv": "torchrl_env",
     "MASCSParallelEnv": "pettingzoo_env",
