@@ -323,11 +323,16 @@ def test_numpy_and_torch_backends_agree():
     kin[..., Kin.ON_ROAD] = 1.0
     kin[..., Kin.LAT_OFFSET] = kin[..., Kin.Y]
     am = torch.rand(B, A, N_ACTIONS, generator=g) > 0.3
-    ann = DCZRiskAnnotator(ttc_mask_threshold=2.0, action_table=_table(), vehicle_pet=True)
-    fast = ann._compute(kin, None, am)
-    slow = ann._compute(kin.clone().requires_grad_(), None, am)  # autograd input: the torch path
-    for key in ("risk", "ttc", "pet", "events", "action_mask", "ttc_nodes", "pet_nodes"):
-        torch.testing.assert_close(fast[key], slow[key].detach(), msg=key)
+    for vehicle_pet in (True, False):
+        ann = DCZRiskAnnotator(ttc_mask_threshold=2.0, action_table=_table(), vehicle_pet=vehicle_pet)
+        fast = ann._compute(kin, None, am)
+        slow = ann._compute(kin.clone().requires_grad_(), None, am)  # autograd input: the torch path
+        for key in ("risk", "ttc", "pet", "events", "action_mask", "ttc_nodes", "pet_nodes"):
+            torch.testing.assert_close(fast[key], slow[key].detach(), msg=key)
+        no_ped = kin.clone()
+        no_ped[..., Kin.KIND] = no_ped[..., Kin.KIND].clamp(max=float(NodeKind.BV))  # the TTC-only fast path
+        torch.testing.assert_close(ann._compute(no_ped, None)["risk"],
+                                   ann._compute(no_ped.requires_grad_(), None)["risk"])
     assert all(fast[key].dtype == torch.float32 for key in ("risk", "ttc", "pet", "ttc_nodes", "pet_nodes"))
     assert fast["events"].dtype == torch.bool and fast["action_mask"].dtype == torch.bool
     assert (fast["risk"] > 0.1).any() and torch.isfinite(fast["pet"]).any() and fast["events"].any()

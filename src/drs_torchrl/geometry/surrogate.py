@@ -52,8 +52,27 @@ __all__ = [
 _EPS = 1e-9
 
 
+# NumPy's Python-level wrappers (np.stack, np.clip, np.amax, np.broadcast_arrays, ...) cost several microseconds a
+# call; these equivalents go straight to C (ufuncs, reductions, concatenate) for the tiny arrays of one env step.
 def _np_unbind(x):
-    return tuple(np.moveaxis(x, -1, 0))
+    return [x[..., i] for i in range(x.shape[-1])]
+
+
+def _np_stack(arrays, axis):
+    idx = (..., None) if axis == -1 else (..., None, slice(None))
+    return np.concatenate([a[idx] for a in arrays], axis)
+
+
+def _np_clip(x, lo, hi):
+    if lo is not None:
+        x = np.maximum(x, lo)
+    return x if hi is None else np.minimum(x, hi)
+
+
+def _np_broadcast(a, b):
+    shape = np.broadcast(a, b).shape
+    return (a if a.shape == shape else a + np.zeros(shape, a.dtype)), (b if b.shape == shape else b + np.zeros(
+        shape, b.dtype))
 
 
 #: the array functions the implementation needs, for torch tensors and for NumPy arrays (same code, two backends:
@@ -61,13 +80,15 @@ def _np_unbind(x):
 _TORCH = SimpleNamespace(
     cos=torch.cos, sin=torch.sin, abs=torch.abs, sign=torch.sign, where=torch.where, stack=torch.stack,
     concat=torch.cat, minimum=torch.minimum, maximum=torch.maximum, amax=torch.amax, amin=torch.amin,
+    any=lambda x, dim: x.any() if dim is None else x.any(dim), all=lambda x, dim: x.all() if dim is None else x.all(dim),
     broadcast=torch.broadcast_tensors, swapaxes=torch.swapaxes, full_like=torch.full_like, clip=torch.clamp,
     finfo=torch.finfo, unbind=lambda x: x.unbind(-1), astype=lambda x, like: x.to(like.dtype),
 )
 _NUMPY = SimpleNamespace(
-    cos=np.cos, sin=np.sin, abs=np.abs, sign=np.sign, where=np.where, stack=np.stack,
-    concat=np.concatenate, minimum=np.minimum, maximum=np.maximum, amax=np.amax, amin=np.amin,
-    broadcast=np.broadcast_arrays, swapaxes=np.swapaxes, full_like=np.full_like, clip=np.clip,
+    cos=np.cos, sin=np.sin, abs=np.abs, sign=np.sign, where=np.where, stack=_np_stack,
+    concat=np.concatenate, minimum=np.minimum, maximum=np.maximum, amax=np.maximum.reduce, amin=np.minimum.reduce,
+    any=np.logical_or.reduce, all=np.logical_and.reduce,
+    broadcast=_np_broadcast, swapaxes=lambda x, a, b: x.swapaxes(a, b), full_like=np.full_like, clip=_np_clip,
     finfo=np.finfo, unbind=_np_unbind, astype=lambda x, like: x.astype(like.dtype),
 )
 
@@ -289,7 +310,7 @@ def _ttc_pet_packed(
     w_in, w_out = t_enter[..., 1::2], t_exit[..., 1::2]  # [..., 2]: (box 2, box 1)
     # PET = max(t2_in - t1_out, t1_in - t2_out, 0): whoever comes second enters after the first has left
     pet = xp.clip(xp.amax(w_in - w_out[..., [1, 0]], -1), 0.0, None)
-    dead = (w_in > w_out).any(-1) | (xp.amax(w_out, -1) < 0)  # no shared area, or the conflict is over
+    dead = xp.any(w_in > w_out, -1) | (xp.amax(w_out, -1) < 0)  # no shared area, or the conflict is over
     if math.isfinite(horizon):
         dead = dead | (xp.amax(w_in, -1) > horizon)  # the encroachment starts beyond the horizon
     pet = xp.where(dead, math.inf, pet)

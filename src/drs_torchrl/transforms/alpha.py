@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from torchrl.data import Bounded, Composite
@@ -68,7 +69,10 @@ class AlphaScheduler(Transform):
         """``alpha(risk)``, elementwise, in ``[1 - alpha0, alpha0]``."""
         lo, hi = 1.0 - self.alpha0, self.alpha0
         if self.mode == "piecewise":
-            return torch.where(risk >= self.tau_risk, torch.full_like(risk, hi), torch.full_like(risk, lo))
+            if risk.device.type == "cpu" and not risk.requires_grad:  # per-step tensors: NumPy has less overhead
+                r = risk.numpy()
+                return torch.from_numpy(np.where(r >= self.tau_risk, r.dtype.type(hi), r.dtype.type(lo)))
+            return torch.where(risk >= self.tau_risk, hi, lo).to(risk.dtype)
         return lo + (hi - lo) * torch.sigmoid((risk - self.tau_risk) / self.temperature)
 
     def _call(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -240,25 +240,27 @@ class DCZRiskAnnotator(Transform):
         """
         return self._compute(kinematics, node_mask)
 
-    def _compute(self, kin: Tensor, mask: Tensor | None, action_mask: Tensor | None = None) -> dict[str, Tensor]:
+    def _compute(
+        self, kin: Tensor, mask: Tensor | None, action_mask: Tensor | None = None, keys: Sequence[str] | None = None,
+    ) -> dict[str, Tensor]:
         """Runs :meth:`_annotate` (and constraint (e) if ``action_mask`` is given) and returns torch tensors.
 
         CPU tensors that need no gradient go through NumPy views of the same memory: the arrays of one env step are
         tiny, so the cost is per-call overhead, which NumPy has far less of than torch. Other tensors (other devices)
         run the same code on torch, in inference mode, and are cloned out of it so that they behave as ordinary
-        tensors downstream (e.g. alpha inside a loss).
+        tensors downstream (e.g. alpha inside a loss). ``keys`` restricts the returned entries.
         """
         if kin.device.type == "cpu" and not kin.requires_grad and kin.dtype in (torch.float32, torch.float64):
             with np.errstate(all="ignore"):  # inf - inf in windows that the masks discard anyway
                 out = self._annotate(kin.numpy(), None if mask is None else mask.numpy())
                 if action_mask is not None:
                     out["action_mask"] = self._mask_e(action_mask.numpy(), out["mask_ttc"])
-            return {key: torch.from_numpy(np.ascontiguousarray(val)) for key, val in out.items()}
+            return {key: torch.from_numpy(np.ascontiguousarray(out[key])) for key in (keys or out)}
         with torch.inference_mode():
             out = self._annotate(kin, mask)
             if action_mask is not None:
                 out["action_mask"] = self._mask_e(action_mask, out["mask_ttc"])
-        return {key: val.clone() for key, val in out.items()}
+        return {key: out[key].clone() for key in (keys or out)}
 
     def _consts(self, ref) -> dict:
         """The constant arrays of the computation, cached per backend, dtype and device."""
@@ -286,7 +288,7 @@ class DCZRiskAnnotator(Transform):
         is_veh = real ^ is_ped  # AVs and BVs
 
         # one separating-axis pass gives the TTC and the PET to every node; vehicle pairs only keep crossing PETs
-        if self.vehicle_pet or bool(is_ped.any()):
+        if self.vehicle_pet or bool(xp.any(is_ped, None)):
             ttc_all, pet_all = ttc_pet_from_kinematics(
                 k, False, horizon=self.pet_horizon, min_crossing_angle=self.min_crossing_angle, crossing_only=is_veh)
             pet_nodes = xp.where(real if self.vehicle_pet else is_ped, pet_all, math.inf)
@@ -310,8 +312,8 @@ class DCZRiskAnnotator(Transform):
         sin_h = xp.sin(xp.stack((rel_h, rel_h + yaw_rate * self.cut_in_lookahead), -1))
         v_toward = xp.amax(sin_h * (speed * -xp.sign(lat))[..., None], -1)
         feats = xp.stack((lon, xp.abs(lat), accel, on_road, v_toward), -1)[..., None, :]  # [..., N, 1, 5]
-        inside = ((feats >= c["_event_lo"]) & (feats <= c["_event_hi"])).all(-1)  # [..., N, 3]
-        events = (inside & xp.stack((is_veh, is_ped, is_veh), -1)).any(-2)
+        inside = xp.all((feats >= c["_event_lo"]) & (feats <= c["_event_hi"]), -1)  # [..., N, 3]
+        events = xp.any(inside & xp.stack((is_veh, is_ped, is_veh), -1), -2)
 
         risk = self._risk(tp, events, c)
         if self.mask_front_only:
@@ -346,7 +348,8 @@ class DCZRiskAnnotator(Transform):
         kin = tensordict.get(self.kinematics_key)
         mask = tensordict.get(self.node_mask_key, None)
         action_mask = tensordict.get(self.action_mask_key, None) if self.forbidden is not None else None
-        out = self._compute(kin, mask, action_mask)
+        keys = ("risk", "ttc", "pet", "events") + (("action_mask",) if action_mask is not None else ())
+        out = self._compute(kin, mask, action_mask, keys)
         tensordict.set(self.risk_key, out["risk"])
         tensordict.set(self.ttc_key, out["ttc"])
         tensordict.set(self.pet_key, out["pet"])
@@ -373,7 +376,8 @@ class DCZRiskAnnotator(Transform):
             raise ValueError(f"action mask has {action_mask.shape[-1]} actions but the action table has "
                              f"{self.forbidden.shape[0]}; pass the env's action_table.")
         new = action_mask & ~((ttc < self.ttc_mask_threshold) & self._consts(ttc)["forbidden"])
-        return _ns(new).where(new.any(-1)[..., None], new, action_mask)
+        xp = _ns(new)
+        return xp.where(xp.any(new, -1)[..., None], new, action_mask)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Annotates an offline batch (e.g. a replay-buffer sample) holding the kinematics key."""
