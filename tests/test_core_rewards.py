@@ -73,3 +73,24 @@ def test_safety_reward_in_the_env_pays_for_evasion():
             assert r.safety_reward[0] == pytest.approx(r.reward[0])  # no steering, no avoidance bonus
     finally:
         sim.close()
+
+
+def test_braking_reward_in_the_env():
+    """IJ: braking while the group is crossing ahead earns the braking bonus; holding earns none."""
+    sim = MASCSSimulation("ij", n_av=1, horizon=110)
+    try:
+        obs = sim.reset(seed=2)
+        bonus = []
+        for _ in range(110):
+            r = sim.step(np.array([0]))
+            assert r.safety_reward[0] == pytest.approx(r.reward[0])  # no braking, no bonus
+            if sim._variant["state"]["t0"] is not None and sim.time_to_arrival(4.2) < 2.5:
+                break
+        for _ in range(20):
+            r = sim.step(np.array([10]) if r.obs["action_mask"][0, 10] else np.array([0]))
+            bonus.append(r.safety_reward[0] - r.reward[0])
+            if not sim.alive.any():
+                break
+        assert max(bonus) > 0.3 and min(bonus) >= 0
+    finally:
+        sim.close()

@@ -530,7 +530,10 @@ class MASCSSimulation:
             kin[rows, :nn] = k
             self._views = {"index": gi, "valid": valid}
         self._mask = self._action_mask()
-        self._conflict = self._conflicts()
+        # what the safety reward of the next transition needs from this state (the TTC search of the braking reward
+        # runs lazily in step(), only when an AV brakes: the term is 0 otherwise)
+        self._conflict = self._conflicts(ttc=False)
+        self._pre = (w, na, self._live)
         return {"nodes": nodes, "adjacency": adjv, "node_mask": nmask, "kinematics": kin, "action_mask": self._mask.copy()}
 
     # ------------------------------------------------------------------ masks
@@ -574,22 +577,23 @@ class MASCSSimulation:
         return mask
 
     # ------------------------------------------------------------------ conflicts (for the safety reward)
-    def _conflicts(self) -> dict[str, np.ndarray]:
+    def _conflicts(self, ttc: bool, pre=None) -> dict[str, np.ndarray]:
         """What the safety reward of the next transition needs, per AV (ground truth, not the view).
 
-        ``"avoid"``: the leading obstacle (from the neighbour search). ``"brake"``: the participant with the smallest
-        swept-box TTC (the shared :func:`~drs_torchrl.geometry.swept_box_ttc`), among those within
-        ``SENSING_RANGE``.
+        ``"avoid"``: the leading obstacle (from the neighbour search). ``"brake"`` (with ``ttc=True``): the
+        participant with the smallest swept-box TTC (the shared :func:`~drs_torchrl.geometry.swept_box_ttc`), among
+        those within ``SENSING_RANGE``, in the world state ``pre = (world, n_live, live rows)``.
         """
         A = self.n_av
         out = {"ttc": np.full(A, np.inf), "gap": np.full(A, np.inf), "closing": np.zeros(A), "lat": np.zeros(A)}
-        w, na = self._w, self._n_live
+        w, na, rows = pre if pre is not None else (self._w, self._n_live, self._live)
         if not na or len(w) < 2:
             return out
-        rows = self._live
         if self.scenario.safety_kind == "avoid":
             for k in ("gap", "closing", "lat"):
                 out[k][rows] = self._obstacle[k][:na]
+            return out
+        if not ttc:
             return out
         d = np.hypot(w[:na, None, Kin.X] - w[None, :, Kin.X], w[:na, None, Kin.Y] - w[None, :, Kin.Y])
         if not (d[:, na:] <= SENSING_RANGE).any() and na < 2:
@@ -700,6 +704,8 @@ class MASCSSimulation:
         crash = collided | off_road
         task = R.task_reward(crash, s[:, 3], self.scenario.v_des, front_gap, lon_acc, lat_acc)
         c = self._conflict
+        if self.scenario.safety_kind == "brake" and (acc[live] < 0).any():
+            c = self._conflicts(ttc=True, pre=self._pre)
         safe = R.safety_reward(task, self.scenario.safety_kind, gap=c["gap"], ttc=c["ttc"], closing_speed=c["closing"],
                                obstacle_lat=c["lat"], steer=steer, accel=acc)
         task = np.where(was_alive, task, 0.0).astype(np.float32)

@@ -11,8 +11,8 @@ Task reward (per AV and step)::
 with ``A_LON_REF`` 2.40 m/s^2 when accelerating and 4.05 m/s^2 when braking and ``A_LAT_REF`` = 4.89 m/s^2 (nuPlan
 comfort bounds). Safety reward::
 
-    R_safe  = R_task + W_SAFE * R_avoid    (lveb, opi, rpc)
-    R_safe  = R_task + W_SAFE * R_brake    (ij)
+    R_safe  = R_task + W_AVOID * R_avoid    (lveb, opi, rpc)
+    R_safe  = R_task + W_BRAKE * R_brake    (ij)
     R_avoid = exp(-d / LAMBDA) * max(v - v_f, 0) * clip(delta_away / DELTA0, -1, 1)
     R_brake = exp(-d / LAMBDA) * 1 / (TTC + EPS) * clip(-a / A0, 0, 1)
 
@@ -41,7 +41,7 @@ import numpy as np
 
 __all__ = [
     "C0", "W_VEL", "W_DIST", "W_COMF", "D_MAX", "R_DIST_MAX", "A_LON_REF_ACC", "A_LON_REF_BRAKE", "A_LAT_REF",
-    "W_SAFE", "LAMBDA", "DELTA0", "A0", "EPS", "TTC_HORIZON", "task_reward", "avoid_reward", "brake_reward",
+    "W_AVOID", "W_BRAKE", "LAMBDA", "DELTA0", "A0", "EPS", "TTC_HORIZON", "task_reward", "avoid_reward", "brake_reward",
     "safety_reward",
 ]
 
@@ -53,8 +53,11 @@ W_VEL, W_DIST, W_COMF = 4.0, 3.0, 0.5
 D_MAX, R_DIST_MAX = 50.0, 2.0
 #: comfort references (m/s^2): nuPlan longitudinal (accelerating, braking) and lateral bounds
 A_LON_REF_ACC, A_LON_REF_BRAKE, A_LAT_REF = 2.40, 4.05, 4.89
-#: weight of the avoidance / braking term in the safety reward
-W_SAFE = 1.0
+#: weights of the avoidance and braking terms in the safety reward. R_avoid is in m/s (closing speed) and reaches a few
+#: units next to an obstacle; R_brake is in 1/s and an order of magnitude smaller at the same distance, hence its
+#: larger weight (at d = 20 m, TTC = 3 s and full braking W_BRAKE * R_brake is about 0.4; at d = 5 m, TTC = 0.5 s
+#: about 10, comparable to the task reward's velocity term of 4 per step).
+W_AVOID, W_BRAKE = 1.0, 10.0
 #: distance decay lambda (m), avoidance angle delta0 (rad, half the steering range), desired deceleration a0 (m/s^2)
 LAMBDA, DELTA0, A0 = 10.0, 0.075, 4.0
 #: epsilon of 1 / (TTC + eps) (s): caps the braking term at 10
@@ -107,11 +110,11 @@ def brake_reward(gap, ttc, accel) -> np.ndarray:
 
 def safety_reward(task, kind: str, *, gap, closing_speed=None, obstacle_lat=None, steer=None, ttc=None,
                   accel=None) -> np.ndarray:
-    """Safety reward ``[A]`` = task reward + ``W_SAFE`` * (avoidance reward, or braking reward when kind='brake')."""
+    """Safety reward ``[A]`` = task reward + ``W_AVOID * R_avoid`` (kind 'avoid') or ``W_BRAKE * R_brake`` ('brake')."""
     if kind == "avoid":
-        extra = avoid_reward(gap, closing_speed, obstacle_lat, steer)
+        extra = W_AVOID * avoid_reward(gap, closing_speed, obstacle_lat, steer)
     elif kind == "brake":
-        extra = brake_reward(gap, ttc, accel)
+        extra = W_BRAKE * brake_reward(gap, ttc, accel)
     else:
         raise ValueError(f"unknown safety reward kind {kind!r}; expected 'avoid' or 'brake'")
-    return (np.asarray(task, dtype=np.float32) + W_SAFE * extra).astype(np.float32)
+    return (np.asarray(task, dtype=np.float32) + extra).astype(np.float32)
