@@ -8,6 +8,8 @@ positions of the front bumper along the AV road (x grows along the road), gaps a
 
 Examples:
     >>> import numpy as np
+
+from drs_torchrl.sumo_nets import NETS_DIR, net_path
     >>> from drs_torchrl.envs.scenarios import LVEB
     >>> sc = LVEB(brake_decel=(9.0, 9.0))
     >>> v = sc.sample(np.random.default_rng(0), n_av=2)
@@ -25,7 +27,6 @@ import numpy as np
 
 __all__ = ["Scenario", "LVEB", "OPI", "RPC", "IJ", "SCENARIO_CLASSES", "NETS_DIR"]
 
-NETS_DIR = pathlib.Path(__file__).resolve().parent.parent / "sumo_nets"
 _CAR_LEN = 4.5
 
 
@@ -68,7 +69,7 @@ class Scenario:
 
     @property
     def net_file(self) -> pathlib.Path:
-        return NETS_DIR / self.name / f"{self.name}.net.xml"
+        return net_path(self.name)
 
     @property
     def additional_files(self) -> tuple[pathlib.Path, ...]:

@@ -18,9 +18,9 @@ import pathlib
 import subprocess
 import sys
 
-__all__ = ["NETS_DIR", "SCENARIO_NETS", "netconvert_binary", "netconvert_command", "build_net", "net_path", "main"]
+from drs_torchrl.sumo_nets import NETS_DIR, net_path
 
-NETS_DIR = pathlib.Path(__file__).resolve().parent
+__all__ = ["NETS_DIR", "SCENARIO_NETS", "netconvert_binary", "netconvert_command", "build_net", "net_path", "main"]
 
 # netconvert options common to every net: keep the source coordinates (no shift), no U-turn connections.
 _COMMON = ("--offset.disable-normalization", "true", "--no-turnarounds", "true", "--no-internal-links", "false")
@@ -31,11 +31,6 @@ SCENARIO_NETS: dict[str, tuple[str, ...]] = {
     "rpc": (),
     "ij": ("--walkingareas", "true"),
 }
-
-
-def net_path(scenario: str) -> pathlib.Path:
-    """Path of the built ``.net.xml`` of ``scenario``."""
-    return NETS_DIR / scenario / f"{scenario}.net.xml"
 
 
 def netconvert_binary() -> pathlib.Path:
