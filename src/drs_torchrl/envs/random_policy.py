@@ -25,8 +25,9 @@ class MaskedRandomPolicy(TensorDictModuleBase):
         action_mask_key: key of the legal-action mask (default ``("agents", "action_mask")``).
         action_key: key the sampled actions are written to (default ``("agents", "action")``).
         seed: seed of the policy's own ``torch.Generator`` (reproducible draws); ``None`` uses torch's global RNG.
-            Copies sent to collector workers carry the generator state, so give workers different seeds (or
-            ``None``) when they must not draw the same stream.
+            Copies sent to collector workers carry the generator state (the same stream in every worker); for
+            distinct streams give a multi-process collector ``policy_factory=[partial(MaskedRandomPolicy, seed=s)
+            for s in seeds]``.
 
     Raises:
         ValueError: when some row of the mask allows no action (an env bug: finished agents still allow 0).
