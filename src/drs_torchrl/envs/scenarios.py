@@ -8,8 +8,6 @@ positions of the front bumper along the AV road (x grows along the road), gaps a
 
 Examples:
     >>> import numpy as np
-
-from drs_torchrl.sumo_nets import NETS_DIR, net_path
     >>> from drs_torchrl.envs.scenarios import LVEB
     >>> sc = LVEB(brake_decel=(9.0, 9.0))
     >>> v = sc.sample(np.random.default_rng(0), n_av=2)
@@ -24,6 +22,8 @@ import pathlib
 from typing import ClassVar
 
 import numpy as np
+
+from drs_torchrl.sumo_nets import NETS_DIR, net_path
 
 __all__ = ["Scenario", "LVEB", "OPI", "RPC", "IJ", "SCENARIO_CLASSES", "NETS_DIR"]
 
