@@ -120,7 +120,8 @@ def test_pet_matches_brute_force_time_stepping():
         a = (-25 - 10 * r[0], 0.0, 0.0, 6 + 8 * r[1], 4.5, 1.8)
         ang = math.radians(30 + 120 * r[2])
         dist = 10 + 25 * r[3]
-        b = (-dist * math.cos(ang) + 4 * (r[4] - 0.5), -dist * math.sin(ang), ang, 1 + 9 * r[5], 0.5 + 4 * r[6], 0.5 + r[7])
+        b = (-dist * math.cos(ang) + 4 * (r[4] - 0.5), -dist * math.sin(ang), ang, 1 + 9 * r[5], 0.5 + 4 * r[6],
+             0.5 + r[7])
         wa = _corner_window(*a, b[0], b[1], b[2], b[5], ts)
         wb = _corner_window(*b, a[0], a[1], a[2], a[5], ts)
         pet = _pet(a, b)

@@ -51,7 +51,8 @@ def _boxes_overlap(p, q):
     def corners(b):
         x, y, h, l, w = b
         c, s = math.cos(h), math.sin(h)
-        return [(x + a * l / 2 * c - d * w / 2 * s, y + a * l / 2 * s + d * w / 2 * c) for a in (-1, 1) for d in (-1, 1)]
+        return [(x + a * l / 2 * c - d * w / 2 * s, y + a * l / 2 * s + d * w / 2 * c)
+                for a in (-1, 1) for d in (-1, 1)]
 
     cp, cq = corners(p), corners(q)
     for h in (p[2], p[2] + math.pi / 2, q[2], q[2] + math.pi / 2):

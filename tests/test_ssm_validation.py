@@ -48,7 +48,8 @@ def sumo_sim(tmp_path):
     def start(net):
         libsumo.start([
             "sumo", "-n", str(net), "--step-length", str(STEP), "--no-step-log", "true", "--no-warnings", "true",
-            "--collision.action", "warn", "--insertion-checks", "none", "--device.ssm.probability", "1", "--device.ssm.measures", "TTC DRAC PET",
+            "--collision.action", "warn", "--insertion-checks", "none",
+            "--device.ssm.probability", "1", "--device.ssm.measures", "TTC DRAC PET",
             "--device.ssm.thresholds", "100 100 100", "--device.ssm.trajectories", "true",
             "--device.ssm.range", "100", "--device.ssm.file", str(ssm_file), "--seed", "1",
         ])
@@ -90,7 +91,8 @@ def _ssm_conflicts(ssm_file):
 
 
 def _add(veh, route, pos, speed):
-    libsumo.vehicle.add(veh, route, departPos=str(pos), departSpeed=str(speed), departLane="0", typeID="DEFAULT_VEHTYPE")
+    libsumo.vehicle.add(veh, route, departPos=str(pos), departSpeed=str(speed), departLane="0",
+                        typeID="DEFAULT_VEHTYPE")
 
 
 def _drive_at(veh, speed):
@@ -190,8 +192,8 @@ def test_crossing_pet_matches_ssm_at_several_offsets(tmp_path, sumo_sim):
     libsumo.route.add("we", ["WC", "CE"])
     libsumo.route.add("sn", ["SC", "CN"])
     # lane centres: WC runs along y = -1.6 to x = -4.0 (junction edge), SC along x = 1.6 to y = -7.2
-    (ax_end, ay), = [libsumo.lane.getShape("WC_0")[-1]]
-    bx, by_end = libsumo.lane.getShape("SC_0")[-1]
+    _, ay = libsumo.lane.getShape("WC_0")[-1]  # the west-east lane centre line y
+    bx, _ = libsumo.lane.getShape("SC_0")[-1]  # the south-north lane centre line x
     start_a = 100.0  # lane position of car A's front at insertion
     results = []
     for i, (va, vb, offset) in enumerate(CROSSING):

@@ -79,7 +79,8 @@ def test_risk_is_high_before_the_hazard_and_at_the_floor_in_free_driving(scenari
         for seed in range(5):
             risk, events, collision = _hold_episode(env, seed, horizon)
             assert torch.isfinite(risk).all() and (risk >= W0 - 1e-6).all() and (risk <= 1).all()
-            assert risk[0].tolist() == pytest.approx([W0, W0]), f"{scenario} seed {seed}: risk {risk[0].tolist()} at reset"
+            at_reset = risk[0].tolist()
+            assert at_reset == pytest.approx([W0, W0]), f"{scenario} seed {seed}: risk {at_reset} at reset"
             if collision is None:
                 continue
             crashes += 1

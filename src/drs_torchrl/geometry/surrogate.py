@@ -80,7 +80,8 @@ def _np_broadcast(a, b):
 _TORCH = SimpleNamespace(
     cos=torch.cos, sin=torch.sin, abs=torch.abs, sign=torch.sign, where=torch.where, stack=torch.stack,
     concat=torch.cat, minimum=torch.minimum, maximum=torch.maximum, amax=torch.amax, amin=torch.amin,
-    any=lambda x, dim: x.any() if dim is None else x.any(dim), all=lambda x, dim: x.all() if dim is None else x.all(dim),
+    any=lambda x, dim: x.any() if dim is None else x.any(dim),
+    all=lambda x, dim: x.all() if dim is None else x.all(dim),
     broadcast=torch.broadcast_tensors, swapaxes=torch.swapaxes, full_like=torch.full_like, clip=torch.clamp,
     finfo=torch.finfo, unbind=lambda x: x.unbind(-1), astype=lambda x, like: x.to(like.dtype),
 )

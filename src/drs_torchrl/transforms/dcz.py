@@ -279,7 +279,9 @@ class DCZRiskAnnotator(Transform):
         """The whole DCZ computation on a torch tensor or a NumPy array ``[..., N, K]`` (same code, both backends)."""
         xp = _ns(k)
         c = self._consts(k)
-        x, y, heading, speed, accel, _, _, kind, on_road, yaw_rate, lat = xp.unbind(k)
+        col = xp.unbind(k)  # views of the Kin columns
+        x, y, heading, speed, accel = col[Kin.X], col[Kin.Y], col[Kin.HEADING], col[Kin.SPEED], col[Kin.ACCEL]
+        kind, on_road, yaw_rate, lat = col[Kin.KIND], col[Kin.ON_ROAD], col[Kin.YAW_RATE], col[Kin.LAT_OFFSET]
         real = kind != NodeKind.PAD
         real[..., 0] = False  # the ego itself
         if node_mask is not None:
