@@ -160,6 +160,7 @@ class _Hold:
 )
 def test_native_and_pettingzoo_faces_give_identical_trajectories(scenario, policy, steps, seed):
     native = make_env(scenario, n_av=2, horizon=steps)
+    native_specs = native.full_observation_spec.clone(), native.full_reward_spec.clone(), native.full_done_spec.clone()
     try:
         ref = native.rollout(steps, MaskedRandomPolicy(seed=5) if policy == "random" else _Hold(),
                              break_when_any_done=False, auto_reset=False, tensordict=native.reset(seed=seed))
@@ -171,6 +172,15 @@ def test_native_and_pettingzoo_faces_give_identical_trajectories(scenario, polic
     wrapped = PettingZooWrapper(pz, group_map={"agents": pz.possible_agents}, use_mask=True, done_on_any=False,
                                 categorical_actions=True)
     try:
+        # both faces declare the same shapes and dtypes (info dtypes aside: the wrapper makes every info float32)
+        obs_spec, rew_spec, done_spec = native_specs
+        for key in [*(Keys.nodes[:-1] + (n,) for n in ("nodes", "adjacency", "node_mask", "kinematics")),
+                    Keys.action_mask, Keys.mask]:
+            assert (obs_spec[key].shape, obs_spec[key].dtype) == (wrapped.observation_spec[key].shape,
+                                                                   wrapped.observation_spec[key].dtype), key
+        assert rew_spec[Keys.reward] == wrapped.full_reward_spec[Keys.reward].to(rew_spec.device)
+        for key in done_spec.keys(True, True):
+            assert done_spec[key].shape == wrapped.full_done_spec[key].shape, key
         td = wrapped.reset(seed=seed)
         for name in ("nodes", "adjacency", "node_mask", "kinematics"):
             assert torch.equal(td["agents", "observation", name].to(ref.get(Keys.nodes[:-1] + (name,)).dtype),
