@@ -272,3 +272,23 @@ def test_small_max_nodes_keeps_the_nearest():
             MASCSSimulation("lveb", n_av=2, max_nodes=1)
     finally:
         sim.close()
+
+
+def test_arrival_ends_the_av_without_penalty():
+    sim = MASCSSimulation("lveb", n_av=2, horizon=100, av_x=(345.0, 345.0), lead_gap=(25.0, 25.0),
+                          brake_time=(50.0, 50.0))
+    try:
+        sim.reset(seed=0)
+        done_at = {}
+        for _ in range(100):
+            r = sim.step(np.zeros(2, dtype=np.int64))
+            for i in np.flatnonzero(r.info["arrived"]):
+                done_at[i] = sim.t
+                assert r.terminated[i] and not r.info["collided"][i] and r.reward[i] > 0
+                assert sim._av[i, 0] >= sim.scenario.goal_x
+                assert sim.agents[i] not in sim.api.vehicle.getIDList()
+            if not sim.alive.any():
+                break
+        assert sorted(done_at) == [0, 1] and not sim.alive.any()
+    finally:
+        sim.close()

@@ -418,6 +418,9 @@ class MASCSSimulation:
         """(gap, dv) to front/rear/left-front/left-rear/right-front/right-rear for every participant, and the
         front gap (m) used by the following-distance reward."""
         m = len(w)
+        if m == 0:  # nobody left on the road
+            self._obstacle = {"gap": np.zeros(0), "closing": np.zeros(0), "lat": np.zeros(0)}
+            return np.zeros((0, 12)), np.zeros(0)
         x, y, h, v, ln = w[:, Kin.X], w[:, Kin.Y], w[:, Kin.HEADING], w[:, Kin.SPEED], w[:, Kin.LENGTH]
         c, s = np.cos(h)[:, None], np.sin(h)[:, None]
         dx, dy = x[None, :] - x[:, None], y[None, :] - y[:, None]

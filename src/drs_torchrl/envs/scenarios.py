@@ -149,6 +149,7 @@ class LVEB(Scenario):
         "bv_behind_gap": (12.0, 25.0),
     }
     n_lanes = 3
+    road_length = 400.0
 
     def max_participants(self, n_av: int) -> int:
         return n_av + 1 + 2 * self.n_lanes
@@ -167,7 +168,7 @@ class LVEB(Scenario):
             if ln != lane0:
                 front = max(in_lane) if in_lane else rear
                 bvs.append((ln, front + _CAR_LEN + self.u(rng, "bv_ahead_gap"), p["av_speed"]))
-        p["bvs"] = [b for b in bvs if b[1] > _CAR_LEN + 1.0]
+        p["bvs"] = [b for b in bvs if _CAR_LEN + 1.0 < b[1] < self.road_length - 1.0]
         p["state"] = {"phase": "cruise", "v": p["av_speed"], "stopped_at": None}
         return p
 
@@ -189,6 +190,9 @@ class LVEB(Scenario):
         V = sim.api.vehicle
         t = sim.t * sim.step_length
         if st["phase"] == "cruise" and t + 1e-9 >= v["brake_time"]:
+            if "lead" not in V.getIDList():  # it already left the road (only with a late brake_time override)
+                st["phase"] = "done"
+                return
             st["phase"] = "braking"
             V.setSpeedMode("lead", 0)
         if st["phase"] == "braking":
