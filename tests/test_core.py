@@ -233,7 +233,8 @@ def test_eval_seeds_disjoint_from_training():
 
 
 def test_mask_predicts_with_the_bicycle_model():
-    """Constraint (a) sees exactly the pose bicycle_step gives: legal actions keep every corner on the road."""
+    """Constraint (a) sees exactly the pose bicycle_step gives: legal actions keep every corner on the road, with
+    room to turn back to the road direction."""
     from drs_torchrl.envs.actions import bicycle_step
     from drs_torchrl.geometry import box_corners
 
@@ -246,8 +247,14 @@ def test_mask_predicts_with_the_bicycle_model():
             xn, yn, pn, _ = bicycle_step(x, y, psi, v, ACTION_TABLE[:, 0], ACTION_TABLE[:, 1], 0.1, sim.scenario.v_max)
             cor = box_corners(xn, yn, pn, sim._av_len[0], sim._av_wid[0])
             on = sim.on_road(cor[..., 0], cor[..., 1]).all(-1)
+            # the box after turning back to the road direction at full lock (radius R) must be on the road too
+            R = 1.0 / (np.cos(np.arctan(0.5 * np.tan(0.15))) * np.tan(0.15) / 2.7)
+            dev = pn[:, None]
+            back = sim.on_road(cor[..., 0] + R * np.abs(np.sin(dev)), cor[..., 1] + R * (1 - np.cos(dev)) * np.sign(dev))
+            want = on & back.all(-1)
             m = obs["action_mask"][0]
-            np.testing.assert_array_equal(m, on | (~on.any() & (np.arange(N_ACTIONS) == 0)))
+            np.testing.assert_array_equal(m, want | (~want.any() & (np.arange(N_ACTIONS) == 0)))
+            assert not (m & ~on).any()
             obs = sim.step(np.array([rng.choice(np.flatnonzero(m))])).obs
             if not sim.alive.any():
                 break
@@ -292,3 +299,37 @@ def test_arrival_ends_the_av_without_penalty():
         assert sorted(done_at) == [0, 1] and not sim.alive.any()
     finally:
         sim.close()
+
+
+_FUZZ = """
+import json, sys
+import numpy as np
+from drs_torchrl.envs.core import MASCSSimulation
+rng = np.random.default_rng(0)
+out = {}
+for sc in sys.argv[1:]:
+    sim = MASCSSimulation(sc, n_av=2, horizon=150)
+    off = steps = 0
+    for seed in range(2):
+        obs = sim.reset(seed=seed)
+        while sim.alive.any() and sim.t < sim.horizon:
+            r = sim.step(np.array([rng.choice(np.flatnonzero(m)) for m in obs["action_mask"]]))
+            obs, off, steps = r.obs, off + int(r.info["off_road"].sum()), steps + 1
+    sim.close()
+    out[sc] = [off, steps]
+print(json.dumps(out))
+"""
+
+
+def test_random_legal_play_stays_on_road_and_never_crashes_sumo():
+    """Random legal actions: the mask keeps every AV on the road (it also keeps a way back to the road direction),
+    and AVs are never mapped onto pedestrian lanes (that segfaulted SUMO): run in a child process."""
+    import json
+    import subprocess
+    import sys
+
+    res = subprocess.run([sys.executable, "-c", _FUZZ, "ij", "opi", "lveb"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    for sc, (off, steps) in out.items():
+        assert off == 0 and steps > 100, (sc, off, steps)

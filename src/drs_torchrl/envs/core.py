@@ -76,6 +76,12 @@ _ACC, _STEER = ACTION_TABLE[:, 0].copy(), ACTION_TABLE[:, 1].copy()
 _BETA = np.arctan(0.5 * np.tan(_STEER))
 _COS_B, _SIN_B = np.cos(_BETA), np.sin(_BETA)
 _YAW_GAIN = np.cos(_BETA) * np.tan(_STEER) / WHEELBASE
+#: moveToXY mapping mode of the AVs: 2 = map onto the nearest lane of any edge (route replaced) that the AV's vClass
+#: may use. Not 6 (= 2 + ignore permissions): that maps AVs near a junction onto pedestrian crossings and walking
+#: areas, which crashes SUMO 1.28 (segmentation fault in simulationStep) once pedestrians use them.
+_KEEP_ROUTE = 2
+#: turning radius of the box centre at full steering lock (m)
+_TURN_RADIUS = float(1.0 / _YAW_GAIN.max())
 _EVAL_BASE = 1_000_000
 _EVAL_OFFSET = {s: i * 10_000 for i, s in enumerate(SCENARIOS)}
 
@@ -565,6 +571,16 @@ class MASCSSimulation:
             px = xn[..., None] + dl * c - dw * sn  # [L, 23, 4]
             py = yn[..., None] + dl * sn + dw * c
             ok &= self.on_road(px, py).all(-1)
+            # ... and it can still straighten out on it: turning back to the road direction at full lock shifts the
+            # box by R (1 - cos dev) sideways and R sin|dev| forwards (R the turning radius at full lock); that box
+            # must be on the road too, so no legal action leads into a departure that no later action can avoid
+            rh = self.scenario.road_heading
+            dev = _wrap(pn - rh)[..., None]
+            side = _TURN_RADIUS * (1.0 - np.cos(dev)) * np.sign(dev)
+            fwd = _TURN_RADIUS * np.abs(np.sin(dev))
+            sx = fwd * math.cos(rh) - side * math.sin(rh)
+            sy = fwd * math.sin(rh) + side * math.cos(rh)
+            ok &= self.on_road(px + sx, py + sy).all(-1)
         if "b" in self.constraints:  # no reversing: no braking at standstill; no accelerating beyond v_max
             ok &= ~((acc < 0) & (v <= 1e-3))
             ok &= ~((acc > 0) & (v >= vmax - 1e-6))
@@ -662,7 +678,7 @@ class MASCSSimulation:
                 continue
             fx, fy = xn[i] + 0.5 * self._av_len[i] * math.cos(pn[i]), yn[i] + 0.5 * self._av_len[i] * math.sin(pn[i])
             try:
-                V.moveToXY(av, "", -1, fx, fy, 90.0 - math.degrees(pn[i]), keepRoute=6)
+                V.moveToXY(av, "", -1, fx, fy, 90.0 - math.degrees(pn[i]), keepRoute=_KEEP_ROUTE)
                 V.setSpeed(av, float(vn[i]))
             except self.backend.error:
                 off_road[i] = True
