@@ -250,11 +250,14 @@ def test_mask_predicts_with_the_bicycle_model():
             # the box after turning back to the road direction at full lock (radius R) must be on the road too
             R = 1.0 / (np.cos(np.arctan(0.5 * np.tan(0.15))) * np.tan(0.15) / 2.7)
             dev = pn[:, None]
-            back = sim.on_road(cor[..., 0] + R * np.abs(np.sin(dev)), cor[..., 1] + R * (1 - np.cos(dev)) * np.sign(dev))
+            side = (R * (1 - np.cos(dev)) + v * 0.1 * np.abs(np.sin(dev)) + 0.05) * np.sign(dev)
+            back = sim.on_road(cor[..., 0] + R * np.abs(np.sin(dev)), cor[..., 1] + side)
             want = on & back.all(-1)
             m = obs["action_mask"][0]
-            np.testing.assert_array_equal(m, want | (~want.any() & (np.arange(N_ACTIONS) == 0)))
-            assert not (m & ~on).any()
+            if want.any():
+                np.testing.assert_array_equal(m, want)
+            else:  # nothing safe: the actions turning most towards the road direction
+                np.testing.assert_array_equal(m, np.abs(pn) <= np.abs(pn).min() + 1e-9)
             obs = sim.step(np.array([rng.choice(np.flatnonzero(m))])).obs
             if not sim.alive.any():
                 break

@@ -222,6 +222,12 @@ class MASCSSimulation:
                 rects.append((mid[0], mid[1], h, float(np.hypot(*d)) + 0.5, hi - lo))
                 continue
             for lane, shape in zip(lanes, shapes):
+                seg = np.diff(shape, axis=0)
+                heads = np.arctan2(seg[:, 1], seg[:, 0])
+                if edge.getFunction() == "internal" and np.abs(_wrap(heads - heads[0])).max() > 0.01:
+                    # curved turning lanes inside a junction are not part of the AVs' drivable area: they bulge
+                    # past the straight lanes, and an AV on them could be trapped where the exit lanes are narrower
+                    continue
                 for p0, p1 in zip(shape[:-1], shape[1:]):
                     d = p1 - p0
                     ln = float(np.hypot(*d))
@@ -576,7 +582,8 @@ class MASCSSimulation:
             # must be on the road too, so no legal action leads into a departure that no later action can avoid
             rh = self.scenario.road_heading
             dev = _wrap(pn - rh)[..., None]
-            side = _TURN_RADIUS * (1.0 - np.cos(dev)) * np.sign(dev)
+            # (+ one step of drift along the old heading per step of turning lag, and 5 cm)
+            side = (_TURN_RADIUS * (1.0 - np.cos(dev)) + vdt[..., None] * np.abs(np.sin(dev)) + 0.05) * np.sign(dev)
             fwd = _TURN_RADIUS * np.abs(np.sin(dev))
             sx = fwd * math.cos(rh) - side * math.sin(rh)
             sy = fwd * math.sin(rh) + side * math.cos(rh)
@@ -591,7 +598,10 @@ class MASCSSimulation:
         if "d" in self.constraints:  # lane-change cool-down: after a lane change only straightening steering
             cool = (self._lc_timer[live] < LANE_CHANGE_COOLDOWN)[:, None]
             ok &= ~(cool & (steer != 0) & (dev_new > dev_now + 1e-9))
-        ok[~ok.any(1), HOLD] = True
+        stuck = ~ok.any(1)
+        if stuck.any():  # nothing satisfies (a)-(d): allow what turns most towards the road direction
+            best = dev_new <= dev_new.min(1, keepdims=True) + 1e-9
+            ok[stuck] = best[stuck]
         mask[live] = ok
         return mask
 
