@@ -301,7 +301,7 @@ class RPC(Scenario):
 
     name = "rpc"
     horizon = 300
-    hazard_steps = 90
+    hazard_steps = 120
     v_des = 12.0
     v_max = 16.0
     first_drive_lane = 1
