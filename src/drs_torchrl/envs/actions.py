@@ -35,6 +35,11 @@ import numpy as np
 
 from drs_torchrl.contract import N_ACCEL_LEVELS, N_ACTIONS, N_STEER_LEVELS
 
+def _clip(a, lo, hi):
+    """``np.clip`` without its Python-level dispatch (a few microseconds per call on small arrays)."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
 __all__ = ["A_MAX", "DELTA_MAX", "WHEELBASE", "ACTION_TABLE", "ACCEL_ACTIONS", "STEER_ACTIONS", "HOLD", "bicycle_step", "make_action_table"]
 
 #: Maximum |acceleration| (m/s^2); the authors' AVs accelerate and brake at up to 5 m/s^2.
@@ -80,5 +85,5 @@ def bicycle_step(x, y, psi, v, accel, delta, dt: float, v_max: float, wheelbase:
     x_n = x + v * np.cos(psi + beta) * dt
     y_n = y + v * np.sin(psi + beta) * dt
     psi_n = psi + v * np.cos(beta) * np.tan(delta) / wheelbase * dt
-    v_n = np.clip(v + accel * dt, 0.0, v_max)
+    v_n = _clip(v + accel * dt, 0.0, v_max)
     return x_n, y_n, psi_n, v_n

@@ -119,6 +119,11 @@ class StepResult:
     info: dict[str, np.ndarray] = field(default_factory=dict)
 
 
+def _clip(a, lo, hi):
+    """``np.clip`` without its Python-level dispatch (a few microseconds per call on small arrays)."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
 def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
@@ -446,7 +451,7 @@ class MASCSSimulation:
         ok = cand & (np.abs(lat) < 1.5 * lw)
         ahead = lon > 0
         cat = 2 * side + (~ahead)
-        gap_c = np.clip(gap, 0.0, SENSING_RANGE)
+        gap_c = _clip(gap, 0.0, SENSING_RANGE)
         dv = v[None, :] * np.cos(h[None, :] - h[:, None]) - v[:, None]
         ar = np.arange(m)
         g6 = np.full((m, 6, m), np.inf)
@@ -457,8 +462,8 @@ class MASCSSimulation:
         has = np.isfinite(best)
         feats = np.empty((m, 12))
         feats[:, 0::2] = np.where(has, best, SENSING_RANGE) / SENSING_RANGE
-        feats[:, 1::2] = np.clip(np.where(has, dv[ar[:, None], j], 0.0) / _SPEED_SCALE, -1.0, 1.0)
-        front_gap = np.where(has[:, 0], np.clip(gap[ar, j[:, 0]], 0.0, None), np.inf)
+        feats[:, 1::2] = _clip(np.where(has, dv[ar[:, None], j], 0.0) / _SPEED_SCALE, -1.0, 1.0)
+        front_gap = np.where(has[:, 0], np.maximum(gap[ar, j[:, 0]], 0.0), np.inf)
         # leading obstacle (avoidance reward): nearest participant ahead overlapping the row's corridor
         wd = w[:, Kin.WIDTH]
         corridor = cand & ahead & (np.abs(lat) < 0.5 * (wd[:, None] + wd[None, :]) + 0.5)
@@ -501,11 +506,11 @@ class MASCSSimulation:
         # node features (absolute part) of every participant
         base = np.zeros((m, NODE_FEATURES))
         base[:, 2] = _wrap(w[:, Kin.HEADING]) / np.pi
-        base[:, 3] = np.clip(w[:, Kin.SPEED] / _SPEED_SCALE, 0.0, 1.0)
+        base[:, 3] = _clip(w[:, Kin.SPEED] / _SPEED_SCALE, 0.0, 1.0)
         ln = self._lane
         on_lane = ln >= 0
-        base[np.flatnonzero(on_lane), 4 + np.clip(ln[on_lane], 0, 2)] = 1.0
-        base[np.arange(m), 7 + np.clip(kind - 1, 0, 2)] = 1.0
+        base[np.flatnonzero(on_lane), 4 + _clip(ln[on_lane], 0, 2)] = 1.0
+        base[np.arange(m), 7 + _clip(kind - 1, 0, 2)] = 1.0
         veh = kind != NodeKind.PED
         base[veh, PED_FEATURES:] = feats[veh]
         # gather per view: ego first, then other visible participants in world order (AVs, BVs, peds)
@@ -530,15 +535,15 @@ class MASCSSimulation:
             rows = self._live
             feat = base[gi]  # [na, nn, 22]
             ego = np.arange(na)
-            feat[..., 0] = np.clip((x[gi] - x[ego][:, None]) / _POS_SCALE, -1.0, 1.0)
-            feat[..., 1] = np.clip((y[gi] - y[ego][:, None]) / _POS_SCALE, -1.0, 1.0)
+            feat[..., 0] = _clip((x[gi] - x[ego][:, None]) / _POS_SCALE, -1.0, 1.0)
+            feat[..., 1] = _clip((y[gi] - y[ego][:, None]) / _POS_SCALE, -1.0, 1.0)
             feat *= valid[..., None]
             nodes[rows, :nn] = feat
             a = adj[gi[:, :, None], gi[:, None, :]] & valid[:, :, None] & valid[:, None, :]
             adjv[rows, :nn, :nn] = a
             nmask[rows, :nn] = valid
             k = w[gi].copy()
-            lane_c = self.lane_y[np.clip(self._av_lane[rows], 0, len(self.lane_y) - 1)]
+            lane_c = self.lane_y[_clip(self._av_lane[rows], 0, len(self.lane_y) - 1)]
             k[..., Kin.LAT_OFFSET] = k[..., Kin.Y] - lane_c[:, None]
             k[:, 0, Kin.LAT_OFFSET] = 0.0
             k *= valid[..., None]

@@ -39,6 +39,11 @@ from __future__ import annotations
 
 import numpy as np
 
+def _clip(a, lo, hi):
+    """``np.clip`` without its Python-level dispatch (a few microseconds per call on small arrays)."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
 __all__ = [
     "C0", "W_VEL", "W_DIST", "W_COMF", "D_MAX", "R_DIST_MAX", "A_LON_REF_ACC", "A_LON_REF_BRAKE", "A_LAT_REF",
     "W_AVOID", "W_BRAKE", "LAMBDA", "DELTA0", "A0", "EPS", "TTC_HORIZON", "task_reward", "avoid_reward", "brake_reward",
@@ -69,7 +74,7 @@ TTC_HORIZON = 5.0
 def task_reward(collided, speed, v_des, front_gap, lon_accel, lat_accel) -> np.ndarray:
     """Task reward ``[A]`` (see the module doc). ``front_gap`` is the bumper gap to the participant ahead (m)."""
     v = np.asarray(speed, dtype=np.float64)
-    r_vel = np.clip(1.0 - np.abs(v - v_des) / v_des, -1.0, 1.0)
+    r_vel = _clip(1.0 - np.abs(v - v_des) / v_des, -1.0, 1.0)
     d = np.maximum(np.asarray(front_gap, dtype=np.float64), 1e-3)
     r_dist = np.where(d < D_MAX, -np.minimum(1.0 / d - 1.0 / D_MAX, R_DIST_MAX), 0.0)
     a_lon = np.asarray(lon_accel, dtype=np.float64)
@@ -94,7 +99,7 @@ def avoid_reward(gap, closing_speed, obstacle_lat, steer) -> np.ndarray:
     gap = np.asarray(gap, dtype=np.float64)
     active = np.isfinite(gap) & (gap <= D_MAX)
     gap = np.where(active, gap, D_MAX)
-    r = np.exp(-np.maximum(gap, 0.0) / LAMBDA) * np.maximum(closing_speed, 0.0) * np.clip(away / DELTA0, -1.0, 1.0)
+    r = np.exp(-np.maximum(gap, 0.0) / LAMBDA) * np.maximum(closing_speed, 0.0) * _clip(away / DELTA0, -1.0, 1.0)
     return np.where(active, r, 0.0).astype(np.float32)
 
 
@@ -104,7 +109,7 @@ def brake_reward(gap, ttc, accel) -> np.ndarray:
     active = np.isfinite(ttc) & (ttc <= TTC_HORIZON)
     ttc_safe = np.where(active, ttc, 1.0)
     gap = np.where(np.isfinite(gap), gap, D_MAX)
-    r = np.exp(-np.maximum(gap, 0.0) / LAMBDA) / (ttc_safe + EPS) * np.clip(-np.asarray(accel) / A0, 0.0, 1.0)
+    r = np.exp(-np.maximum(gap, 0.0) / LAMBDA) / (ttc_safe + EPS) * _clip(-np.asarray(accel) / A0, 0.0, 1.0)
     return np.where(active, r, 0.0).astype(np.float32)
 
 
