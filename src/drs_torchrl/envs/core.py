@@ -71,6 +71,7 @@ _POS_SCALE, _SPEED_SCALE = 2.0 * SENSING_RANGE, 20.0
 LANE_CHANGE_COOLDOWN = 3.0
 #: maximum heading deviation from the road direction (rad) of constraint (c)
 MAX_HEADING_DEV = math.radians(30.0)
+_SIX = np.arange(6)
 _CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
 _ACC, _STEER = ACTION_TABLE[:, 0].copy(), ACTION_TABLE[:, 1].copy()
 _BETA = np.arctan(0.5 * np.tan(_STEER))
@@ -285,7 +286,7 @@ class MASCSSimulation:
         s = self._av
         m = self.alive.copy()
         if lanes is not None:
-            m &= np.isin(self.av_lane_index(s[:, 1]), np.asarray(lanes))
+            m &= (self.av_lane_index(s[:, 1])[:, None] == np.asarray(lanes)[None, :]).any(1)
         front = s[:, 0] + 0.5 * self._av_len * np.cos(s[:, 2])
         dist = x_target - front
         ok = m & (dist > 0) & (s[:, 3] > 0.1)
@@ -458,7 +459,7 @@ class MASCSSimulation:
         ri, ci = np.nonzero(ok)
         g6[ri, cat[ri, ci], ci] = gap_c[ri, ci]
         j = g6.argmin(2)  # [m, 6]
-        best = np.take_along_axis(g6, j[..., None], 2)[..., 0]
+        best = g6[ar[:, None], _SIX[None, :], j]
         has = np.isfinite(best)
         feats = np.empty((m, 12))
         feats[:, 0::2] = np.where(has, best, SENSING_RANGE) / SENSING_RANGE
@@ -529,7 +530,7 @@ class MASCSSimulation:
                 key = np.where(rank < N, key, big)
             key[np.arange(na), np.arange(na)] = -1
             g = np.argsort(key, axis=1, kind="stable")[:, :N]  # [na, <=N]
-            valid = np.take_along_axis(key, g, 1) < big
+            valid = key[np.arange(na)[:, None], g] < big
             nn = g.shape[1]
             gi = np.where(valid, g, 0)
             rows = self._live
