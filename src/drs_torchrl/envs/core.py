@@ -582,8 +582,7 @@ class MASCSSimulation:
             dw = _CORNERS[:, 1] * self._av_wid[live, None, None]
             px = xn[..., None] + dl * c - dw * sn  # [L, 23, 4]
             py = yn[..., None] + dl * sn + dw * c
-            ok &= self.on_road(px, py).all(-1)
-            # ... and it can still straighten out on it: turning back to the road direction at full lock shifts the
+            # the predicted box must be on the road, and it must still be able to straighten out: turning back to the road direction at full lock shifts the
             # box by R (1 - cos dev) sideways and R sin|dev| forwards (R the turning radius at full lock); that box
             # must be on the road too, so no legal action leads into a departure that no later action can avoid
             rh = self.scenario.road_heading
@@ -593,7 +592,8 @@ class MASCSSimulation:
             fwd = _TURN_RADIUS * np.abs(np.sin(dev))
             sx = fwd * math.cos(rh) - side * math.sin(rh)
             sy = fwd * math.sin(rh) + side * math.cos(rh)
-            ok &= self.on_road(px + sx, py + sy).all(-1)
+            # one on-road test for both boxes: [L, 23, 8] corners
+            ok &= self.on_road(np.concatenate([px, px + sx], -1), np.concatenate([py, py + sy], -1)).all(-1)
         if "b" in self.constraints:  # no reversing: no braking at standstill; no accelerating beyond v_max
             ok &= ~((acc < 0) & (v <= 1e-3))
             ok &= ~((acc > 0) & (v >= vmax - 1e-6))
