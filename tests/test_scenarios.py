@@ -171,3 +171,23 @@ def test_ij_group_really_crosses():
             assert on_road.sum() >= 2, f"seed {seed}: only {on_road.sum()} of {n} pedestrians entered the road"
     finally:
         sim.close()
+
+
+@pytest.mark.parametrize("scenario", sorted(SCENARIO_CLASSES))
+def test_every_range_is_randomised_within_bounds(scenario):
+    """Each seed draws a new variant: every sampled range parameter varies across seeds and stays in its range."""
+    sc = SCENARIO_CLASSES[scenario]()
+    variants = [sc.sample(np.random.default_rng(s), 2) for s in range(12)]
+    sampled = [k for k in sc.defaults if k in variants[0]]
+    assert len(sampled) >= 4
+    for k in sampled:
+        lo, hi = sc.defaults[k]
+        vals = np.array([v[k] for v in variants], dtype=float)
+        assert ((vals >= lo) & (vals <= hi)).all(), k
+        assert len(np.unique(vals)) > 1, f"{scenario}.{k} never varies"
+    starts = {tuple(np.round([x for _, x, _ in v["av"]], 3)) for v in variants}
+    assert len(starts) == len(variants)  # AV start positions differ from seed to seed
+    # fixed ranges pin the variant
+    pinned = SCENARIO_CLASSES[scenario](**{k: (sc.defaults[k][0],) * 2 for k in sampled})
+    vals = {tuple(pinned.sample(np.random.default_rng(s), 2)[k] for k in sampled) for s in range(3)}
+    assert len(vals) == 1
