@@ -302,3 +302,23 @@ def test_multi_sync_collector_with_seeded_policy():
     assert len(batches) == 1 and batches[0].shape == (2, 20)
     assert _legal(batches[0]).all()
     assert not torch.equal(batches[0].get(Keys.kinematics)[0, 0], batches[0].get(Keys.kinematics)[1, 0])
+
+
+def test_transformed_env_random_actions_respect_the_final_mask():
+    """``make_env(transforms=...)`` keeps the transformed action spec's mask current (TorchRL ``ActionMask``).
+
+    Without it the ``TransformedEnv`` samples from a stale copy of the spec and ``rand_action`` picks masked actions.
+    """
+    from drs_torchrl.transforms import DCZRiskAnnotator
+
+    torch.manual_seed(0)
+    env = make_env("lveb", n_av=4, seed=3, horizon=40, transforms=[DCZRiskAnnotator(ttc_mask_threshold=1.2)])
+    try:
+        td = env.rollout(40, break_when_any_done=False)  # random actions drawn from the spec
+    finally:
+        env.close()
+    mask, action = td[Keys.action_mask], td[Keys.action]
+    alive = td[Keys.mask]
+    legal = mask.gather(-1, action.unsqueeze(-1)).squeeze(-1)
+    assert legal[alive].all()
+    assert (~mask).any()  # the masks really forbid something in this episode

@@ -6,8 +6,9 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch
-from torchrl.envs import Compose, EnvBase, Transform, TransformedEnv
+from torchrl.envs import ActionMask, Compose, EnvBase, Transform, TransformedEnv
 
+from drs_torchrl.contract import Keys
 from drs_torchrl.envs import core as _core
 from drs_torchrl.envs.torchrl_env import MASCSEnv
 
@@ -64,7 +65,10 @@ def make_env(
         obs_mode: ``"fused"`` or ``"local"``.
         backend: ``"libsumo"`` (one live simulation per process) or ``"traci"``.
         device: device of the output tensors.
-        transforms: TorchRL transforms appended in order (the env is then a ``TransformedEnv``).
+        transforms: TorchRL transforms appended in order (the env is then a ``TransformedEnv``). A TorchRL
+            :class:`~torchrl.envs.ActionMask` is appended last, so the transformed env's action spec carries the
+            final mask (after any transform that edits ``("agents", "action_mask")``, e.g. the DCZ constraint (e))
+            and ``env.rand_action()`` / ``check_env_specs`` draw only legal actions.
         **kwargs: ``max_nodes``, ``horizon``, ``gui`` and scenario overrides, forwarded to the core.
 
     Returns:
@@ -85,8 +89,9 @@ def make_env(
         transforms = [transforms]
     transforms = list(transforms)
     if not transforms:
-        return env
-    return TransformedEnv(env, transforms[0] if len(transforms) == 1 else Compose(*transforms))
+        return env  # the native env keeps its own action spec's mask up to date
+    transforms.append(ActionMask(action_key=Keys.action, mask_key=Keys.action_mask))
+    return TransformedEnv(env, Compose(*transforms))
 
 
 class EnvFactory:
