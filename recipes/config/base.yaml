@@ -9,7 +9,8 @@ env:
   horizon: null         # episode length in 0.1 s steps; null = the scenario's (LVEB: 300)
   max_nodes: null
   kwargs: {}            # scenario overrides forwarded to the simulation core
-risk: {}                # DCZRiskAnnotator keyword arguments (its documented defaults when empty)
+risk:                   # DCZRiskAnnotator keyword arguments (its documented defaults for the rest)
+  ttc_mask_threshold: 1.2  # mask constraint (e) of the paper (no hold / accelerate under TTC 1.2 s, the authors' value); null = off
 collector:
   num_workers: 1        # 1 = in process; >1 = one SUMO process per worker (MultiSyncCollector)
   frames_per_batch: 600 # env steps per iteration over all workers (>= one horizon, so episodes are rarely cut)
