@@ -28,8 +28,8 @@ def main(cfg: DictConfig) -> None:
     from drs_torchrl.evaluation import env_step_length
     from drs_torchrl.objectives import DEFAULT_MAX_NORM, DualPPOLoss, ParameterNormProjection
     from drs_torchrl.training import (
-        Checkpointer, LossAverager, TrainingStats, build_policy, final_evaluation, make_collector, make_env_factory,
-        parameter_norms, seed_iteration, start_run,
+        Checkpointer, TrainingStats, build_policy, final_evaluation, make_collector, make_env_factory,
+        optimise_epochs, parameter_norms, seed_iteration, start_run,
     )
 
     algorithm = cfg.algorithm
@@ -86,21 +86,13 @@ def main(cfg: DictConfig) -> None:
         with torch.no_grad():
             loss.estimate_advantages(batch)  # both GAEs on the whole rollout, before minibatching
         minibatcher.set_rollout(batch)
-        losses = LossAverager()
-        for _ in range(cfg.optim.epochs):
-            for minibatch in minibatcher:  # risk-prioritised, with "priority_weight" IS weights
-                out = loss(minibatch)
-                total = sum(v for k, v in out.items() if k.startswith("loss_"))
-                optim.zero_grad()
-                total.backward()
-                grad_norm = torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.max_grad_norm)
-                optim.step()
-                proj = projection() if projection is not None else {}
-                losses.add(out, grad_norm=grad_norm, **{f"proj_{k}": v for k, v in proj.items()})
+        # risk-prioritised minibatches with "priority_weight" IS weights; the norm projection after every step
+        losses = optimise_epochs(loss, minibatcher, optim, epochs=cfg.optim.epochs,
+                                 max_grad_norm=cfg.optim.max_grad_norm, after_step=projection)
         collector.update_policy_weights_()
 
         dt_iter = time.perf_counter() - t0
-        log.update(losses.result())
+        log.update(losses)
         log.update(parameter_norms(modules))
         log.update({"frames": frames, "iteration": it + 1, "time/fps": batch.numel() / dt_iter,
                     "time/collect_fps": batch.numel() / max(t_collect, 1e-9)})

@@ -24,8 +24,8 @@ def main(cfg: DictConfig) -> None:
     from drs_torchrl.evaluation import env_step_length
     from drs_torchrl.objectives.ppo_lagrangian import PPOLagrangianLoss
     from drs_torchrl.training import (
-        Checkpointer, LossAverager, TrainingStats, build_policy, final_evaluation, make_collector, make_env_factory,
-        parameter_norms, seed_iteration, start_run,
+        Checkpointer, TrainingStats, build_policy, final_evaluation, make_collector, make_env_factory,
+        optimise_epochs, parameter_norms, seed_iteration, start_run,
     )
 
     algorithm = cfg.algorithm
@@ -78,20 +78,11 @@ def main(cfg: DictConfig) -> None:
         log["train/lagrange_multiplier"] = float(loss.update_multiplier(batch))
         buffer.empty()
         buffer.extend(batch.reshape(-1))
-        losses = LossAverager()
-        for _ in range(cfg.optim.epochs):
-            for minibatch in buffer:
-                out = loss(minibatch)
-                total = sum(v for k, v in out.items() if k.startswith("loss_"))
-                optim.zero_grad()
-                total.backward()
-                grad_norm = torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.max_grad_norm)
-                optim.step()
-                losses.add(out, grad_norm=grad_norm)
+        losses = optimise_epochs(loss, buffer, optim, epochs=cfg.optim.epochs, max_grad_norm=cfg.optim.max_grad_norm)
         collector.update_policy_weights_()
 
         dt_iter = time.perf_counter() - t0
-        log.update(losses.result())
+        log.update(losses)
         log.update(parameter_norms(modules))
         log.update({"frames": frames, "iteration": it + 1, "time/fps": batch.numel() / dt_iter,
                     "time/collect_fps": batch.numel() / max(t_collect, 1e-9)})

@@ -15,7 +15,7 @@ from drs_torchrl.training.checkpoint import (
 from drs_torchrl.training.collector import DeterministicEpisodes, SeededEnvFactory, iteration_seed, make_collector, seed_iteration
 from drs_torchrl.training.logger import BACKENDS, RunLogger, make_logger, run_name
 from drs_torchrl.training.recipe import Checkpointer, ReplayContents, evaluate_checkpoint, final_evaluation, hydra_run_dir, seed_everything, start_run
-from drs_torchrl.training.stats import LossAverager, TrainingStats, parameter_norms
+from drs_torchrl.training.stats import LossAverager, TrainingStats, optimise_epochs, parameter_norms
 
 __all__ = [
     "ALGORITHMS",
@@ -37,6 +37,7 @@ __all__ = [
     "SeededEnvFactory",
     "LossAverager",
     "TrainingStats",
+    "optimise_epochs",
     "parameter_norms",
     "iteration_seed",
     "load_checkpoint",

@@ -10,6 +10,7 @@ AV-steps of the batch.
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Callable, Iterable
 
 import torch
 from tensordict import TensorDictBase
@@ -19,7 +20,7 @@ from torchrl.collectors.utils import split_trajectories
 from drs_torchrl.contract import Keys
 from drs_torchrl.evaluation.metrics import EpisodeMetrics
 
-__all__ = ["LossAverager", "TrainingStats", "parameter_norms"]
+__all__ = ["LossAverager", "TrainingStats", "optimise_epochs", "parameter_norms"]
 
 
 class TrainingStats:
@@ -195,3 +196,49 @@ class LossAverager:
         out = {self.prefix + k: s / self.counts[k] for k, s in self.sums.items()}
         self.sums, self.counts = {}, {}
         return out
+
+
+def optimise_epochs(
+    loss: torch.nn.Module,
+    minibatches: Iterable[TensorDictBase],
+    optim: torch.optim.Optimizer,
+    *,
+    epochs: int,
+    max_grad_norm: float,
+    after_step: Callable[[], dict[str, float]] | None = None,
+) -> dict[str, float]:
+    """The PPO-style update of one iteration: ``epochs`` passes over ``minibatches``, one Adam step per minibatch.
+
+    Each step sums the loss module's ``loss_*`` entries, back-propagates, clips the gradient norm to
+    ``max_grad_norm`` and steps ``optim``; ``after_step`` (e.g. a :class:`~drs_torchrl.objectives.ParameterNormProjection`)
+    runs after every step and its scalars are averaged as ``loss/proj_<name>``. ``minibatches`` is iterated once per
+    epoch, so it must be re-iterable (a replay buffer, a :class:`~drs_torchrl.data.RiskRolloutMinibatcher`).
+
+    Returns:
+        The iteration's averages of every loss term and diagnostic, plus ``loss/grad_norm``
+        (see :class:`LossAverager`).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from drs_torchrl.training import optimise_epochs
+        >>> w = torch.nn.Linear(1, 1)
+        >>> loss = lambda td: TensorDict({"loss_mse": (w(td["x"]) - 1).pow(2).mean()}, [])
+        >>> loss.parameters = w.parameters
+        >>> batches = [TensorDict({"x": torch.ones(4, 1)}, [4])]
+        >>> logs = optimise_epochs(loss, batches, torch.optim.SGD(w.parameters(), lr=0.1), epochs=2, max_grad_norm=1.0)
+        >>> sorted(logs)
+        ['loss/grad_norm', 'loss/loss_mse']
+    """
+    losses = LossAverager()
+    for _ in range(int(epochs)):
+        for minibatch in minibatches:
+            out = loss(minibatch)
+            total = sum(v for k, v in out.items() if k.startswith("loss_"))
+            optim.zero_grad()
+            total.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(loss.parameters(), max_grad_norm)
+            optim.step()
+            extra = after_step() if after_step is not None else {}
+            losses.add(out, grad_norm=grad_norm, **{f"proj_{k}": v for k, v in extra.items()})
+    return losses.result()
