@@ -24,8 +24,8 @@ def main(cfg: DictConfig) -> None:
     from drs_torchrl.evaluation import env_step_length
     from drs_torchrl.objectives.ppo_lagrangian import PPOLagrangianLoss
     from drs_torchrl.training import (
-        Checkpointer, TrainingStats, build_policy, final_evaluation, make_collector, make_env_factory,
-        optimise_epochs, parameter_norms, seed_iteration, start_run,
+        Checkpointer, TrainingStats, build_policy, end_iteration, final_evaluation, make_env_factory,
+        make_run_collector, optimise_epochs, seed_iteration, start_run,
     )
 
     algorithm = cfg.algorithm
@@ -54,13 +54,7 @@ def main(cfg: DictConfig) -> None:
     components = {**{f"model.{k}": m for k, m in modules.items()}, "loss": loss, "optim": optim, "stats": stats}
     checkpointer = Checkpointer(run_dir, algorithm, components, OmegaConf.to_container(cfg, resolve=True),
                                 cfg.checkpoint.interval)
-    n_iters = int(cfg.collector.total_frames) // fpb
-    collector = make_collector(env_factory, actor, frames_per_batch=fpb, total_frames=max(n_iters - start_iter, 1) * fpb,
-                               num_workers=int(cfg.collector.num_workers),
-                               reset_at_each_iter=bool(cfg.collector.reset_at_each_iter))
-    if cfg.resume:
-        checkpointer.resume(cfg.resume)
-        collector.update_policy_weights_()
+    collector, n_iters = make_run_collector(cfg, env_factory, actor, checkpointer, start_iter)
 
     pbar = tqdm(total=n_iters * fpb, initial=frames, unit="frames", disable=not cfg.progress, desc=algorithm)
     data_iter = iter(collector)
@@ -81,16 +75,10 @@ def main(cfg: DictConfig) -> None:
         losses = optimise_epochs(loss, buffer, optim, epochs=cfg.optim.epochs, max_grad_norm=cfg.optim.max_grad_norm)
         collector.update_policy_weights_()
 
-        dt_iter = time.perf_counter() - t0
         log.update(losses)
-        log.update(parameter_norms(modules))
-        log.update({"frames": frames, "iteration": it + 1, "time/fps": batch.numel() / dt_iter,
-                    "time/collect_fps": batch.numel() / max(t_collect, 1e-9)})
-        run_logger.log(log, step=frames)
-        checkpointer.maybe_save(it + 1, frames)
-        pbar.update(batch.numel())
-        pbar.set_postfix(ret=f"{log['train/task_return']:.2f}", cr=f"{log['train/collision_rate']:.0f}%",
-                         lam=f"{log['train/lagrange_multiplier']:.2f}")
+        end_iteration(log, iteration=it + 1, frames=frames, batch_frames=batch.numel(), t0=t0, t_collect=t_collect,
+                      modules=modules, run_logger=run_logger, checkpointer=checkpointer, pbar=pbar,
+                      show={"lam": "train/lagrange_multiplier"})
     pbar.close()
     collector.shutdown()
     last = checkpointer.save(n_iters, frames, name="last.pt")

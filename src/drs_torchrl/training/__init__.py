@@ -14,7 +14,7 @@ from drs_torchrl.training.checkpoint import (
 )
 from drs_torchrl.training.collector import DeterministicEpisodes, SeededEnvFactory, iteration_seed, make_collector, seed_iteration
 from drs_torchrl.training.logger import BACKENDS, RunLogger, make_logger, run_name
-from drs_torchrl.training.recipe import Checkpointer, ReplayContents, evaluate_checkpoint, final_evaluation, hydra_run_dir, seed_everything, start_run
+from drs_torchrl.training.recipe import Checkpointer, ReplayContents, evaluate_checkpoint, final_evaluation, end_iteration, hydra_run_dir, make_run_collector, seed_everything, start_run
 from drs_torchrl.training.stats import LossAverager, TrainingStats, optimise_epochs, parameter_norms
 
 __all__ = [
@@ -22,7 +22,9 @@ __all__ = [
     "Checkpointer",
     "build_policy",
     "cfg_get",
+    "end_iteration",
     "evaluate_checkpoint",
+    "make_run_collector",
     "final_evaluation",
     "hydra_run_dir",
     "make_env_factory",

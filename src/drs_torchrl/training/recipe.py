@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import random
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -16,8 +17,13 @@ import torch
 from drs_torchrl.evaluation import EvaluationResult, evaluate_policy, summary_markdown
 from drs_torchrl.training.builders import build_policy, cfg_get, make_env_factory
 from drs_torchrl.training.checkpoint import load_checkpoint, save_checkpoint
+from drs_torchrl.training.collector import make_collector
+from drs_torchrl.training.stats import parameter_norms
 
-__all__ = ["seed_everything", "hydra_run_dir", "Checkpointer", "final_evaluation", "evaluate_checkpoint", "start_run", "ReplayContents"]
+__all__ = [
+    "seed_everything", "hydra_run_dir", "Checkpointer", "final_evaluation", "evaluate_checkpoint", "start_run",
+    "ReplayContents", "make_run_collector", "end_iteration",
+]
 
 
 def seed_everything(seed: int) -> None:
@@ -192,3 +198,46 @@ class ReplayContents:
         self.buffer.empty()
         if state["n"]:
             self.buffer.extend(TensorDict.from_dict(state["items"], batch_size=[state["n"]]))
+
+
+def make_run_collector(cfg: Any, env_factory: Any, policy: Any, checkpointer: Checkpointer,
+                       start_iter: int) -> tuple[Any, int]:
+    """The collector of a training recipe, and its number of iterations; resumes ``cfg.resume`` if set.
+
+    The collector gets ``(n_iters - start_iter) * frames_per_batch`` frames (``collector.*`` of the config). The
+    checkpoint is loaded *after* the collector is built (building it draws random numbers, and the restored RNG
+    states must win), then the policy weights are pushed to the workers.
+
+    Returns:
+        ``(collector, n_iters)`` with ``n_iters = total_frames // frames_per_batch``.
+    """
+    fpb = int(cfg.collector.frames_per_batch)
+    n_iters = int(cfg.collector.total_frames) // fpb
+    collector = make_collector(env_factory, policy, frames_per_batch=fpb, total_frames=max(n_iters - start_iter, 1) * fpb,
+                               num_workers=int(cfg.collector.num_workers),
+                               reset_at_each_iter=bool(cfg.collector.reset_at_each_iter))
+    if cfg.resume:
+        checkpointer.resume(cfg.resume)
+        collector.update_policy_weights_()
+    return collector, n_iters
+
+
+def end_iteration(log: dict[str, float], *, iteration: int, frames: int, batch_frames: int, t0: float,
+                  t_collect: float, modules: Mapping[str, torch.nn.Module], run_logger: Any,
+                  checkpointer: Checkpointer, pbar: Any, show: Mapping[str, str] | None = None) -> None:
+    """The bookkeeping that closes every training iteration of the recipes.
+
+    Adds the parameter norms, ``frames``, ``iteration`` and the frame rates (``time/fps`` of the whole iteration since
+    ``t0``, ``time/collect_fps`` of the collection that took ``t_collect`` seconds) to ``log``, logs it at step
+    ``frames``, writes a checkpoint when ``iteration`` hits the interval, and advances the progress bar, whose
+    postfix shows the task return, the collision rate and ``show`` (postfix name -> log key).
+    """
+    dt_iter = time.perf_counter() - t0
+    log.update(parameter_norms(modules))
+    log.update({"frames": frames, "iteration": iteration, "time/fps": batch_frames / dt_iter,
+                "time/collect_fps": batch_frames / max(t_collect, 1e-9)})
+    run_logger.log(log, step=frames)
+    checkpointer.maybe_save(iteration, frames)
+    pbar.update(batch_frames)
+    pbar.set_postfix(ret=f"{log['train/task_return']:.2f}", cr=f"{log['train/collision_rate']:.0f}%",
+                     **{name: f"{log[key]:.2f}" for name, key in (show or {}).items()})
