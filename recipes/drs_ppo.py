@@ -29,7 +29,7 @@ def main(cfg: DictConfig) -> None:
     from drs_torchrl.objectives import DEFAULT_MAX_NORM, DualPPOLoss, ParameterNormProjection
     from drs_torchrl.training import (
         Checkpointer, TrainingStats, build_policy, end_iteration, final_evaluation, make_env_factory,
-        make_run_collector, optimise_epochs, seed_iteration, start_run,
+        make_run_collector, optimise_epochs, scale_rewards_, seed_iteration, start_run, step_discount,
     )
 
     algorithm = cfg.algorithm
@@ -38,18 +38,19 @@ def main(cfg: DictConfig) -> None:
     # Environment with risk and alpha (one SUMO per worker), the hybrid actor and both critics
     env_factory = make_env_factory(cfg, algorithm)
     probe = env_factory()
-    dt = env_step_length(probe)
+    dt = env_step_length(probe)  # the decision step (s)
     probe.close()
     actor, modules = build_policy(algorithm, cfg)
+    gamma = step_discount(dt, gamma=cfg.loss.gamma, gamma_per_second=cfg.loss.gamma_per_second)
 
     # Learner: DualPPOLoss, Adam, and the norm projection of task (C) and safety (rho * C) parameters
     loss = DualPPOLoss(
         actor, modules["critic"], modules.get("safety_critic"), ratio_mode=cfg.loss.ratio_mode,
         clip_epsilon=cfg.loss.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff, critic_coeff=cfg.loss.critic_coeff,
         loss_critic_type=cfg.loss.loss_critic_type, normalize_advantage=cfg.loss.normalize_advantage,
-        gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda,
+        gamma=gamma, lmbda=cfg.loss.lmbda,
     )
-    loss.make_value_estimator(gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda)  # both GAEs, built before any resume
+    loss.make_value_estimator(gamma=gamma, lmbda=cfg.loss.lmbda)  # both GAEs, built before any resume
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
     projection = None
     if cfg.projection.enabled:
@@ -75,8 +76,9 @@ def main(cfg: DictConfig) -> None:
         batch = next(data_iter)
         t_collect = time.perf_counter() - t0
         frames += batch.numel()
-        log = stats.update(batch)
+        log = stats.update(batch)  # raw rewards: logged returns stay in the paper's units
 
+        scale_rewards_(batch, cfg.loss.reward_scale)
         with torch.no_grad():
             loss.estimate_advantages(batch)  # both GAEs on the whole rollout, before minibatching
         minibatcher.set_rollout(batch)

@@ -27,7 +27,7 @@ def main(cfg: DictConfig) -> None:
     from drs_torchrl.evaluation import env_step_length
     from drs_torchrl.training import (
         Checkpointer, TrainingStats, build_policy, end_iteration, final_evaluation, make_env_factory,
-        make_run_collector, optimise_epochs, seed_iteration, start_run,
+        make_run_collector, optimise_epochs, scale_rewards_, seed_iteration, start_run, step_discount,
     )
 
     algorithm = cfg.algorithm
@@ -36,9 +36,10 @@ def main(cfg: DictConfig) -> None:
     # Environment (one SUMO per worker) and the networks
     env_factory = make_env_factory(cfg, algorithm)
     probe = env_factory()
-    dt = env_step_length(probe)
+    dt = env_step_length(probe)  # the decision step (s)
     probe.close()
     actor, modules = build_policy(algorithm, cfg)
+    gamma = step_discount(dt, gamma=cfg.loss.gamma, gamma_per_second=cfg.loss.gamma_per_second)
 
     # Loss: stock ClipPPOLoss on the per-agent keys, finished agents masked out
     loss = ClipPPOLoss(
@@ -49,7 +50,7 @@ def main(cfg: DictConfig) -> None:
     loss.set_keys(reward=Keys.reward, action=Keys.action, sample_log_prob=Keys.action_log_prob,
                   value=Keys.state_value, done=Keys.done, terminated=Keys.terminated)
     loss.loss_mask_key = Keys.mask
-    loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda)
+    loss.make_value_estimator(ValueEstimators.GAE, gamma=gamma, lmbda=cfg.loss.lmbda)
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
     fpb = int(cfg.collector.frames_per_batch)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(fpb), sampler=SamplerWithoutReplacement(),
@@ -69,8 +70,9 @@ def main(cfg: DictConfig) -> None:
         batch = next(data_iter)
         t_collect = time.perf_counter() - t0
         frames += batch.numel()
-        log = stats.update(batch)
+        log = stats.update(batch)  # raw rewards: logged returns stay in the paper's units
 
+        scale_rewards_(batch, cfg.loss.reward_scale)
         with torch.no_grad():
             loss.value_estimator(batch, params=loss.critic_network_params,
                                  target_params=loss.target_critic_network_params)

@@ -4,7 +4,9 @@ defaults:
   - _self_
 algorithm: cppo
 loss:
-  gamma: 0.9
+  gamma: 0.9             # discount per env (decision) step; ignored when gamma_per_second is set
+  gamma_per_second: null # discount per second of simulated time (gamma = gamma_per_second ** dt)
+  reward_scale: 1.0      # both rewards x this before the GAEs (logged returns stay raw)
   lmbda: 0.95
   clip_epsilon: 0.2
   entropy_coeff: 0.01

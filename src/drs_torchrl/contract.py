@@ -12,7 +12,7 @@ Examples:
     >>> Keys.risk
     ('agents', 'risk')
     >>> int(Kin.SPEED), int(NodeKind.PED), N_ACTIONS, NODE_FEATURES
-    (3, 3, 23, 22)
+    (3, 3, 23, 24)
 """
 
 from __future__ import annotations
@@ -29,6 +29,8 @@ __all__ = [
     "N_STEER_LEVELS",
     "NODE_FEATURES",
     "PED_FEATURES",
+    "PAPER_NODE_FEATURES",
+    "NodeFeat",
     "KIN_FEATURES",
     "INFO_FIELDS",
     "EVENT_NAMES",
@@ -41,8 +43,11 @@ N_ACCEL_LEVELS = 11
 N_STEER_LEVELS = 13
 N_ACTIONS = N_ACCEL_LEVELS + N_STEER_LEVELS - 1
 
-#: Node feature width: x, y, heading, speed, lane one-hot(3), type one-hot(3), (gap, rel. speed) x 6 neighbours.
-NODE_FEATURES = 22
+#: Node feature width: x, y, heading, speed, lane one-hot(3), type one-hot(3), (gap, rel. speed) x 6 neighbours
+#: (the paper's 22), then longitudinal acceleration (brake lights / V2V) and the offset from the lane centre.
+NODE_FEATURES = 24
+#: Index of the first feature beyond the paper's 22 (see :class:`NodeFeat`).
+PAPER_NODE_FEATURES = 22
 #: Pedestrians fill only the first 10 node features (x, y, heading, speed, lane(3), type(3)); the rest are 0.
 PED_FEATURES = 10
 
@@ -51,6 +56,28 @@ EVENT_NAMES = ("lead_braking", "ped_on_road", "cut_in")
 
 #: Per-step info fields written by the environment under ``Keys.info``.
 INFO_FIELDS = ("speed", "lat_accel", "lon_accel", "collided", "collided_with", "off_road", "arrived")
+
+
+class NodeFeat(IntEnum):
+    """Columns of the normalised node features ``("agents", "observation", "nodes")`` [A, N, NODE_FEATURES].
+
+    ``X, Y``: position relative to the ego / 100 m (clipped to [-1, 1]); ``HEADING``: heading / pi; ``SPEED``:
+    speed / 20 m/s; ``LANE`` (3 columns): lane one-hot from the right; ``TYPE`` (3): AV, BV, pedestrian one-hot;
+    ``NEIGHBOURS`` (12): (gap / 50 m, relative speed / 20 m/s) to the front, rear, left-front, left-rear,
+    right-front and right-rear neighbour (vehicles only); ``ACCEL``: longitudinal acceleration / 10 m/s^2 (clipped;
+    brake lights and V2V, vehicles only); ``LANE_OFFSET``: lateral offset of the box centre from the centre of its
+    lane / lane width (in [-0.5, 0.5] on the driving lanes, 0 off them and for pedestrians).
+    """
+
+    X = 0
+    Y = 1
+    HEADING = 2
+    SPEED = 3
+    LANE = 4
+    TYPE = 7
+    NEIGHBOURS = 10
+    ACCEL = 22
+    LANE_OFFSET = 23
 
 
 class NodeKind(IntEnum):

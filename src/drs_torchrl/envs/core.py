@@ -8,12 +8,14 @@ release, cut-in) come from :mod:`drs_torchrl.envs.scenarios`. Collisions are det
 
 Observations are ego-centric per AV (node 0 = the viewing AV, then the other AVs, BVs, pedestrians, then padding):
 
-* ``nodes`` f32 ``[A, N, 22]``, every entry in ``[-1, 1]``: ``(x - x_ego)/100, (y - y_ego)/100`` (clipped),
+* ``nodes`` f32 ``[A, N, 24]``, every entry in ``[-1, 1]``: ``(x - x_ego)/100, (y - y_ego)/100`` (clipped),
   ``heading/pi`` (wrapped to ``[-pi, pi)``), ``speed/20`` (clipped), lane one-hot (3: the
   participant's driving lane counted from the right, lanes beyond the third map to the third; zeros off the driving
   lanes), type one-hot (AV, BV, pedestrian), then for vehicles ``(gap/50, clip((v_j - v)/20))`` to the nearest participant
   in each of front, rear, left-front, left-rear, right-front, right-rear within 50 m (defaults 1 and 0);
-  pedestrians keep zeros there.
+  pedestrians keep zeros there; then (beyond the paper's 22, see :class:`~drs_torchrl.contract.NodeFeat`) the
+  longitudinal acceleration / 10 m/s^2 (clipped; vehicles: brake lights / V2V) and, for AVs, the lateral offset of
+  the box centre from the centre of the nearest driving lane / lane width.
 * ``adjacency`` f32 ``[A, N, N]``: 1 between participants at most ``SENSING_RANGE`` apart, and between all AVs (V2V);
   symmetric, **no self loops** (add them in the GCN).
 * ``node_mask`` bool ``[A, N]``; ``kinematics`` f32 ``[A, N, KIN_FEATURES]`` (columns of :class:`~drs_torchrl.contract.Kin`,
@@ -29,7 +31,7 @@ Examples:
     >>> sim = MASCSSimulation("lveb", n_av=2)
     >>> obs = sim.reset(seed=0)
     >>> obs["nodes"].shape[0], obs["nodes"].shape[2], obs["action_mask"].shape
-    (2, 22, (2, 23))
+    (2, 24, (2, 23))
     >>> res = sim.step(np.zeros(2, dtype=np.int64))
     >>> res.reward.shape, bool(res.terminated.any())
     ((2,), False)
@@ -45,7 +47,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from drs_torchrl.contract import INFO_FIELDS, KIN_FEATURES, N_ACTIONS, NODE_FEATURES, PED_FEATURES, Kin, NodeKind
+from drs_torchrl.contract import (
+    INFO_FIELDS, KIN_FEATURES, N_ACTIONS, NODE_FEATURES, PAPER_NODE_FEATURES, PED_FEATURES, Kin, NodeFeat, NodeKind,
+)
 from drs_torchrl.envs import rewards as R
 from drs_torchrl.envs.actions import ACTION_TABLE, HOLD, WHEELBASE, bicycle_step
 from drs_torchrl.envs.backends import BACKENDS, SumoBackend
@@ -55,20 +59,27 @@ from drs_torchrl.geometry.surrogate import swept_box_ttc
 
 __all__ = [
     "SCENARIOS", "EVAL_SEEDS", "eval_seeds", "train_seed", "StepResult", "MASCSSimulation", "SENSING_RANGE",
-    "MAX_AVS", "OBS_MODES", "CONSTRAINTS",
+    "MAX_AVS", "OBS_MODES", "CONSTRAINTS", "PAPER_CONSTRAINTS",
 ]
 
 SCENARIOS: tuple[str, ...] = ("lveb", "opi", "rpc", "ij")
 MAX_AVS = 4
 OBS_MODES = ("fused", "local")
-#: action constraints enforced by the env's mask: (a) off-road, (b) reversing, (c) U-turn, (d) lane-change rate
-CONSTRAINTS = ("a", "b", "c", "d")
+#: action constraints enforced by the env's mask: (a) off-road, (b) reversing, (c) U-turn, (d) lane-change rate,
+#: (f) lateral safety (no steering towards a vehicle beside or about to be beside the AV; beyond the paper, which
+#: has no lateral constraint; constraint (e), no accelerating under a low TTC, is the DCZ annotator's)
+CONSTRAINTS = ("a", "b", "c", "d", "f")
+#: the paper's constraint set (a)-(d) (plus (e) in the DCZ annotator)
+PAPER_CONSTRAINTS = ("a", "b", "c", "d")
 #: sensing range (m): perception, adjacency and the neighbour features
 SENSING_RANGE = 50.0
 #: feature scales: relative positions by twice the sensing range (fused views reach past one AV's range), speeds
-_POS_SCALE, _SPEED_SCALE = 2.0 * SENSING_RANGE, 20.0
-#: lane-change cool-down (s) of constraint (d)
-LANE_CHANGE_COOLDOWN = 3.0
+_POS_SCALE, _SPEED_SCALE, _ACCEL_SCALE = 2.0 * SENSING_RANGE, 20.0, 10.0
+#: lane-change cool-down (s) of constraint (d) (the authors' 5 s)
+LANE_CHANGE_COOLDOWN = 5.0
+#: constraint (f): a vehicle is "beside" when its centre is 0.25..1.5 lane widths to one side and its box overlaps
+#: the AV's longitudinally (plus LATERAL_MARGIN m) now or within LATERAL_HORIZON s at the current speeds
+LATERAL_HORIZON, LATERAL_MARGIN = 2.0, 2.0
 #: maximum heading deviation from the road direction (rad) of constraint (c)
 MAX_HEADING_DEV = math.radians(30.0)
 _SIX = np.arange(6)
@@ -129,6 +140,18 @@ def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def _nearest_legal(actions: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Per AV, ``actions[i]`` if legal under ``mask[i]``, else the legal action nearest in (accel / A_MAX, steer /
+    DELTA_MAX) (ties: the lower index). Rows without any legal action (finished AVs) keep their action."""
+    legal = mask[np.arange(len(actions)), actions]
+    if legal.all():
+        return actions
+    d = np.abs(_ACC[None, :] - _ACC[actions][:, None]) / np.abs(_ACC).max() + np.abs(
+        _STEER[None, :] - _STEER[actions][:, None]) / np.abs(_STEER).max()
+    d = np.where(mask, d, np.inf)
+    return np.where(legal | ~mask.any(1), actions, d.argmin(1))
+
+
 class MASCSSimulation:
     """One MASCS scenario in SUMO with ``n_av`` AVs under external control.
 
@@ -140,8 +163,11 @@ class MASCSSimulation:
         horizon: steps before truncation; default the scenario's.
         backend: ``"libsumo"`` (default; one live simulation per process) or ``"traci"``.
         gui: open sumo-gui (``backend="traci"`` only).
-        constraints: which action constraints the mask enforces (subset of ``("a", "b", "c", "d")``).
+        constraints: which action constraints the mask enforces (subset of :data:`CONSTRAINTS`
+            ``("a", "b", "c", "d", "f")``; :data:`PAPER_CONSTRAINTS` is the paper's ``("a", "b", "c", "d")``).
         net_file: override the scenario's net (must exist).
+        decision_interval: simulation steps (of ``step_length`` = 0.1 s) each action is held for (action repeat; see
+            :meth:`step`); the horizon stays counted in simulation steps, :attr:`dt` is the decision step (s).
         **scenario_overrides: scenario parameters (see ``Scenario.params`` of each scenario), e.g.
             ``brake_decel=(9.0, 9.0)``.
 
@@ -151,6 +177,11 @@ class MASCSSimulation:
     """
 
     step_length: float = 0.1
+
+    @property
+    def dt(self) -> float:
+        """Length (s) of one decision step: ``step_length * decision_interval``."""
+        return self.step_length * self.decision_interval
 
     def __init__(
         self,
@@ -164,6 +195,7 @@ class MASCSSimulation:
         gui: bool = False,
         constraints: tuple[str, ...] = CONSTRAINTS,
         net_file: str | pathlib.Path | None = None,
+        decision_interval: int = 1,
         **scenario_overrides,
     ) -> None:
         if scenario not in SCENARIOS:
@@ -194,6 +226,9 @@ class MASCSSimulation:
         self.horizon = int(horizon) if horizon is not None else self.scenario.horizon
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        if isinstance(decision_interval, bool) or not isinstance(decision_interval, (int, np.integer)) or decision_interval < 1:
+            raise ValueError(f"decision_interval must be an integer >= 1 (simulation steps per action), got {decision_interval!r}")
+        self.decision_interval = int(decision_interval)
         self.backend = SumoBackend(backend, gui=gui, owner=f"MASCSSimulation({scenario!r}, n_av={n_av}) id={id(self):#x}")
         self._load_road()
         self.alive = np.zeros(self.n_av, dtype=bool)
@@ -513,7 +548,12 @@ class MASCSSimulation:
         base[np.flatnonzero(on_lane), 4 + _clip(ln[on_lane], 0, 2)] = 1.0
         base[np.arange(m), 7 + _clip(kind - 1, 0, 2)] = 1.0
         veh = kind != NodeKind.PED
-        base[veh, PED_FEATURES:] = feats[veh]
+        base[veh, PED_FEATURES:PAPER_NODE_FEATURES] = feats[veh]
+        # beyond the paper: longitudinal acceleration (brake lights / V2V) and, for AVs, the lane-centre offset
+        base[veh, NodeFeat.ACCEL] = _clip(w[veh, Kin.ACCEL] / _ACCEL_SCALE, -1.0, 1.0)
+        if na:
+            lane_c = self.lane_y[_clip(self._av_lane[self._live], 0, len(self.lane_y) - 1)]
+            base[:na, NodeFeat.LANE_OFFSET] = _clip((w[:na, Kin.Y] - lane_c) / self.lane_width, -1.0, 1.0)
         # gather per view: ego first, then other visible participants in world order (AVs, BVs, peds)
         nodes = np.zeros((A, N, NODE_FEATURES), dtype=np.float32)
         adjv = np.zeros((A, N, N), dtype=np.float32)
@@ -534,7 +574,7 @@ class MASCSSimulation:
             nn = g.shape[1]
             gi = np.where(valid, g, 0)
             rows = self._live
-            feat = base[gi]  # [na, nn, 22]
+            feat = base[gi]  # [na, nn, NODE_FEATURES]
             ego = np.arange(na)
             feat[..., 0] = _clip((x[gi] - x[ego][:, None]) / _POS_SCALE, -1.0, 1.0)
             feat[..., 1] = _clip((y[gi] - y[ego][:, None]) / _POS_SCALE, -1.0, 1.0)
@@ -604,12 +644,42 @@ class MASCSSimulation:
         if "d" in self.constraints:  # lane-change cool-down: after a lane change only straightening steering
             cool = (self._lc_timer[live] < LANE_CHANGE_COOLDOWN)[:, None]
             ok &= ~(cool & (steer != 0) & (dev_new > dev_now + 1e-9))
+        if "f" in self.constraints:  # lateral safety: no heading towards a vehicle beside (now or soon) unless turning away
+            side = self._side_occupancy(live)  # [L, 2] bool: (right, left)
+            dev_s = _wrap(pn - self.scenario.road_heading)  # signed, left positive
+            dev_s0 = _wrap(psi - self.scenario.road_heading)
+            for k, sgn in ((0, -1.0), (1, 1.0)):
+                towards = (sgn * dev_s > 1e-9) & (sgn * dev_s >= sgn * dev_s0 - 1e-9)
+                ok &= ~(side[:, k : k + 1] & towards)
         stuck = ~ok.any(1)
-        if stuck.any():  # nothing satisfies (a)-(d): allow what turns most towards the road direction
+        if stuck.any():  # nothing satisfies the constraints: allow what turns most towards the road direction
             best = dev_new <= dev_new.min(1, keepdims=True) + 1e-9
             ok[stuck] = best[stuck]
         mask[live] = ok
         return mask
+
+    def _side_occupancy(self, live: np.ndarray) -> np.ndarray:
+        """Constraint (f): whether a vehicle is beside each live AV (or will be within ``LATERAL_HORIZON`` s), per
+        side ``[L, 2]`` (right, left), in the road frame, from the ground-truth world state."""
+        w, na = self._w, self._n_live
+        out = np.zeros((len(live), 2), dtype=bool)
+        if not na or len(w) < 2:
+            return out
+        rh = self.scenario.road_heading
+        cr, sr = math.cos(rh), math.sin(rh)
+        veh = w[:, Kin.KIND] != NodeKind.PED
+        dx, dy = w[None, :, Kin.X] - w[:na, None, Kin.X], w[None, :, Kin.Y] - w[:na, None, Kin.Y]
+        lon, lat = dx * cr + dy * sr, -dx * sr + dy * cr
+        vlon = w[:, Kin.SPEED] * np.cos(w[:, Kin.HEADING] - rh)
+        end = lon + (vlon[None, :] - vlon[:na, None]) * LATERAL_HORIZON
+        closest = np.where(np.sign(lon) != np.sign(end), 0.0, np.minimum(np.abs(lon), np.abs(end)))
+        overlap = closest < 0.5 * (w[:na, None, Kin.LENGTH] + w[None, :, Kin.LENGTH]) + LATERAL_MARGIN
+        lw = self.lane_width
+        beside = veh[None, :] & overlap & (np.abs(lat) >= 0.25 * lw) & (np.abs(lat) < 1.5 * lw)
+        beside[np.arange(na), np.arange(na)] = False
+        out[:, 0] = (beside & (lat < 0)).any(1)
+        out[:, 1] = (beside & (lat > 0)).any(1)
+        return out
 
     # ------------------------------------------------------------------ conflicts (for the safety reward)
     def _conflicts(self, ttc: bool, pre=None) -> dict[str, np.ndarray]:
@@ -674,7 +744,50 @@ class MASCSSimulation:
                     f"action {a} of {self.agents[i]} is masked (illegal) in this state; legal actions: "
                     f"{np.flatnonzero(self._mask[i]).tolist()}"
                 )
+        if self.decision_interval == 1:
+            return self._advance(act)
+        return self._advance_repeated(act)
+
+    def _advance_repeated(self, act: np.ndarray) -> StepResult:
+        """Hold each AV's action for ``decision_interval`` simulation steps (action repeat).
+
+        Every sub-step re-checks the mask of the state it starts from: an action that became illegal (e.g.
+        accelerating at ``v_max``, constraint (f) after a neighbour moved alongside) is replaced by the legal action
+        nearest in (acceleration, steering). Rewards of both kinds are summed over the sub-steps; collision,
+        off-road and arrival flags are OR-ed (``collided_with`` keeps the first contact); speed and accelerations
+        are means over the sub-steps each AV was alive; the episode ends at the first sub-step where it ends.
+        """
+        A, k = self.n_av, self.decision_interval
+        task, safe = np.zeros(A, dtype=np.float32), np.zeros(A, dtype=np.float32)
+        info_sum = {n: np.zeros(A) for n in ("speed", "lat_accel", "lon_accel")}
+        flags = {n: np.zeros(A, dtype=bool) for n in ("collided", "off_road", "arrived")}
+        coll_with = np.zeros(A, dtype=np.int64)
+        alive_steps = np.zeros(A)
+        a = act.copy()
+        for sub in range(k):
+            if sub:
+                a = _nearest_legal(a, self._mask)
+            alive0 = self.alive.copy()
+            res = self._advance(a)
+            task += res.reward
+            safe += res.safety_reward
+            alive_steps += alive0
+            for n in info_sum:
+                info_sum[n] += np.where(alive0, res.info[n], 0.0)
+            for n in flags:
+                flags[n] |= res.info[n]
+            coll_with = np.where(coll_with == 0, res.info["collided_with"], coll_with)
+            if not self.alive.any() or self.t >= self.horizon:
+                break
+        info = {n: (info_sum[n] / np.maximum(alive_steps, 1)).astype(np.float32) for n in info_sum}
+        info.update(flags, collided_with=coll_with)
+        info = {n: info[n] for n in INFO_FIELDS}
+        return StepResult(res.obs, task, safe, res.terminated, res.truncated, info)
+
+    def _advance(self, act: np.ndarray) -> StepResult:
+        """One simulation step with already validated actions."""
         A = self.n_av
+        live = np.flatnonzero(self.alive)
         api, V = self.api, self.api.vehicle
         was_alive = self.alive.copy()
         acc = np.zeros(A)

@@ -11,7 +11,8 @@ keys of the contract, and returns one row per episode:
 ``tt``    mean over AVs of the time until the AV is done (arrived, collided, off-road; the horizon if never) (s).
 ``ala``   mean ``|lateral acceleration|`` over alive AV-steps (m/s^2).
 ``alo``   mean ``|longitudinal acceleration|`` over alive AV-steps (m/s^2).
-``reward`` mean over AVs of (episode task return / the AV's alive steps).
+``reward`` mean over AVs of (episode task return / the AV's alive steps), per 0.1 s simulation step
+          (:data:`REWARD_STEP`: with action repeat a decision step of ``dt`` s sums ``dt / 0.1`` of them).
 ``off_road`` / ``arrived`` percentage of AVs that left the road / reached the end of their route.
 ``steps`` number of environment steps in the episode (any AV alive).
 ======== ==================================================================================================
@@ -38,6 +39,8 @@ from drs_torchrl.contract import Keys
 __all__ = ["METRICS", "METRIC_LABELS", "EpisodeMetrics", "summarize"]
 
 #: Metric names in table order (the paper's Table I, plus per-AV collision rate and end causes).
+#: the step length (s) the Reward metric is normalised to: the paper's (and the simulation's) 0.1 s step
+REWARD_STEP = 0.1
 METRICS = ("cr", "cr_av", "as", "tt", "ala", "alo", "reward", "off_road", "arrived", "steps")
 
 #: Human-readable labels (the paper's abbreviations) used by tables and figures.
@@ -169,7 +172,7 @@ class EpisodeMetrics:
         collided = self._get(td, self.collided_key, shape).bool() & alive
         collided_av = collided.any(-2) & ever
         reward = self._get(td, self.reward_key, shape).float()
-        per_av_reward = (reward * alive_f).sum(-2) / n_alive.clamp_min(1.0)
+        per_av_reward = (reward * alive_f).sum(-2) / n_alive.clamp_min(1.0) * (REWARD_STEP / self.dt)
         speed = self._get(td, self.speed_key, shape).float()
         out = {
             "cr": 100.0 * collided_av.any(-1).float(),

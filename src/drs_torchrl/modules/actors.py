@@ -63,7 +63,7 @@ class TaskActorNet(nn.Module):
 
     Examples:
         >>> net = TaskActorNet()
-        >>> nodes, adj = torch.randn(5, 2, 8, 22), torch.ones(5, 2, 8, 8)
+        >>> nodes, adj = torch.randn(5, 2, 8, 24), torch.ones(5, 2, 8, 8)
         >>> net(nodes, adj, torch.ones(5, 2, 8, dtype=torch.bool)).shape
         torch.Size([5, 2, 23])
     """
@@ -106,7 +106,7 @@ class SafetyActorNet(nn.Module):
 
     Examples:
         >>> net = SafetyActorNet(width=16)
-        >>> nodes, adj, nm = torch.randn(5, 2, 8, 22), torch.ones(5, 2, 8, 8), torch.ones(5, 2, 8, dtype=torch.bool)
+        >>> nodes, adj, nm = torch.randn(5, 2, 8, 24), torch.ones(5, 2, 8, 8), torch.ones(5, 2, 8, dtype=torch.bool)
         >>> logits_task, amask = torch.randn(5, 2, 23), torch.ones(5, 2, 23, dtype=torch.bool)
         >>> net(nodes, adj, nm, logits_task, amask).shape
         torch.Size([5, 2, 23])
@@ -229,7 +229,7 @@ def make_drs_actor(
         >>> from tensordict import TensorDict
         >>> actor = make_drs_actor()
         >>> td = TensorDict({"agents": {
-        ...     "observation": {"nodes": torch.randn(4, 2, 6, 22), "adjacency": torch.ones(4, 2, 6, 6),
+        ...     "observation": {"nodes": torch.randn(4, 2, 6, 24), "adjacency": torch.ones(4, 2, 6, 6),
         ...                     "node_mask": torch.ones(4, 2, 6, dtype=torch.bool)},
         ...     "action_mask": torch.ones(4, 2, 23, dtype=torch.bool), "alpha": torch.full((4, 2, 1), 0.8)}}, [4])
         >>> td = actor(td)
@@ -275,7 +275,7 @@ def make_task_actor(
         >>> actor = make_task_actor()
         >>> mask = torch.zeros(4, 2, 23, dtype=torch.bool); mask[..., :3] = True
         >>> td = TensorDict({"agents": {
-        ...     "observation": {"nodes": torch.randn(4, 2, 6, 22), "adjacency": torch.ones(4, 2, 6, 6),
+        ...     "observation": {"nodes": torch.randn(4, 2, 6, 24), "adjacency": torch.ones(4, 2, 6, 6),
         ...                     "node_mask": torch.ones(4, 2, 6, dtype=torch.bool)}, "action_mask": mask}}, [4])
         >>> bool(actor(td)["agents", "action"].lt(3).all())
         True

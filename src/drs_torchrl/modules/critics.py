@@ -28,7 +28,7 @@ class ValueNet(nn.Module):
 
     Examples:
         >>> net = ValueNet(n_heads=2)
-        >>> v_task, v_safe = net(torch.randn(3, 2, 5, 22), torch.ones(3, 2, 5, 5), torch.ones(3, 2, 5, dtype=torch.bool))
+        >>> v_task, v_safe = net(torch.randn(3, 2, 5, 24), torch.ones(3, 2, 5, 5), torch.ones(3, 2, 5, dtype=torch.bool))
         >>> v_task.shape, v_safe.shape
         (torch.Size([3, 2, 1]), torch.Size([3, 2, 1]))
     """
@@ -69,7 +69,7 @@ def make_value_module(
     Examples:
         >>> from tensordict import TensorDict
         >>> critic = make_value_module()
-        >>> td = TensorDict({"agents": {"observation": {"nodes": torch.randn(3, 2, 5, 22),
+        >>> td = TensorDict({"agents": {"observation": {"nodes": torch.randn(3, 2, 5, 24),
         ...     "adjacency": torch.ones(3, 2, 5, 5), "node_mask": torch.ones(3, 2, 5, dtype=torch.bool)}}}, [3])
         >>> critic(td)["agents", "state_value"].shape
         torch.Size([3, 2, 1])

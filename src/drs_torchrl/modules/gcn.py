@@ -86,7 +86,7 @@ class GraphEncoder(nn.Module):
     Examples:
         >>> import torch
         >>> enc = GraphEncoder(hidden_sizes=(16, 32))
-        >>> nodes = torch.randn(4, 2, 6, 22)           # batch, agents, nodes, features
+        >>> nodes = torch.randn(4, 2, 6, 24)           # batch, agents, nodes, features
         >>> adj = torch.ones(4, 2, 6, 6)
         >>> mask = torch.tensor([True] * 4 + [False] * 2).expand(4, 2, 6)
         >>> enc(nodes, adj, mask).shape, enc.out_features

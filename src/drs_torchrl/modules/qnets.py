@@ -62,7 +62,7 @@ class GraphQNet(nn.Module):
     Examples:
         >>> import torch
         >>> net = GraphQNet(dueling=True)
-        >>> nodes, adj = torch.randn(4, 2, 6, 22), torch.ones(4, 2, 6, 6)
+        >>> nodes, adj = torch.randn(4, 2, 6, 24), torch.ones(4, 2, 6, 6)
         >>> node_mask = torch.ones(4, 2, 6, dtype=torch.bool)
         >>> action_mask = torch.rand(4, 2, 23) > 0.3
         >>> q = net(nodes, adj, node_mask, action_mask)
@@ -184,7 +184,7 @@ def make_qvalue_actor(
         >>> from tensordict import TensorDict
         >>> actor = make_qvalue_actor(dueling=True)
         >>> mask = torch.zeros(3, 2, 23, dtype=torch.bool); mask[..., 4] = True
-        >>> td = TensorDict({"agents": {"observation": {"nodes": torch.randn(3, 2, 5, 22),
+        >>> td = TensorDict({"agents": {"observation": {"nodes": torch.randn(3, 2, 5, 24),
         ...     "adjacency": torch.ones(3, 2, 5, 5), "node_mask": torch.ones(3, 2, 5, dtype=torch.bool)},
         ...     "action_mask": mask}}, [3])
         >>> actor(td)["agents", "action"]
@@ -232,7 +232,7 @@ def make_egreedy_policy(
         >>> spec = Composite(agents=Composite(action=Categorical(23, shape=(2,)), shape=(2,)))
         >>> policy = make_egreedy_policy(make_qvalue_actor(spec), spec, eps_init=1.0)
         >>> mask = torch.zeros(3, 2, 23, dtype=torch.bool); mask[..., 7] = True
-        >>> td = TensorDict({"agents": {"observation": {"nodes": torch.randn(3, 2, 5, 22),
+        >>> td = TensorDict({"agents": {"observation": {"nodes": torch.randn(3, 2, 5, 24),
         ...     "adjacency": torch.ones(3, 2, 5, 5), "node_mask": torch.ones(3, 2, 5, dtype=torch.bool)},
         ...     "action_mask": mask}}, [3])
         >>> bool((policy(td)["agents", "action"] == 7).all())

@@ -93,7 +93,7 @@ class DualPPOLoss(LossModule):
         >>> actor, (critic, _) = make_drs_actor(), make_critics()
         >>> loss = DualPPOLoss(actor, critic)
         >>> T, A, N = 8, 2, 5
-        >>> obs = lambda: {"nodes": torch.randn(T, A, N, 22), "adjacency": torch.ones(T, A, N, N),
+        >>> obs = lambda: {"nodes": torch.randn(T, A, N, 24), "adjacency": torch.ones(T, A, N, N),
         ...                "node_mask": torch.ones(T, A, N, dtype=torch.bool)}
         >>> zeros = lambda *s, **k: torch.zeros(T, A, *s, **k)
         >>> td = TensorDict({"agents": {"observation": obs(), "action_mask": zeros(23, dtype=torch.bool) | True,

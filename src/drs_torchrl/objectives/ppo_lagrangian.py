@@ -101,7 +101,7 @@ class PPOLagrangianLoss(LossModule):
         >>> T, A, N = 6, 2, 5
         >>> def obs():
         ...     mask = torch.ones(T, A, 23, dtype=torch.bool)
-        ...     return {"observation": {"nodes": torch.randn(T, A, N, 22), "adjacency": torch.ones(T, A, N, N),
+        ...     return {"observation": {"nodes": torch.randn(T, A, N, 24), "adjacency": torch.ones(T, A, N, N),
         ...             "node_mask": torch.ones(T, A, N, dtype=torch.bool)}, "action_mask": mask,
         ...             "mask": torch.ones(T, A, dtype=torch.bool), "ttc": torch.full((T, A, 1), 10.0)}
         >>> td = TensorDict({"agents": obs(), "next": {"agents": {**obs(), "reward": torch.randn(T, A, 1),

@@ -15,6 +15,7 @@ from drs_torchrl.training.checkpoint import (
 from drs_torchrl.training.collector import DeterministicEpisodes, SeededEnvFactory, iteration_seed, make_collector, seed_iteration
 from drs_torchrl.training.logger import BACKENDS, RunLogger, make_logger, run_name
 from drs_torchrl.training.recipe import Checkpointer, ReplayContents, evaluate_checkpoint, final_evaluation, end_iteration, hydra_run_dir, make_run_collector, seed_everything, start_run
+from drs_torchrl.training.targets import scale_rewards_, step_discount
 from drs_torchrl.training.stats import LossAverager, TrainingStats, optimise_epochs, parameter_norms
 
 __all__ = [
@@ -50,4 +51,6 @@ __all__ = [
     "save_checkpoint",
     "seed_iteration",
     "set_rng_state",
+    "scale_rewards_",
+    "step_discount",
 ]

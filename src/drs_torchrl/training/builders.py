@@ -65,9 +65,11 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None):
     from drs_torchrl.transforms import AlphaScheduler, DCZRiskAnnotator
 
     env_kw = {"obs_mode": cfg_get(cfg, "env.obs_mode", "fused"), "backend": cfg_get(cfg, "env.backend", "libsumo")}
-    for name in ("horizon", "max_nodes"):
+    for name in ("horizon", "max_nodes", "decision_interval"):
         if (value := cfg_get(cfg, f"env.{name}")) is not None:
             env_kw[name] = int(value)
+    if (constraints := cfg_get(cfg, "env.constraints")) is not None:
+        env_kw["constraints"] = tuple(str(c) for c in _plain(constraints))
     env_kw.update(_plain(cfg_get(cfg, "env.kwargs", {})) or {})
     transforms = [functools.partial(DCZRiskAnnotator, **(_plain(cfg_get(cfg, "risk", {})) or {}))]
     if algorithm in USES_ALPHA:
