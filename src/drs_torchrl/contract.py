@@ -55,7 +55,9 @@ PED_FEATURES = 10
 EVENT_NAMES = ("lead_braking", "ped_on_road", "cut_in")
 
 #: Per-step info fields written by the environment under ``Keys.info``.
-INFO_FIELDS = ("speed", "lat_accel", "lon_accel", "collided", "collided_with", "off_road", "arrived")
+#: ``collided_with`` is the :class:`NodeKind` of the first contact (0 without); ``collided_ahead`` whether that contact
+#: lies more ahead of the AV than beside it (rear-end vs side-swipe, in the AV's frame).
+INFO_FIELDS = ("speed", "lat_accel", "lon_accel", "collided", "collided_with", "collided_ahead", "off_road", "arrived")
 
 
 class NodeFeat(IntEnum):

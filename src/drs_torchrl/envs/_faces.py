@@ -19,6 +19,7 @@ INFO_DTYPES: dict[str, np.dtype] = {
     "lon_accel": np.dtype(np.float32),
     "collided": np.dtype(np.bool_),
     "collided_with": np.dtype(np.int64),
+    "collided_ahead": np.dtype(np.bool_),
     "off_road": np.dtype(np.bool_),
     "arrived": np.dtype(np.bool_),
 }

@@ -762,6 +762,7 @@ class MASCSSimulation:
         info_sum = {n: np.zeros(A) for n in ("speed", "lat_accel", "lon_accel")}
         flags = {n: np.zeros(A, dtype=bool) for n in ("collided", "off_road", "arrived")}
         coll_with = np.zeros(A, dtype=np.int64)
+        coll_ahead = np.zeros(A, dtype=bool)
         alive_steps = np.zeros(A)
         a = act.copy()
         for sub in range(k):
@@ -776,11 +777,13 @@ class MASCSSimulation:
                 info_sum[n] += np.where(alive0, res.info[n], 0.0)
             for n in flags:
                 flags[n] |= res.info[n]
-            coll_with = np.where(coll_with == 0, res.info["collided_with"], coll_with)
+            first = coll_with == 0
+            coll_ahead = np.where(first, res.info["collided_ahead"], coll_ahead)
+            coll_with = np.where(first, res.info["collided_with"], coll_with)
             if not self.alive.any() or self.t >= self.horizon:
                 break
         info = {n: (info_sum[n] / np.maximum(alive_steps, 1)).astype(np.float32) for n in info_sum}
-        info.update(flags, collided_with=coll_with)
+        info.update(flags, collided_with=coll_with, collided_ahead=coll_ahead)
         info = {n: info[n] for n in INFO_FIELDS}
         return StepResult(res.obs, task, safe, res.terminated, res.truncated, info)
 
@@ -826,6 +829,7 @@ class MASCSSimulation:
         # collisions of every live AV with every participant, one vectorised box test
         collided = np.zeros(A, dtype=bool)
         coll_with = np.zeros(A, dtype=np.int64)
+        coll_ahead = np.zeros(A, dtype=bool)
         w, na = self._w, self._n_live
         if na:
             # boxes can only overlap when the centres are closer than the sum of the half diagonals
@@ -843,7 +847,11 @@ class MASCSSimulation:
                 rows = self._live
                 anyhit = hit.any(1)
                 collided[rows] = anyhit
-                coll_with[rows] = np.where(anyhit, w[hit.argmax(1), Kin.KIND].astype(np.int64), 0)
+                first = hit.argmax(1)
+                coll_with[rows] = np.where(anyhit, w[first, Kin.KIND].astype(np.int64), 0)
+                ddx, ddy, eh = w[first, Kin.X] - w[:na, Kin.X], w[first, Kin.Y] - w[:na, Kin.Y], w[:na, Kin.HEADING]
+                c_lon, c_lat = ddx * np.cos(eh) + ddy * np.sin(eh), -ddx * np.sin(eh) + ddy * np.cos(eh)
+                coll_ahead[rows] = anyhit & (c_lon > np.abs(c_lat))
         arrived = self.alive & ~collided & (s[:, 0] >= self.scenario.goal_x)
         # rewards: following distance after the step, conflict of the state where the action was chosen
         feats, self._front_gap = self._neighbour_features(w)
@@ -872,6 +880,7 @@ class MASCSSimulation:
             "lon_accel": np.where(was_alive, lon_acc, 0.0).astype(np.float32),
             "collided": collided,
             "collided_with": coll_with,
+            "collided_ahead": coll_ahead,
             "off_road": off_road,
             "arrived": arrived,
         }

@@ -17,7 +17,7 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.collectors.utils import split_trajectories
 
-from drs_torchrl.contract import Keys
+from drs_torchrl.contract import Keys, NodeKind
 from drs_torchrl.evaluation.metrics import EpisodeMetrics
 
 __all__ = ["LossAverager", "TrainingStats", "optimise_epochs", "parameter_norms"]
@@ -36,7 +36,9 @@ class TrainingStats:
     Returned keys of :meth:`update` (prefix ``train/``): ``task_return`` and ``safety_return`` (mean over completed
     episodes of the mean over AVs of the episode return), ``episode_cr`` (collision rate of this batch's completed
     episodes, %), ``collision_rate`` (over the last ``window`` completed episodes, %), ``episodes``, ``mean_speed``,
-    ``risk``, ``alpha``, ``high_risk_share``. Values without data are NaN.
+    ``risk``, ``alpha``, ``high_risk_share``, the 10/50/90 % quantiles of risk and alpha over alive AV-steps
+    (``risk_p10`` ...), and this batch's collision counts by contact: ``coll_av_av``, ``coll_bv_ahead``,
+    ``coll_bv_side`` (beside or behind), ``coll_ped``, plus ``off_road`` exits. Values without data are NaN.
 
     Examples:
         >>> import torch
@@ -91,6 +93,26 @@ class TrainingStats:
         n = alive.sum()
         return float((x * alive).sum() / n) if n > 0 else float("nan")
 
+    def _collision_types(self, batch: TensorDictBase, alive: torch.Tensor) -> dict[str, float]:
+        """Counts of this batch's AV collisions by contact (AV-AV, AV-BV ahead, AV-BV beside/behind, AV-pedestrian)
+        and of off-road exits, from the env's ``collided_with`` / ``collided_ahead`` / ``off_road`` info."""
+        info = self.speed_key[:-1]
+        got = {n: batch.get((*info, n), None) for n in ("collided", "collided_with", "collided_ahead", "off_road")}
+        if got["collided"] is None or got["collided_with"] is None:
+            return {}
+        hit = got["collided"].reshape(alive.shape).bool() & alive
+        kind = got["collided_with"].reshape(alive.shape)
+        ahead = got["collided_ahead"].reshape(alive.shape).bool() if got["collided_ahead"] is not None else hit
+        out = {
+            "train/coll_av_av": float((hit & (kind == NodeKind.AV)).sum()),
+            "train/coll_bv_ahead": float((hit & (kind == NodeKind.BV) & ahead).sum()),
+            "train/coll_bv_side": float((hit & (kind == NodeKind.BV) & ~ahead).sum()),
+            "train/coll_ped": float((hit & (kind == NodeKind.PED)).sum()),
+        }
+        if got["off_road"] is not None:
+            out["train/off_road"] = float((got["off_road"].reshape(alive.shape).bool() & alive).sum())
+        return out
+
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """Statistics of one collected batch (also feeds the recent-episode window)."""
         nan = float("nan")
@@ -104,6 +126,11 @@ class TrainingStats:
         )
         alpha = batch.get(self.alpha_key, None)
         out["train/alpha"] = self._alive_mean(alpha, alive_f) if alpha is not None else nan
+        for name, x in (("risk", risk), ("alpha", alpha)):  # distribution over alive AV-steps (W&B-friendly scalars)
+            if x is not None and alive.any():
+                q = torch.quantile(x.reshape(alive.shape)[alive].float(), torch.tensor([0.1, 0.5, 0.9]))
+                out.update({f"train/{name}_p{p_}": float(v) for p_, v in zip((10, 50, 90), q)})
+        out.update(self._collision_types(batch, alive))
 
         # [W, T] (several workers): split per worker, so trajectories never join across workers
         parts = batch.reshape(-1, batch.shape[-1]).unbind(0) if batch.batch_dims > 1 else (batch,)
