@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import random
 import time
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -108,8 +108,8 @@ def final_evaluation(cfg: Any, algorithm: str, actor: Any, run_dir: str | Path, 
 
 
 def evaluate_checkpoint(path: str | Path, *, episodes: int = 200, scenario: str | None = None,
-                        deterministic: bool = True, progress: bool = True, overrides: Mapping[str, Any] | None = None
-                        ) -> tuple[EvaluationResult, dict[str, Any]]:
+                        deterministic: bool = True, progress: bool = True, overrides: Mapping[str, Any] | None = None,
+                        seeds: Sequence[int] | None = None) -> tuple[EvaluationResult, dict[str, Any]]:
     """Rebuilds the env and policy of a checkpoint from its stored config and evaluates it.
 
     Args:
@@ -119,6 +119,8 @@ def evaluate_checkpoint(path: str | Path, *, episodes: int = 200, scenario: str 
         deterministic: greedy / arg-max actions.
         progress: a tqdm bar.
         overrides: ``{"env.horizon": 50, ...}`` applied to the stored config.
+        seeds: explicit episode seeds instead of the evaluation seeds (e.g. training-range validation seeds for
+            tuning, so that nothing is ever tuned on the evaluation seeds).
 
     Returns:
         ``(result, checkpoint)``.
@@ -138,7 +140,7 @@ def evaluate_checkpoint(path: str | Path, *, episodes: int = 200, scenario: str 
     try:
         actor, modules = build_policy(algorithm, cfg, env.full_action_spec)
         load_checkpoint(path, algorithm=algorithm, components={f"model.{k}": m for k, m in modules.items()})
-        res = evaluate_policy(env, actor, episodes=episodes, deterministic=deterministic, progress=progress)
+        res = evaluate_policy(env, actor, seeds=seeds, episodes=episodes, deterministic=deterministic, progress=progress)
     finally:
         env.close()
     return res, ckpt
