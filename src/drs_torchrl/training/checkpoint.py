@@ -106,8 +106,13 @@ def save_checkpoint(
     components: Mapping[str, Any],
     config: Any = None,
     extra: Mapping[str, Any] | None = None,
+    allow_nonfinite: bool = False,
 ) -> Path:
     """Writes a checkpoint atomically and returns its path.
+
+    A state holding NaN/inf in any floating tensor (diverged weights or optimiser moments) is refused with a
+    :class:`CheckpointError` naming the tensors, so every checkpoint of a run is a usable restart point; a failed
+    write (e.g. a full disk) raises a :class:`CheckpointError` saying so and leaves no partial file.
 
     Args:
         path: the file to write (parent folders are created).
@@ -118,6 +123,10 @@ def save_checkpoint(
             already plain state.
         config: the run configuration (dict or OmegaConf).
         extra: other plain data to keep.
+        allow_nonfinite: store non-finite tensors anyway (for post-mortems).
+
+    Raises:
+        CheckpointError: non-finite tensors in the state, or the file could not be written.
 
     Examples:
         >>> import tempfile, os, torch
@@ -144,16 +153,50 @@ def save_checkpoint(
         "extra": _to_plain(dict(extra or {})),
     }
     path = Path(path)
+    if not allow_nonfinite:
+        from drs_torchrl.training.guard import nonfinite_tensors
+
+        bad = nonfinite_tensors(state)
+        if bad:
+            raise CheckpointError(
+                f"Refusing to write checkpoint {str(path)!r}: {len(bad)} tensor(s) hold NaN/inf ({', '.join(bad[:5])}"
+                f"{', ...' if len(bad) > 5 else ''}). Training diverged; resume from an earlier checkpoint with a lower "
+                "optim.lr (or pass allow_nonfinite=True to save_checkpoint for a post-mortem)."
+            )
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
+        try:
+            torch.save(payload, tmp)
+            os.replace(tmp, path)
+        except (OSError, RuntimeError) as exc:
+            raise _write_error(path, exc) from exc
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
     return path
+
+
+def _write_error(path: Path, exc: BaseException) -> CheckpointError:
+    """A :class:`CheckpointError` for a failed write, saying when the disk is (nearly) full."""
+    import errno
+    import shutil
+
+    try:
+        free = shutil.disk_usage(path.parent).free
+    except OSError:
+        free = -1
+    text = str(exc)
+    full = (getattr(exc, "errno", None) == errno.ENOSPC or "No space left" in text or "unexpected pos" in text
+            or 0 <= free < 64 * 2**20)
+    where = f"{free / 2**20:.1f} MiB free on {str(path.parent)!r}" if free >= 0 else f"folder {str(path.parent)!r}"
+    cause = "the disk is full" if full else "the file could not be written"
+    return CheckpointError(
+        f"Could not write checkpoint {str(path)!r}: {cause} ({where}; {type(exc).__name__}: {text[:200]}). No partial "
+        "file was left; free disk space (or move the run folder with hydra.run.dir=...) and resume from the previous "
+        "checkpoint of the run."
+    )
 
 
 def load_checkpoint(

@@ -121,13 +121,18 @@ class RunLogger:
         self.history_path.write_text("".join(r + "\n" for r in keep))
 
     def log(self, scalars: Mapping[str, float], step: int) -> None:
-        """Logs finite scalars (NaN/inf are kept in the history as null and skipped by the logger)."""
+        """Logs scalars: all to the history, finite ones to the TorchRL logger.
+
+        NaN and inf stay visible in ``history.jsonl`` as the JSON extensions ``NaN``, ``Infinity`` and ``-Infinity``
+        (what Python's ``json`` writes and reads back as floats; ``pandas.read_json`` reads them too), never as
+        ``null``. W&B and CSV only get the finite values.
+        """
         clean = {k: float(v) for k, v in scalars.items()}
         if self.logger is not None:
             for k, v in clean.items():
                 if math.isfinite(v):
                     self.logger.log_scalar(k, v, step=step)
-        row = {k: (v if math.isfinite(v) else None) for k, v in clean.items()}
+        row = dict(clean)
         row.setdefault("step", step)
         with self.history_path.open("a") as f:
             f.write(json.dumps(row) + "\n")

@@ -19,6 +19,7 @@ from torchrl.collectors.utils import split_trajectories
 
 from drs_torchrl.contract import Keys
 from drs_torchrl.evaluation.metrics import EpisodeMetrics
+from drs_torchrl.training.guard import StepGuard
 
 __all__ = ["LossAverager", "TrainingStats", "optimise_epochs", "parameter_norms"]
 
@@ -206,6 +207,9 @@ def optimise_epochs(
     epochs: int,
     max_grad_norm: float,
     after_step: Callable[[], dict[str, float]] | None = None,
+    max_bad_steps: int = 3,
+    warn_grad_norm: float = 1e6,
+    guard: StepGuard | None = None,
 ) -> dict[str, float]:
     """The PPO-style update of one iteration: ``epochs`` passes over ``minibatches``, one Adam step per minibatch.
 
@@ -214,9 +218,18 @@ def optimise_epochs(
     runs after every step and its scalars are averaged as ``loss/proj_<name>``. ``minibatches`` is iterated once per
     epoch, so it must be re-iterable (a replay buffer, a :class:`~drs_torchrl.data.RiskRolloutMinibatcher`).
 
+    Every step is guarded (:class:`~drs_torchrl.training.guard.StepGuard`): a non-finite loss or gradient norm skips
+    it, non-finite parameters after the step or the projection restore the pre-step parameters and optimiser state;
+    ``max_bad_steps`` bad steps in a row raise :class:`~drs_torchrl.training.guard.NonFiniteError`; a gradient norm
+    above ``warn_grad_norm`` warns. Skipped steps are left out of the loss averages. Pass ``guard`` to keep the
+    count of bad steps in a row across iterations.
+
     Returns:
-        The iteration's averages of every loss term and diagnostic, plus ``loss/grad_norm``
-        (see :class:`LossAverager`).
+        The iteration's averages of every loss term and diagnostic over the applied steps, plus ``loss/grad_norm``
+        (see :class:`LossAverager`), ``loss/bad_steps``, ``loss/grad_norm_max`` and ``loss/grad_norm_warnings``.
+
+    Raises:
+        NonFiniteError: ``max_bad_steps`` non-finite steps in a row.
 
     Examples:
         >>> import torch
@@ -228,17 +241,29 @@ def optimise_epochs(
         >>> batches = [TensorDict({"x": torch.ones(4, 1)}, [4])]
         >>> logs = optimise_epochs(loss, batches, torch.optim.SGD(w.parameters(), lr=0.1), epochs=2, max_grad_norm=1.0)
         >>> sorted(logs)
-        ['loss/grad_norm', 'loss/loss_mse']
+        ['loss/bad_steps', 'loss/grad_norm', 'loss/grad_norm_max', 'loss/grad_norm_warnings', 'loss/loss_mse']
     """
+    if guard is None:
+        guard = StepGuard(optim, max_bad_steps=max_bad_steps, warn_grad_norm=warn_grad_norm)
     losses = LossAverager()
     for _ in range(int(epochs)):
         for minibatch in minibatches:
             out = loss(minibatch)
             total = sum(v for k, v in out.items() if k.startswith("loss_"))
             optim.zero_grad()
+            if not guard.check_loss(total, out):
+                continue
             total.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(loss.parameters(), max_grad_norm)
+            if not guard.check_grad(grad_norm):
+                continue
+            guard.snapshot()
             optim.step()
+            if not guard.check_params("optim.step()"):
+                continue
             extra = after_step() if after_step is not None else {}
+            if after_step is not None and not guard.check_params("the projection (after_step)"):
+                continue
+            guard.good()
             losses.add(out, grad_norm=grad_norm, **{f"proj_{k}": v for k, v in extra.items()})
-    return losses.result()
+    return {**losses.result(), **guard.result()}
