@@ -32,6 +32,13 @@ _REDUCTIONS = ("max", "mean", "sum")
 _EXTRA_STATE_FILE = "risk_sampler_state.pt"
 
 
+def _check_exponents(kappa: float, beta: float) -> None:
+    """Refuses a NaN/inf/negative kappa or beta (a NaN kappa passed ``kappa < 0`` and drew index 0 every time)."""
+    for name, value, hint in (("kappa", kappa, "0 is uniform, 1 the paper"), ("beta", beta, "0: no IS correction, 1: full")):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            raise ValueError(f"{name} must be a finite number >= 0 ({hint}), got {name}={value!r}.")
+
+
 class RiskPrioritizedSampler(PrioritizedSampler):
     r"""Prioritised sampler whose priorities are the (per-transition) risk of the paper.
 
@@ -128,10 +135,7 @@ class RiskPrioritizedSampler(PrioritizedSampler):
             )
         if reduction not in _REDUCTIONS:
             raise ValueError(f"reduction must be one of {_REDUCTIONS}, got reduction={reduction!r}.")
-        if kappa < 0:
-            raise ValueError(f"kappa must be >= 0 (0 is uniform, 1 the paper), got kappa={kappa}.")
-        if beta < 0:
-            raise ValueError(f"beta must be >= 0 (0: no IS correction, 1: full), got beta={beta}.")
+        _check_exponents(kappa, beta)
         self.floor = float(floor)
         self.risk_key = risk_key
         self.mask_key = mask_key
@@ -152,6 +156,7 @@ class RiskPrioritizedSampler(PrioritizedSampler):
 
     @kappa.setter
     def kappa(self, value: float) -> None:
+        _check_exponents(value, self._beta)
         self.alpha = value
 
     def __repr__(self) -> str:
@@ -569,8 +574,9 @@ class RiskRolloutMinibatcher:
         mask_key: NestedKey | None = Keys.mask,
         generator: torch.Generator | None = None,
     ) -> None:
-        if minibatch_size <= 0:
-            raise ValueError(f"minibatch_size must be > 0, got {minibatch_size}.")
+        if isinstance(minibatch_size, bool) or not isinstance(minibatch_size, int) or minibatch_size <= 0:
+            raise ValueError(f"minibatch_size must be an integer > 0, got {minibatch_size!r}.")
+        _check_exponents(kappa, beta)  # at construction, not at the first set_rollout
         if num_minibatches is not None and num_minibatches <= 0:
             raise ValueError(f"num_minibatches must be > 0 or None, got {num_minibatches}.")
         if num_minibatches is not None and without_replacement:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import torch
 from tensordict import TensorDictBase
@@ -66,17 +68,41 @@ class AlphaScheduler(Transform):
         self.risk_key, self.alpha_key = risk_key, alpha_key
 
     def alpha(self, risk: torch.Tensor) -> torch.Tensor:
-        """``alpha(risk)``, elementwise, in ``[1 - alpha0, alpha0]``."""
+        """``alpha(risk)``, elementwise, in ``[1 - alpha0, alpha0]``.
+
+        A NaN risk fails safe: it gets the highest safety weight ``alpha0`` (and a ``RuntimeWarning``), never the
+        lowest.
+        """
         lo, hi = 1.0 - self.alpha0, self.alpha0
         if self.mode == "piecewise":
             if risk.device.type == "cpu" and not risk.requires_grad:  # per-step tensors: NumPy has less overhead
                 r = risk.numpy()
-                return torch.from_numpy(np.where(r >= self.tau_risk, r.dtype.type(hi), r.dtype.type(lo)))
-            return torch.where(risk >= self.tau_risk, hi, lo).to(risk.dtype)
-        return lo + (hi - lo) * torch.sigmoid((risk - self.tau_risk) / self.temperature)
+                nan = np.isnan(r)
+                if nan.any():
+                    self._warn_nan(int(nan.sum()))
+                return torch.from_numpy(np.where((r >= self.tau_risk) | nan, r.dtype.type(hi), r.dtype.type(lo)))
+            nan = torch.isnan(risk)
+            if bool(nan.any()):
+                self._warn_nan(int(nan.sum()))
+            return torch.where((risk >= self.tau_risk) | nan, hi, lo).to(risk.dtype)
+        nan = torch.isnan(risk)
+        if bool(nan.any()):
+            self._warn_nan(int(nan.sum()))
+        return torch.where(nan, hi, lo + (hi - lo) * torch.sigmoid((risk - self.tau_risk) / self.temperature))
+
+    def _warn_nan(self, n: int) -> None:
+        warnings.warn(f"AlphaScheduler: {n} NaN risk value(s); they get the highest safety weight alpha0={self.alpha0} "
+                      "(fail safe). NaN risk means NaN/inf kinematics upstream.", RuntimeWarning, stacklevel=3)
 
     def _call(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set(self.alpha_key, self.alpha(tensordict.get(self.risk_key)))
+        risk = tensordict.get(self.risk_key, None)
+        if risk is None:
+            raise KeyError(
+                f"AlphaScheduler needs the risk {self.risk_key!r} in the tensordict, which has none (keys: "
+                f"{sorted(map(str, tensordict.keys(True, True)))[:8]}...). Put DCZRiskAnnotator (or another transform "
+                "writing the risk) before it, or pass risk_key= naming the entry that holds the risk."
+            )
+        tensordict.set(self.alpha_key, self.alpha(risk))
         return tensordict
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -8,6 +8,7 @@ vectorised pass over batch, agents and nodes. The formulas and defaults are docu
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -253,14 +254,33 @@ class DCZRiskAnnotator(Transform):
         if kin.device.type == "cpu" and not kin.requires_grad and kin.dtype in (torch.float32, torch.float64):
             with np.errstate(all="ignore"):  # inf - inf in windows that the masks discard anyway
                 out = self._annotate(kin.numpy(), None if mask is None else mask.numpy())
+                self._fail_safe(out, ~np.isfinite(kin.numpy()).all(axis=(-2, -1)))
                 if action_mask is not None:
                     out["action_mask"] = self._mask_e(action_mask.numpy(), out["mask_ttc"])
             return {key: torch.from_numpy(np.ascontiguousarray(out[key])) for key in (keys or out)}
         with torch.inference_mode():
             out = self._annotate(kin, mask)
+            self._fail_safe(out, ~torch.isfinite(kin).flatten(-2).all(-1))
             if action_mask is not None:
                 out["action_mask"] = self._mask_e(action_mask, out["mask_ttc"])
         return {key: out[key].clone() for key in (keys or out)}
+
+    def _fail_safe(self, out: dict, bad) -> None:
+        """Agents whose kinematics hold NaN/inf get the highest risk (1) and a zero mask TTC, with a warning.
+
+        Non-finite kinematics are a bug upstream (the env never writes them); the agent is treated as in danger, so
+        the AlphaScheduler gives it the safety policy and constraint (e) forbids accelerating, instead of a NaN or a
+        low risk.
+        """
+        if not bad.any():
+            return
+        xp = _ns(out["risk"])
+        b = bad[..., None]
+        out["risk"] = xp.where(b, 1.0, out["risk"])
+        out["mask_ttc"] = xp.where(b, 0.0, out["mask_ttc"])
+        warnings.warn(f"DCZRiskAnnotator: {int(bad.sum())} agent view(s) with NaN/inf kinematics; their risk is set "
+                      "to 1 (fail safe). Check the env or the transform that wrote the kinematics.", RuntimeWarning,
+                      stacklevel=4)
 
     def _consts(self, ref) -> dict:
         """The constant arrays of the computation, cached per backend, dtype and device."""
@@ -347,7 +367,14 @@ class DCZRiskAnnotator(Transform):
         return self._risk(tp, events, self._consts(tp))
 
     def _call(self, tensordict: TensorDictBase) -> TensorDictBase:
-        kin = tensordict.get(self.kinematics_key)
+        kin = tensordict.get(self.kinematics_key, None)
+        if kin is None:
+            raise KeyError(
+                f"DCZRiskAnnotator needs the raw kinematics {self.kinematics_key!r} ([..., A, N, K], see "
+                "drs_torchrl.contract.Kin) in the tensordict, which has none. Apply it to the output of a MASCS env "
+                "(make_env(..., transforms=[DCZRiskAnnotator()])) or a batch collected from one, or pass "
+                "kinematics_key= naming the entry that holds them."
+            )
         mask = tensordict.get(self.node_mask_key, None)
         action_mask = tensordict.get(self.action_mask_key, None) if self.forbidden is not None else None
         keys = ("risk", "ttc", "pet", "events") + (("action_mask",) if action_mask is not None else ())
