@@ -663,7 +663,9 @@ class MASCSSimulation:
         act = np.asarray(actions)
         if act.shape != (self.n_av,):
             raise ValueError(f"actions must have shape ({self.n_av},), got {act.shape}")
-        act = act.astype(np.int64)
+        from drs_torchrl.envs.validation import as_action_array  # (local: keeps this module's imports untouched)
+
+        act = as_action_array(act, self.agents)  # refuses bools, fractions and NaN instead of casting them
         live = np.flatnonzero(self.alive)
         for i in live:
             a = int(act[i])

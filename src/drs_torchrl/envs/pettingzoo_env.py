@@ -17,6 +17,7 @@ from pettingzoo.utils.env import ParallelEnv
 from drs_torchrl.contract import INFO_FIELDS, KIN_FEATURES, N_ACTIONS, NODE_FEATURES
 from drs_torchrl.envs._faces import SAFETY_REWARD_INFO, reset_info
 from drs_torchrl.envs.core import MASCSSimulation
+from drs_torchrl.envs.validation import as_action_array, check_horizon
 
 __all__ = ["MASCSParallelEnv"]
 
@@ -65,6 +66,9 @@ class MASCSParallelEnv(ParallelEnv):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode={render_mode!r} is not supported: use None or 'rgb_array'.")
         self.render_mode = render_mode
+        if "horizon" in kwargs:
+            kwargs["horizon"] = check_horizon(kwargs["horizon"])
+        self._closed = False
         self.sim = MASCSSimulation(scenario, n_av, **kwargs)
         self.possible_agents = list(self.sim.agents)
         self.agents: list[str] = []
@@ -96,6 +100,9 @@ class MASCSParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        if self._closed:
+            raise RuntimeError("reset() after close(): this env's SUMO simulation is closed; build a new env "
+                               "(MASCSParallelEnv(...)) instead of reusing a closed one.")
         obs = self.sim.reset(seed=seed)
         self.agents = list(self.possible_agents)
         info = reset_info(obs)
@@ -111,8 +118,8 @@ class MASCSParallelEnv(ParallelEnv):
         if missing:
             raise ValueError(f"No action given for live agent(s) {missing}; step() needs one for every agent in env.agents.")
         act = np.zeros(self.sim.n_av, dtype=np.int64)
-        for agent in acting:
-            act[self._index[agent]] = int(actions[agent])
+        for agent in acting:  # int() would truncate 0.5 to 0 and map True to 1: refuse those instead
+            act[self._index[agent]] = as_action_array(np.asarray(actions[agent]).reshape(1), [agent])[0]
         res = self.sim.step(act)
         info = dict(res.info)
         info[SAFETY_REWARD_INFO] = res.safety_reward
@@ -135,6 +142,7 @@ class MASCSParallelEnv(ParallelEnv):
         return self._get_renderer().draw(self.sim.participants(), trajectories=True)
 
     def close(self) -> None:
+        self._closed = True
         if getattr(self, "sim", None) is not None:
             self.sim.close()
         if self._renderer is not None:

@@ -18,6 +18,7 @@ from torchrl.envs import EnvBase
 from drs_torchrl.contract import AGENT_GROUP, INFO_FIELDS, KIN_FEATURES, N_ACTIONS, NODE_FEATURES, Keys
 from drs_torchrl.envs._faces import INFO_DTYPES, episode_done_flags, reset_info
 from drs_torchrl.envs.core import MASCSSimulation
+from drs_torchrl.envs.validation import check_horizon
 
 __all__ = ["MASCSEnv"]
 
@@ -120,7 +121,7 @@ class MASCSEnv(EnvBase):
             n_av,
             obs_mode=obs_mode,
             max_nodes=max_nodes,
-            horizon=horizon,
+            horizon=check_horizon(horizon),
             backend=backend,
             gui=gui,
             **scenario_overrides,
@@ -201,6 +202,9 @@ class MASCSEnv(EnvBase):
         self._pending_seed = seed
 
     def _reset(self, tensordict: TensorDictBase | None = None, seed: int | None = None, **kwargs: Any) -> TensorDictBase:
+        if self.__dict__.get("is_closed", False):
+            raise RuntimeError("reset() after close(): this env's SUMO simulation is closed; build a new env "
+                               "(make_env(...) / MASCSEnv(...)) instead of reusing a closed one.")
         if seed is None:
             seed, self._pending_seed = self._pending_seed, None
         obs = self._sim.reset(seed=seed)
@@ -214,7 +218,7 @@ class MASCSEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get(Keys.action)
-        res = self._sim.step(action.detach().cpu().numpy().astype(np.int64, copy=False))
+        res = self._sim.step(action.detach().cpu().numpy())  # the core refuses float/bool/NaN actions
         term, trunc = np.asarray(res.terminated), np.asarray(res.truncated)
         done_all, term_all, trunc_all = episode_done_flags(term, trunc)
         self._action_leaf.update_mask(torch.from_numpy(res.obs[_ACTION_MASK].copy()))

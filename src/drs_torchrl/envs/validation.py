@@ -1,0 +1,71 @@
+"""Input checks of the env layer: actions and episode lengths that would otherwise be coerced silently."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+__all__ = ["as_action_array", "check_horizon"]
+
+
+def as_action_array(actions: Any, agents: Sequence[str]) -> np.ndarray:
+    """``actions`` as an int64 array, refusing values that ``astype(int64)`` would silently change.
+
+    Integers (any integer dtype) pass; integer-valued floats (``3.0``) are accepted; bools, fractional floats
+    (``0.5`` would become 0), NaN and inf (INT64_MIN) raise a ``ValueError`` naming the agent, the value and the fix.
+    Shape and range are checked by the caller.
+
+    Examples:
+        >>> from drs_torchrl.envs.validation import as_action_array
+        >>> as_action_array([3, 4.0], ["av_0", "av_1"]).tolist()
+        [3, 4]
+        >>> as_action_array([0.5, 1], ["av_0", "av_1"])
+        Traceback (most recent call last):
+        ...
+        ValueError: action 0.5 of av_0 is not an integer: actions are indices into the action table (ints 0..N-1); pass an integer array (e.g. the policy's ("agents", "action")), not probabilities or rounded values.
+    """
+    act = np.asarray(actions)
+    if act.dtype == np.bool_:
+        raise ValueError(
+            f"actions are booleans ({act.tolist()}); they would be read as actions 0/1. Pass integer action indices "
+            "(e.g. np.int64), not a mask."
+        )
+    if np.issubdtype(act.dtype, np.integer):
+        return act.astype(np.int64, copy=False)
+    if not (np.issubdtype(act.dtype, np.floating) or act.dtype == object):
+        raise ValueError(f"actions must be integer action indices, got dtype {act.dtype} ({act.tolist()!r:.80}).")
+    try:
+        flt = act.astype(np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"actions must be integer action indices, got {act.tolist()!r:.80}.") from exc
+    for i, a in enumerate(flt.reshape(-1)):
+        name = agents[i] if i < len(agents) else f"index {i}"
+        if not np.isfinite(a):
+            raise ValueError(f"action {a} of {name} is not finite: the policy produced NaN/inf; check its outputs "
+                             "(e.g. NaN logits from diverged weights) and pass integer action indices.")
+        if a != np.floor(a):
+            raise ValueError(f"action {a} of {name} is not an integer: actions are indices into the action table "
+                             "(ints 0..N-1); pass an integer array (e.g. the policy's (\"agents\", \"action\")), not "
+                             "probabilities or rounded values.")
+    return flt.astype(np.int64)
+
+
+def check_horizon(horizon: Any) -> int | None:
+    """``horizon`` as an int (None passes), refusing bools, fractions (1.5 would become 1) and values below 1.
+
+    Examples:
+        >>> from drs_torchrl.envs.validation import check_horizon
+        >>> check_horizon(40), check_horizon(40.0), check_horizon(None)
+        (40, 40, None)
+    """
+    if horizon is None:
+        return None
+    ok = not isinstance(horizon, bool) and isinstance(horizon, (int, float, np.integer, np.floating))
+    if ok and np.isfinite(horizon) and float(horizon) == int(horizon) and int(horizon) >= 1:
+        return int(horizon)
+    raise ValueError(
+        f"horizon must be a whole number of env steps >= 1 (0.1 s each), got horizon={horizon!r}; e.g. horizon=300 "
+        "(30 s), or None for the scenario's default."
+    )
