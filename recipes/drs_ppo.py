@@ -82,7 +82,8 @@ def main(cfg: DictConfig) -> None:
         minibatcher.set_rollout(batch)
         # risk-prioritised minibatches with "priority_weight" IS weights; the norm projection after every step
         losses = optimise_epochs(loss, minibatcher, optim, epochs=cfg.optim.epochs,
-                                 max_grad_norm=cfg.optim.max_grad_norm, after_step=projection)
+                                 max_grad_norm=cfg.optim.max_grad_norm, after_step=projection,
+                                 max_bad_steps=cfg.optim.max_bad_steps)
         collector.update_policy_weights_()
 
         log.update(losses)

@@ -76,7 +76,8 @@ def main(cfg: DictConfig) -> None:
                                  target_params=loss.target_critic_network_params)
         buffer.empty()
         buffer.extend(batch.reshape(-1))
-        losses = optimise_epochs(loss, buffer, optim, epochs=cfg.optim.epochs, max_grad_norm=cfg.optim.max_grad_norm)
+        losses = optimise_epochs(loss, buffer, optim, epochs=cfg.optim.epochs, max_grad_norm=cfg.optim.max_grad_norm,
+                                 max_bad_steps=cfg.optim.max_bad_steps)
         collector.update_policy_weights_()
 
         log.update(losses)

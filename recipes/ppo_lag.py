@@ -72,7 +72,8 @@ def main(cfg: DictConfig) -> None:
         log["train/lagrange_multiplier"] = float(loss.update_multiplier(batch))
         buffer.empty()
         buffer.extend(batch.reshape(-1))
-        losses = optimise_epochs(loss, buffer, optim, epochs=cfg.optim.epochs, max_grad_norm=cfg.optim.max_grad_norm)
+        losses = optimise_epochs(loss, buffer, optim, epochs=cfg.optim.epochs, max_grad_norm=cfg.optim.max_grad_norm,
+                                 max_bad_steps=cfg.optim.max_bad_steps)
         collector.update_policy_weights_()
 
         log.update(losses)

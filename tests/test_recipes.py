@@ -126,7 +126,8 @@ def test_resume_gives_identical_parameters(tmp_path):
     # the run really trained: parameters moved away from the first checkpoint
     first = model_state(half / "checkpoints" / "ckpt_000002.pt")
     assert any(not torch.equal(a[k], first[k]) for k in a)
-    assert [r["iteration"] for r in history(resumed) if "iteration" in r] == [3, 4]
+    # one continuous history: the resumed run's folder holds the checkpoint run's rows, then its own
+    assert [r["iteration"] for r in history(resumed) if "iteration" in r] == [1, 2, 3, 4]
 
 
 def test_ppo_lag_end_to_end(tmp_path):

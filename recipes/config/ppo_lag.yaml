@@ -23,3 +23,4 @@ optim:
   epochs: 3
   minibatch_size: 64
   max_grad_norm: 1.0
+  max_bad_steps: 3       # non-finite optimiser steps in a row (skipped, logged) before the run stops with an error

@@ -15,9 +15,27 @@ from drs_torchrl.training.checkpoint import (
 from drs_torchrl.training.collector import DeterministicEpisodes, SeededEnvFactory, iteration_seed, make_collector, seed_iteration
 from drs_torchrl.training.logger import BACKENDS, RunLogger, make_logger, run_name
 from drs_torchrl.training.recipe import Checkpointer, ReplayContents, evaluate_checkpoint, final_evaluation, end_iteration, hydra_run_dir, make_run_collector, seed_everything, start_run
+from drs_torchrl.training.guard import NonFiniteError, StepGuard, nonfinite_tensors
+from drs_torchrl.training.reliability import (
+    INTERRUPT,
+    GracefulInterrupt,
+    ResumeError,
+    check_resume,
+    continue_history,
+    validate_run_config,
+)
 from drs_torchrl.training.stats import LossAverager, TrainingStats, optimise_epochs, parameter_norms
 
 __all__ = [
+    "INTERRUPT",
+    "GracefulInterrupt",
+    "NonFiniteError",
+    "ResumeError",
+    "StepGuard",
+    "check_resume",
+    "continue_history",
+    "nonfinite_tensors",
+    "validate_run_config",
     "ALGORITHMS",
     "Checkpointer",
     "build_policy",

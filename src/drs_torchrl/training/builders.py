@@ -65,9 +65,12 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None):
     from drs_torchrl.transforms import AlphaScheduler, DCZRiskAnnotator
 
     env_kw = {"obs_mode": cfg_get(cfg, "env.obs_mode", "fused"), "backend": cfg_get(cfg, "env.backend", "libsumo")}
-    for name in ("horizon", "max_nodes"):
-        if (value := cfg_get(cfg, f"env.{name}")) is not None:
-            env_kw[name] = int(value)
+    from drs_torchrl.envs.validation import check_horizon
+
+    if (value := cfg_get(cfg, "env.horizon")) is not None:
+        env_kw["horizon"] = check_horizon(value)  # 1.5 is refused, not truncated to 1
+    if (value := cfg_get(cfg, "env.max_nodes")) is not None:
+        env_kw["max_nodes"] = int(value)
     env_kw.update(_plain(cfg_get(cfg, "env.kwargs", {})) or {})
     transforms = [functools.partial(DCZRiskAnnotator, **(_plain(cfg_get(cfg, "risk", {})) or {}))]
     if algorithm in USES_ALPHA:

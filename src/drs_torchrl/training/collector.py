@@ -39,6 +39,9 @@ def iteration_seed(seed: int, iteration: int) -> int:
         >>> iteration_seed(0, 1) == iteration_seed(0, 1) != iteration_seed(0, 2)
         True
     """
+    if int(seed) < 0 or int(iteration) < 0:
+        raise ValueError(f"seed and iteration must be non-negative integers, got seed={seed!r}, iteration={iteration!r}; "
+                         "e.g. seed=0.")
     return int(np.random.SeedSequence([int(seed), int(iteration)]).generate_state(1)[0] & 0x7FFFFFFF)
 
 

@@ -18,6 +18,7 @@ from drs_torchrl.evaluation import EvaluationResult, evaluate_policy, summary_ma
 from drs_torchrl.training.builders import build_policy, cfg_get, make_env_factory
 from drs_torchrl.training.checkpoint import load_checkpoint, save_checkpoint
 from drs_torchrl.training.collector import make_collector
+from drs_torchrl.training.reliability import INTERRUPT, check_resume, continue_history, validate_run_config
 from drs_torchrl.training.stats import parameter_norms
 
 __all__ = [
@@ -147,20 +148,28 @@ def evaluate_checkpoint(path: str | Path, *, episodes: int = 200, scenario: str 
 def start_run(cfg: Any, algorithm: str) -> tuple[Path, Any, int, int]:
     """Seeds, then opens the run: ``(run_dir, run_logger, start_iteration, frames)``.
 
-    With ``cfg.resume`` set, the checkpoint's algorithm is checked and the start iteration / frame count come from
-    it (its weights and RNG states are loaded later by :meth:`Checkpointer.resume`, after the collector exists);
-    the run's ``history.jsonl`` is kept up to the checkpoint's frame count.
+    The config is validated first (:func:`~drs_torchrl.training.reliability.validate_run_config`). With
+    ``cfg.resume`` set, the checkpoint's algorithm and config are checked
+    (:func:`~drs_torchrl.training.reliability.check_resume`: incompatible keys and a finished run are refused) and
+    the start iteration / frame count come from it (its weights and RNG states are loaded later by
+    :meth:`Checkpointer.resume`, after the collector exists); the run's ``history.jsonl`` starts with the
+    checkpoint run's rows up to the checkpoint's frame count, so it holds the whole run. SIGINT/SIGTERM handlers are
+    installed (:data:`~drs_torchrl.training.reliability.INTERRUPT`): :func:`end_iteration` then checkpoints and
+    exits with the resume command.
     """
     from omegaconf import OmegaConf
 
     from drs_torchrl.training.logger import RunLogger, make_logger
 
+    validate_run_config(cfg)
     torch.set_num_threads(int(cfg_get(cfg, "torch_threads", 1)))
     seed_everything(int(cfg.seed))
     run_dir = hydra_run_dir()
     start, frames = 0, 0
     if cfg_get(cfg, "resume"):
         head = load_checkpoint(cfg.resume, algorithm=algorithm)
+        n_iters = int(cfg.collector.total_frames) // int(cfg.collector.frames_per_batch)
+        check_resume(cfg, head, cfg.resume, n_iters)
         start, frames = int(head["iteration"]), int(head["frames"])
     logger = make_logger(
         str(cfg_get(cfg, "logger.backend", "wandb")), algorithm=algorithm, scenario=str(cfg.env.scenario),
@@ -169,7 +178,8 @@ def start_run(cfg: Any, algorithm: str) -> tuple[Path, Any, int, int]:
     )
     run_logger = RunLogger(run_dir, logger, append=bool(start))
     if start:
-        run_logger.truncate(frames)
+        continue_history(run_logger.history_path, cfg.resume, frames)
+    INTERRUPT.install()
     return run_dir, run_logger, start, frames
 
 
@@ -219,6 +229,7 @@ def make_run_collector(cfg: Any, env_factory: Any, policy: Any, checkpointer: Ch
     if cfg.resume:
         checkpointer.resume(cfg.resume)
         collector.update_policy_weights_()
+    INTERRUPT.collector = collector  # shut down on SIGINT/SIGTERM (end_iteration)
     return collector, n_iters
 
 
@@ -231,13 +242,19 @@ def end_iteration(log: dict[str, float], *, iteration: int, frames: int, batch_f
     ``t0``, ``time/collect_fps`` of the collection that took ``t_collect`` seconds) to ``log``, logs it at step
     ``frames``, writes a checkpoint when ``iteration`` hits the interval, and advances the progress bar, whose
     postfix shows the task return, the collision rate and ``show`` (postfix name -> log key).
+
+    After a SIGINT/SIGTERM (see :func:`start_run`) it writes a checkpoint of this iteration (if the interval did not
+    just write one), prints the resume command and exits with status 128 + the signal number.
     """
     dt_iter = time.perf_counter() - t0
     log.update(parameter_norms(modules))
     log.update({"frames": frames, "iteration": iteration, "time/fps": batch_frames / dt_iter,
                 "time/collect_fps": batch_frames / max(t_collect, 1e-9)})
     run_logger.log(log, step=frames)
-    checkpointer.maybe_save(iteration, frames)
+    saved = checkpointer.maybe_save(iteration, frames)
     pbar.update(batch_frames)
     pbar.set_postfix(ret=f"{log['train/task_return']:.2f}", cr=f"{log['train/collision_rate']:.0f}%",
                      **{name: f"{log[key]:.2f}" for name, key in (show or {}).items()})
+    if INTERRUPT.requested:
+        pbar.close()
+        INTERRUPT.stop(saved or checkpointer.save(iteration, frames), run_logger)

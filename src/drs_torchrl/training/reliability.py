@@ -1,0 +1,244 @@
+"""Checks and fault handling of the training recipes: validated run configs, checked resumes, graceful signals.
+
+* :func:`validate_run_config` refuses, before anything is built, values that would otherwise be coerced or crash
+  late (``seed=-1``, ``collector.frames_per_batch=0``, ``collector.total_frames`` below one batch,
+  ``env.horizon=1.5``, ``optim.max_bad_steps=0``).
+* :func:`check_resume` compares the run config with the config stored in the checkpoint: keys that define the data
+  or the networks (:data:`RESUME_MUST_MATCH`) must be equal, other changed hyper-parameters are reported, and a
+  checkpoint at or past the end of the run's budget is refused with what to do instead.
+* :func:`continue_history` makes a resumed run's ``history.jsonl`` hold the whole run (the rows of the checkpoint's
+  run up to its frame count, then the new ones), whichever run folder the resume writes to.
+* :data:`INTERRUPT` (a :class:`GracefulInterrupt`) turns SIGINT/SIGTERM into a checkpoint at the end of the current
+  iteration and a printed resume command (see :func:`~drs_torchrl.training.end_iteration`); a second signal stops
+  at once.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import signal
+import sys
+import threading
+import warnings
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from drs_torchrl.training.builders import cfg_get
+from drs_torchrl.training.checkpoint import CheckpointError
+
+__all__ = [
+    "RESUME_MUST_MATCH", "RESUME_IGNORED", "ResumeError", "validate_run_config", "check_resume", "continue_history",
+    "GracefulInterrupt", "INTERRUPT", "resume_command",
+]
+
+#: Config prefixes that must be equal between a checkpoint and the run resuming it (they define the env, the data
+#: stream and the network shapes).
+RESUME_MUST_MATCH = ("algorithm", "seed", "env", "model", "risk", "alpha", "collector.frames_per_batch")
+#: Config prefixes that may change on resume without a word (budget, output and bookkeeping).
+RESUME_IGNORED = ("resume", "collector.total_frames", "eval", "logger", "progress", "checkpoint", "torch_threads",
+                  "device", "hydra")
+
+
+class ResumeError(CheckpointError):
+    """A checkpoint cannot be resumed with this config (incompatible, or the run is already finished)."""
+
+
+def _int(cfg: Any, key: str, *, minimum: int, fix: str) -> int:
+    value = cfg_get(cfg, key)
+    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and float(value) == int(value)
+    if not ok or int(value) < minimum:
+        raise ValueError(f"{key}={value!r} is invalid: it must be a whole number >= {minimum}; {fix}")
+    return int(value)
+
+
+def validate_run_config(cfg: Any) -> None:
+    """Refuses run-config values that would be coerced silently or fail deep inside the run.
+
+    Raises:
+        ValueError: naming the key, the value and the fix.
+    """
+    _int(cfg, "seed", minimum=0, fix="seeds are non-negative integers, e.g. seed=0.")
+    fpb = _int(cfg, "collector.frames_per_batch", minimum=1,
+               fix="it is the number of env steps per iteration over all workers, e.g. collector.frames_per_batch=600.")
+    total = cfg_get(cfg, "collector.total_frames")
+    if isinstance(total, bool) or not isinstance(total, (int, float)) or float(total) != int(total) or int(total) < fpb:
+        raise ValueError(
+            f"collector.total_frames={total!r} is invalid: the run collects whole batches of "
+            f"collector.frames_per_batch={fpb} frames, so it must be a whole number >= {fpb} (else 0 iterations run "
+            f"and an untrained checkpoint is written); e.g. collector.total_frames={fpb * 40}."
+        )
+    if int(total) % fpb:
+        warnings.warn(f"collector.total_frames={total} is not a multiple of collector.frames_per_batch={fpb}: the run "
+                      f"stops after {int(total) // fpb} iterations ({int(total) // fpb * fpb} frames).", stacklevel=2)
+    workers = _int(cfg, "collector.num_workers", minimum=1, fix="e.g. collector.num_workers=1 (in process).")
+    if fpb % workers:
+        raise ValueError(f"collector.frames_per_batch={fpb} is not divisible by collector.num_workers={workers}; "
+                         f"pass a multiple, e.g. collector.frames_per_batch={fpb - fpb % workers or workers}.")
+    horizon = cfg_get(cfg, "env.horizon")
+    if horizon is not None:
+        from drs_torchrl.envs.validation import check_horizon
+
+        try:
+            check_horizon(horizon)
+        except ValueError as exc:
+            raise ValueError(f"env.{exc}") from None
+    if cfg_get(cfg, "optim.max_bad_steps") is not None:
+        _int(cfg, "optim.max_bad_steps", minimum=1, fix="it is the number of non-finite steps in a row tolerated, e.g. 3.")
+
+
+def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(node, Mapping):
+        out: dict[str, Any] = {}
+        for k, v in node.items():
+            out.update(_flatten(v, f"{prefix}.{k}" if prefix else str(k)))
+        return out
+    return {prefix: list(node) if isinstance(node, tuple) else node}
+
+
+def _matches(key: str, prefixes: tuple[str, ...]) -> bool:
+    return any(key == p or key.startswith(p + ".") for p in prefixes)
+
+
+def check_resume(cfg: Any, ckpt: Mapping[str, Any], path: str | Path, n_iters: int) -> list[str]:
+    """Checks that checkpoint ``ckpt`` (from ``path``) can continue a run of config ``cfg`` with ``n_iters`` iterations.
+
+    Returns:
+        The changed hyper-parameters outside :data:`RESUME_MUST_MATCH` and :data:`RESUME_IGNORED` (also warned).
+
+    Raises:
+        ResumeError: a key of :data:`RESUME_MUST_MATCH` differs (all such keys are named, with both values), or the
+            checkpoint already holds ``n_iters`` iterations or more.
+    """
+    stored = ckpt.get("config")
+    now = _plain(cfg)
+    if isinstance(stored, Mapping):
+        old, new = _flatten(stored), _flatten(now)
+        keys = sorted(set(old) | set(new))
+        diff = [k for k in keys if old.get(k, "<absent>") != new.get(k, "<absent>") and not _matches(k, RESUME_IGNORED)]
+        strict = [k for k in diff if _matches(k, RESUME_MUST_MATCH)]
+        if strict:
+            lines = "; ".join(f"{k}: checkpoint {old.get(k, '<absent>')!r}, now {new.get(k, '<absent>')!r}" for k in strict)
+            fix = " ".join(f"{k}={json.dumps(old[k])}" for k in strict if k in old)
+            raise ResumeError(
+                f"Cannot resume {str(path)!r}: the run config differs from the checkpoint's in {len(strict)} key(s) that "
+                f"define the env, the data or the networks ({lines}). Resume with the checkpoint's values ({fix}), or "
+                "start a new run without resume=."
+            )
+        soft = [k for k in diff if not _matches(k, RESUME_MUST_MATCH)]
+        if soft:
+            warnings.warn("resuming with changed hyper-parameters (the continuation is not the original run): "
+                          + "; ".join(f"{k} {old.get(k, '<absent>')!r} -> {new.get(k, '<absent>')!r}" for k in soft),
+                          stacklevel=2)
+    else:
+        soft = []
+    done = int(ckpt["iteration"])
+    if done >= n_iters:
+        fpb = int(cfg_get(cfg, "collector.frames_per_batch"))
+        raise ResumeError(
+            f"Nothing to resume: {str(path)!r} is at iteration {done} ({ckpt['frames']} frames) and this run's budget is "
+            f"{n_iters} iterations (collector.total_frames={cfg_get(cfg, 'collector.total_frames')}): the run is "
+            f"already finished. To train on, raise the budget (e.g. collector.total_frames={(done + n_iters) * fpb}); "
+            f"to evaluate it, run python recipes/evaluate.py checkpoints=[{path}]."
+        )
+    return soft
+
+
+def _plain(cfg: Any) -> Any:
+    try:
+        from omegaconf import OmegaConf
+
+        if OmegaConf.is_config(cfg):
+            return OmegaConf.to_container(cfg, resolve=True)
+    except ImportError:  # pragma: no cover
+        pass
+    return cfg
+
+
+def continue_history(history_path: Path, checkpoint: str | Path, frames: int, step_key: str = "frames") -> int:
+    """Writes the checkpoint run's history rows up to ``frames`` into ``history_path``; returns the rows kept.
+
+    The checkpoint's run folder is the parent of its ``checkpoints/`` folder. When it is the same folder, the rows
+    after the checkpoint are dropped (they are about to be rewritten). Without a history there, a warning says the
+    earlier curve is missing.
+    """
+    src = Path(checkpoint).resolve().parent.parent / "history.jsonl"
+    history_path = Path(history_path)
+    if not src.is_file():
+        warnings.warn(f"resume: no history.jsonl next to the checkpoint ({src}); {history_path} starts at the "
+                      "checkpoint, the earlier rows are missing.", stacklevel=2)
+        return 0
+    rows = [r for r in src.read_text().splitlines() if r.strip()]
+    keep = [r for r in rows if json.loads(r).get(step_key, -1) <= frames]
+    history_path.parent.mkdir(parents=True, exist_ok=True)
+    history_path.write_text("".join(r + "\n" for r in keep))
+    return len(keep)
+
+
+def resume_command(checkpoint: str | Path, argv: list[str] | None = None) -> str:
+    """The command line that resumes this process's recipe from ``checkpoint`` (its ``resume=`` replaced)."""
+    argv = list(sys.argv if argv is None else argv)
+    args = [a for a in argv[1:] if not a.startswith("resume=")]
+    return shlex.join(["python", argv[0] if argv else "recipes/<recipe>.py", *args, f"resume={checkpoint}"])
+
+
+class GracefulInterrupt:
+    """SIGINT/SIGTERM handler of the training loop: the first signal asks for a checkpoint at the end of the current
+    iteration (:meth:`requested`), the second raises ``KeyboardInterrupt`` at once."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self.collector: Any = None
+        self._previous: dict[int, Any] = {}
+
+    def install(self) -> bool:
+        """Installs the handlers (main thread only; False elsewhere)."""
+        if threading.current_thread() is not threading.main_thread():
+            return False
+        self.signum = None
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            prev = signal.signal(sig, self._handle)
+            if prev is not self._handle:
+                self._previous[sig] = prev
+        return True
+
+    def uninstall(self) -> None:
+        """Restores the previous handlers."""
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for sig, prev in self._previous.items():
+            signal.signal(sig, prev)
+        self._previous.clear()
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.signum is not None:
+            self.uninstall()
+            raise KeyboardInterrupt(f"second signal {signal.Signals(signum).name}: stopping without a checkpoint")
+        self.signum = signum
+        print(f"\n{signal.Signals(signum).name} received: the run stops after this iteration and writes a checkpoint "
+              "(send it again to stop now, without one).", file=sys.stderr, flush=True)
+
+    @property
+    def requested(self) -> bool:
+        """A signal arrived since :meth:`install`."""
+        return self.signum is not None
+
+    def stop(self, checkpoint: Path, run_logger: Any = None) -> None:
+        """Shuts the collector down, closes the logger, prints the resume command and exits (128 + signal)."""
+        signum = int(self.signum or signal.SIGINT)
+        if self.collector is not None:
+            try:
+                self.collector.shutdown()
+            except Exception:  # noqa: BLE001 - best effort on the way out
+                pass
+        if run_logger is not None:
+            run_logger.close()
+        print(f"stopped by {signal.Signals(signum).name}; checkpoint: {checkpoint}\nresume with:\n  "
+              f"{resume_command(checkpoint)}", flush=True)
+        self.uninstall()
+        raise SystemExit(128 + signum)
+
+
+#: The process-wide handler the recipes use (installed by :func:`~drs_torchrl.training.start_run`).
+INTERRUPT = GracefulInterrupt()
