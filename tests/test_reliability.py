@@ -1,0 +1,379 @@
+"""Reliability (issue 12): nothing silent. One test per bad input; each must give a clear error or a documented,
+safe behaviour. The table in docs/reliability.md lists every case of this file."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from drs_torchrl.contract import KIN_FEATURES, Keys, Kin, NodeKind
+from drs_torchrl.data import RiskPrioritizedSampler, RiskRolloutMinibatcher
+from drs_torchrl.training import (
+    CheckpointError,
+    NonFiniteError,
+    ResumeError,
+    RunLogger,
+    check_resume,
+    continue_history,
+    iteration_seed,
+    optimise_epochs,
+    save_checkpoint,
+    validate_run_config,
+)
+from drs_torchrl.transforms import AlphaScheduler, DCZRiskAnnotator
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ---------------------------------------------------------------------------------------------- non-finite guard
+def _regression(lr, opt=torch.optim.SGD):
+    torch.manual_seed(0)
+    w = torch.nn.Linear(3, 1)
+
+    def loss(td):
+        return TensorDict({"loss_mse": (w(td["x"]) - 1).pow(2).mean()}, [])
+
+    loss.parameters = w.parameters
+    batches = [TensorDict({"x": torch.randn(8, 3) * 10}, [8]) for _ in range(4)]
+    return w, loss, batches, opt(w.parameters(), lr=lr)
+
+
+def test_huge_lr_stops_with_a_clear_error_and_finite_weights():
+    w, loss, batches, optim = _regression(1e30)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(NonFiniteError, match=r"3 optimiser steps in a row were non-finite.*lower optim.lr"):
+            optimise_epochs(loss, batches, optim, epochs=3, max_grad_norm=1e30)
+    assert all(torch.isfinite(p).all() for p in w.parameters())
+
+
+def test_nan_loss_step_is_skipped_and_counted():
+    w, loss, batches, optim = _regression(0.01)
+    before = [p.detach().clone() for p in w.parameters()]
+    batches[1] = TensorDict({"x": torch.full((8, 3), float("nan"))}, [8])
+    with pytest.warns(RuntimeWarning, match="skipped a non-finite optimiser step"):
+        logs = optimise_epochs(loss, batches[1:2], optim, epochs=2, max_grad_norm=1.0, max_bad_steps=3)
+    assert logs["loss/bad_steps"] == 2.0 and "loss/loss_mse" not in logs  # nothing applied, nothing averaged
+    assert all(torch.equal(a, b) for a, b in zip(before, w.parameters()))
+    logs = optimise_epochs(loss, batches, optim, epochs=1, max_grad_norm=1.0)  # good and bad mixed: trains on
+    assert logs["loss/bad_steps"] == 1.0 and math.isfinite(logs["loss/loss_mse"])
+
+
+def test_nan_parameters_after_projection_are_restored():
+    w, loss, batches, optim = _regression(0.01, torch.optim.Adam)
+    optimise_epochs(loss, batches[:1], optim, epochs=1, max_grad_norm=1.0)  # Adam state exists now
+    before = [p.detach().clone() for p in w.parameters()]
+    state_before = {k: v.clone() for k, v in optim.state[w.weight].items()}
+
+    def bad_projection():
+        with torch.no_grad():
+            w.weight.fill_(float("nan"))
+        return {}
+
+    with pytest.warns(RuntimeWarning, match="after the projection"):
+        logs = optimise_epochs(loss, batches[:1], optim, epochs=1, max_grad_norm=1.0, after_step=bad_projection)
+    assert logs["loss/bad_steps"] == 1.0
+    assert all(torch.equal(a, b) for a, b in zip(before, w.parameters()))
+    assert all(torch.equal(state_before[k], optim.state[w.weight][k]) for k in state_before)
+
+
+def test_absurd_gradient_norm_warns():
+    w, loss, batches, optim = _regression(1e-12)
+    with pytest.warns(RuntimeWarning, match=r"gradient norm .* before clipping is above 1e\+06"):
+        logs = optimise_epochs(loss, [TensorDict({"x": torch.full((8, 3), 1e5)}, [8])], optim, epochs=1,
+                               max_grad_norm=1.0)
+    assert logs["loss/grad_norm_warnings"] == 1.0 and logs["loss/grad_norm_max"] > 1e6
+
+
+def test_max_bad_steps_is_validated():
+    w, loss, batches, optim = _regression(0.01)
+    with pytest.raises(ValueError, match="optim.max_bad_steps must be an integer >= 1, got 0"):
+        optimise_epochs(loss, batches, optim, epochs=1, max_grad_norm=1.0, max_bad_steps=0)
+
+
+def test_checkpoint_refuses_non_finite_weights(tmp_path):
+    net = torch.nn.Linear(2, 2)
+    with torch.no_grad():
+        net.weight[0, 0] = float("nan")
+    with pytest.raises(CheckpointError, match=r"Refusing to write checkpoint .*1 tensor\(s\) hold NaN/inf \(net.weight\)"):
+        save_checkpoint(tmp_path / "c.pt", algorithm="cppo", iteration=1, frames=1, components={"net": net})
+    assert not list(tmp_path.iterdir())
+
+
+def test_full_disk_says_so(tmp_path, monkeypatch):
+    import drs_torchrl.training.checkpoint as ck
+
+    real_save = torch.save
+    monkeypatch.setattr(ck.torch, "save", lambda obj, f: real_save(obj, "/dev/full"))  # a real ENOSPC
+    with pytest.raises(CheckpointError, match=r"Could not write checkpoint .*the disk is full.*No partial file"):
+        save_checkpoint(tmp_path / "c.pt", algorithm="cppo", iteration=1, frames=1, components={"w": torch.ones(3)})
+    assert not list(tmp_path.iterdir())
+
+
+def test_history_keeps_nan_visible(tmp_path):
+    log = RunLogger(tmp_path)
+    log.log({"loss/x": float("nan"), "loss/y": float("inf"), "frames": 1}, step=1)
+    text = (tmp_path / "history.jsonl").read_text()
+    assert "NaN" in text and "Infinity" in text and "null" not in text
+    row = json.loads(text)
+    assert math.isnan(row["loss/x"]) and row["loss/y"] == math.inf
+
+
+# ---------------------------------------------------------------------------------------------- alpha and DCZ
+@pytest.mark.parametrize("mode", ["piecewise", "smooth"])
+@pytest.mark.parametrize("grad", [False, True])
+def test_alpha_nan_risk_fails_safe(mode, grad):
+    sched = AlphaScheduler(alpha0=0.8, tau_risk=0.5, mode=mode)
+    risk = torch.tensor([[0.1], [float("nan")]], requires_grad=grad)
+    with pytest.warns(RuntimeWarning, match="NaN risk"):
+        alpha = sched.alpha(risk).detach()
+    assert alpha[1, 0].item() == pytest.approx(0.8) and alpha[0, 0].item() < 0.5
+
+
+def test_alpha_without_risk_names_the_fix():
+    with pytest.raises(KeyError, match="AlphaScheduler needs the risk .* Put DCZRiskAnnotator"):
+        AlphaScheduler()(TensorDict({"agents": {"x": torch.zeros(2, 1)}}, []))
+
+
+def _kin(n_agents=2):
+    k = torch.zeros(n_agents, 2, KIN_FEATURES)
+    k[:, :, Kin.LENGTH], k[:, :, Kin.WIDTH], k[:, :, Kin.SPEED] = 4.5, 1.8, 10.0
+    k[:, :, Kin.KIND] = NodeKind.AV if hasattr(NodeKind, "AV") else 1
+    k[:, 1, Kin.X] = 200.0  # far away: free driving
+    return k
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_dcz_non_finite_kinematics_give_the_highest_risk(bad):
+    k = _kin()
+    k[1, 1, Kin.SPEED] = bad
+    td = TensorDict({"agents": {"observation": {"kinematics": k}}}, [])
+    with pytest.warns(RuntimeWarning, match="NaN/inf kinematics; their risk is set to 1"):
+        out = DCZRiskAnnotator()(td)
+    risk = out[Keys.risk].squeeze(-1)
+    assert risk[1].item() == 1.0 and risk[0].item() < 0.5  # the healthy agent keeps its (free-driving) risk
+
+
+def test_dcz_without_kinematics_names_the_fix():
+    with pytest.raises(KeyError, match="DCZRiskAnnotator needs the raw kinematics"):
+        DCZRiskAnnotator()(TensorDict({"agents": {"x": torch.zeros(2, 1)}}, []))
+
+
+# ---------------------------------------------------------------------------------------------- samplers
+@pytest.mark.parametrize("kw", [{"kappa": float("nan")}, {"kappa": float("inf")}, {"beta": float("nan")},
+                                {"kappa": -1.0}])
+def test_sampler_exponents_must_be_finite(kw):
+    name = next(iter(kw))
+    with pytest.raises(ValueError, match=f"{name} must be a finite number >= 0"):
+        RiskPrioritizedSampler(10, **kw)
+    with pytest.raises(ValueError, match=f"{name} must be a finite number >= 0"):
+        RiskRolloutMinibatcher(8, **kw)
+
+
+def test_kappa_setter_refuses_nan():
+    s = RiskPrioritizedSampler(10)
+    with pytest.raises(ValueError, match="kappa must be a finite number"):
+        s.kappa = float("nan")
+
+
+# ---------------------------------------------------------------------------------------------- run config
+BASE = {"seed": 0, "collector": {"frames_per_batch": 600, "total_frames": 24000, "num_workers": 1},
+        "env": {"horizon": None}, "optim": {"max_bad_steps": 3}}
+
+
+def _cfg(**dotted):
+    cfg = json.loads(json.dumps(BASE))
+    for key, value in dotted.items():
+        node = cfg
+        *parents, leaf = key.split("__")
+        for p in parents:
+            node = node[p]
+        node[leaf] = value
+    return cfg
+
+
+@pytest.mark.parametrize(("override", "match"), [
+    ({"seed": -1}, r"seed=-1 is invalid: it must be a whole number >= 0"),
+    ({"seed": 1.5}, r"seed=1.5 is invalid"),
+    ({"collector__frames_per_batch": 0}, r"collector.frames_per_batch=0 is invalid"),
+    ({"collector__total_frames": -600}, r"collector.total_frames=-600 is invalid.*>= 600"),
+    ({"collector__total_frames": 100}, r"collector.total_frames=100 is invalid.*0 iterations"),
+    ({"collector__num_workers": 0}, r"collector.num_workers=0 is invalid"),
+    ({"collector__num_workers": 7}, r"not divisible by collector.num_workers=7"),
+    ({"env__horizon": 1.5}, r"env.horizon must be a whole number of env steps >= 1.*horizon=1.5"),
+    ({"env__horizon": 0}, r"env.horizon must be a whole number"),
+    ({"optim__max_bad_steps": 0}, r"optim.max_bad_steps=0 is invalid"),
+])
+def test_bad_run_config_is_refused(override, match):
+    with pytest.raises(ValueError, match=match):
+        validate_run_config(_cfg(**override))
+
+
+def test_total_frames_not_a_multiple_warns():
+    with pytest.warns(UserWarning, match="stops after 1 iterations"):
+        validate_run_config(_cfg(collector__total_frames=1000))
+
+
+def test_negative_seed_in_iteration_seed():
+    with pytest.raises(ValueError, match="seed and iteration must be non-negative"):
+        iteration_seed(-1, 0)
+
+
+# ---------------------------------------------------------------------------------------------- resume
+def _ckpt(**cfg):
+    config = {"algorithm": "drs_ppo", "seed": 0, "env": {"scenario": "lveb", "n_av": 2}, "optim": {"lr": 7.5e-4},
+              "collector": {"frames_per_batch": 80, "total_frames": 160}, "progress": True}
+    return {"config": config, "iteration": 2, "frames": 160}
+
+
+def test_resume_refuses_another_n_av():
+    ck = _ckpt()
+    cfg = json.loads(json.dumps(ck["config"]))
+    cfg["env"]["n_av"] = 3
+    cfg["collector"]["total_frames"] = 320
+    with pytest.raises(ResumeError, match=r"env.n_av: checkpoint 2, now 3.*env.n_av=2"):
+        check_resume(cfg, ck, "x.pt", n_iters=4)
+
+
+def test_resume_reports_changed_hyper_parameters():
+    ck = _ckpt()
+    cfg = json.loads(json.dumps(ck["config"]))
+    cfg["optim"]["lr"], cfg["progress"], cfg["collector"]["total_frames"] = 1e-4, False, 320
+    with pytest.warns(UserWarning, match=r"changed hyper-parameters .*optim.lr 0.00075 -> 0.0001"):
+        assert check_resume(cfg, ck, "x.pt", n_iters=4) == ["optim.lr"]
+
+
+def test_resume_of_a_finished_run_says_so():
+    ck = _ckpt()
+    with pytest.raises(ResumeError, match=r"Nothing to resume.*already finished.*collector.total_frames=320"):
+        check_resume(ck["config"], ck, "last.pt", n_iters=2)
+
+
+def test_continue_history_copies_the_rows_up_to_the_checkpoint(tmp_path):
+    old = tmp_path / "old"
+    (old / "checkpoints").mkdir(parents=True)
+    (old / "history.jsonl").write_text("".join(json.dumps({"frames": f, "iteration": i}) + "\n"
+                                               for i, f in ((1, 80), (2, 160), (3, 240))))
+    new = tmp_path / "new" / "history.jsonl"
+    assert continue_history(new, old / "checkpoints" / "ckpt_000002.pt", 160) == 2
+    assert [json.loads(r)["iteration"] for r in new.read_text().splitlines()] == [1, 2]
+
+
+# ---------------------------------------------------------------------------------------------- env (real SUMO)
+@pytest.fixture
+def env():
+    from drs_torchrl.envs.torchrl_env import MASCSEnv
+
+    e = MASCSEnv("lveb", n_av=2, horizon=10, seed=0)
+    e.reset()
+    yield e
+    e.close()
+
+
+@pytest.mark.parametrize(("actions", "match"), [
+    ([0.5, 0.7], r"action 0.5 of av_0 is not an integer"),
+    ([True, False], r"actions are booleans"),
+    ([float("nan"), 0], r"action nan of av_0 is not finite"),
+    ([0, float("inf")], r"action inf of av_1 is not finite"),
+])
+def test_core_refuses_coerced_actions(env, actions, match):
+    with pytest.raises(ValueError, match=match):
+        env.sim.step(np.array(actions))
+
+
+def test_torchrl_env_refuses_float_action_tensor(env):
+    td = env.reset()
+    td[Keys.action] = torch.tensor([0.5, 0.7])
+    with pytest.raises(ValueError, match="is not an integer"):
+        env.step(td)
+
+
+def test_integer_valued_float_actions_work(env):
+    env.reset()
+    legal = np.flatnonzero(env.sim._mask[0]) if hasattr(env.sim, "_mask") else [0]
+    a = float(legal[0])
+    env.sim.step(np.array([a, float(np.flatnonzero(env.sim._mask[1])[0])]))
+    assert env.sim.t == 1
+
+
+def test_horizon_fraction_is_refused():
+    from drs_torchrl.envs.torchrl_env import MASCSEnv
+
+    with pytest.raises(ValueError, match=r"horizon must be a whole number of env steps >= 1.*horizon=1.5"):
+        MASCSEnv("lveb", n_av=2, horizon=1.5)
+
+
+def test_reset_after_close_is_refused():
+    from drs_torchrl.envs import make_env
+    from drs_torchrl.envs.pettingzoo_env import MASCSParallelEnv
+
+    e = make_env("lveb", n_av=2, seed=0, horizon=5)
+    e.close()
+    with pytest.raises(RuntimeError, match=r"reset\(\) after close\(\).*build a new env"):
+        e.reset()
+    pz = MASCSParallelEnv("lveb", n_av=2, horizon=5)
+    pz.reset(seed=0)
+    with pytest.raises(ValueError, match="action 0.5 of av_0 is not an integer"):
+        pz.step({"av_0": 0.5, "av_1": 0})
+    pz.close()
+    with pytest.raises(RuntimeError, match=r"reset\(\) after close\(\)"):
+        pz.reset()
+
+
+# ---------------------------------------------------------------------------------------------- recipes (subprocess)
+TINY = ["env.horizon=40", "collector.frames_per_batch=80", "eval.episodes=0", "progress=false",
+        "logger.backend=none", "optim.epochs=1", "optim.minibatch_size=40", "checkpoint.interval=100"]
+
+
+def _recipe(run_dir, *overrides, **kw):
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "PYTHONWARNINGS": "ignore"}
+    cmd = [sys.executable, str(ROOT / "recipes" / "drs_ppo.py"), f"hydra.run.dir={run_dir}", *TINY, *overrides]
+    return subprocess.Popen(cmd, cwd=run_dir.parent, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, **kw)
+
+
+def _rows(run_dir):
+    p = run_dir / "history.jsonl"
+    return [json.loads(r) for r in p.read_text().splitlines()] if p.exists() else []
+
+
+def test_sigint_checkpoints_and_resume_is_checked(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = _recipe(run_dir, "collector.total_frames=8000")
+    deadline = time.time() + 240
+    while not _rows(run_dir) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-3000:]
+    assert "SIGINT received" in err and "resume with:" in out
+    done = int(_rows(run_dir)[-1]["iteration"])
+    ckpt = run_dir / "checkpoints" / f"ckpt_{done:06d}.pt"
+    assert ckpt.is_file() and f"resume={ckpt}" in out
+    state = torch.load(ckpt, weights_only=True)
+    assert state["iteration"] == done
+
+    # an incompatible config is refused, naming the key
+    bad = _recipe(tmp_path / "bad", "collector.total_frames=8000", "env.n_av=3", f"resume={ckpt}")
+    _, err = bad.communicate(timeout=120)
+    assert bad.returncode != 0 and "env.n_av: checkpoint 2, now 3" in err
+    # a budget the checkpoint already reached: "already finished"
+    fin = _recipe(tmp_path / "fin", f"collector.total_frames={80 * done}", f"resume={ckpt}")
+    _, err = fin.communicate(timeout=120)
+    assert fin.returncode != 0 and "already finished" in err
+    # the real resume (one more iteration) into a new folder: one continuous history
+    new = tmp_path / "resumed"
+    ok = _recipe(new, f"collector.total_frames={80 * (done + 1)}", f"resume={ckpt}")
+    _, err = ok.communicate(timeout=240)
+    assert ok.returncode == 0, err[-3000:]
+    assert [r["iteration"] for r in _rows(new) if "iteration" in r] == list(range(1, done + 2))
