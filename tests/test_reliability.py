@@ -105,9 +105,12 @@ def test_checkpoint_refuses_non_finite_weights(tmp_path):
     net = torch.nn.Linear(2, 2)
     with torch.no_grad():
         net.weight[0, 0] = float("nan")
-    with pytest.raises(CheckpointError, match=r"Refusing to write checkpoint .*1 tensor\(s\) hold NaN/inf \(net.weight\)"):
-        save_checkpoint(tmp_path / "c.pt", algorithm="cppo", iteration=1, frames=1, components={"net": net})
-    assert not list(tmp_path.iterdir())
+    with pytest.raises(CheckpointError, match=r"Refusing to write checkpoint .*1 tensor\(s\) hold NaN/inf \(model.net.weight\)"):
+        save_checkpoint(tmp_path / "c.pt", algorithm="cppo", iteration=1, frames=1, components={"model.net": net})
+    # data may hold inf (TTC of no conflict): a replay component with inf is stored
+    save_checkpoint(tmp_path / "d" / "c.pt", algorithm="cdqn", iteration=1, frames=1,
+                    components={"replay": {"ttc": torch.tensor([math.inf])}})
+    assert [p.name for p in tmp_path.iterdir()] == ["d"]
 
 
 def test_full_disk_says_so(tmp_path, monkeypatch):

@@ -1,6 +1,7 @@
 """Checkpoints (round trip, RNG, refusals), loggers (CSV and offline W&B) and training statistics."""
 
 import json
+import math
 import random
 
 import numpy as np
@@ -113,7 +114,7 @@ def test_csv_logger_and_history(tmp_path):
     log.log({"train/task_return": 1.0, "frames": 10, "train/risk": float("nan")}, step=10)
     log.log({"train/task_return": 2.0, "frames": 20}, step=20)
     rows = [json.loads(r) for r in (tmp_path / "history.jsonl").read_text().splitlines()]
-    assert [r["train/task_return"] for r in rows] == [1.0, 2.0] and rows[0]["train/risk"] is None
+    assert [r["train/task_return"] for r in rows] == [1.0, 2.0] and math.isnan(rows[0]["train/risk"])  # NaN stays visible
     csv = (tmp_path / "cppo_lveb_s2" / "scalars" / "train" / "task_return.csv").read_text().split()
     assert csv == ["10,1.0", "20,2.0"]
     log.truncate(10)

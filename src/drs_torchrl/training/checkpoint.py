@@ -30,6 +30,8 @@ __all__ = ["CHECKPOINT_FORMAT", "CheckpointError", "save_checkpoint", "load_chec
 
 CHECKPOINT_FORMAT = "drs_torchrl.checkpoint/1"
 _ND = "__ndarray__"
+#: Components (besides ``model.*``) checked for NaN/inf before saving.
+_WEIGHT_COMPONENTS = ("optim", "loss")
 
 
 class CheckpointError(RuntimeError):
@@ -110,7 +112,8 @@ def save_checkpoint(
 ) -> Path:
     """Writes a checkpoint atomically and returns its path.
 
-    A state holding NaN/inf in any floating tensor (diverged weights or optimiser moments) is refused with a
+    A state holding NaN/inf in a floating tensor of the weights (``model.*``, ``loss``) or the optimiser (``optim``)
+    is refused with a
     :class:`CheckpointError` naming the tensors, so every checkpoint of a run is a usable restart point; a failed
     write (e.g. a full disk) raises a :class:`CheckpointError` saying so and leaves no partial file.
 
@@ -156,7 +159,8 @@ def save_checkpoint(
     if not allow_nonfinite:
         from drs_torchrl.training.guard import nonfinite_tensors
 
-        bad = nonfinite_tensors(state)
+        # weights and optimiser moments only: data (replay contents) legitimately holds inf (TTC/PET of no conflict)
+        bad = nonfinite_tensors({k: v for k, v in state.items() if k.startswith("model.") or k in _WEIGHT_COMPONENTS})
         if bad:
             raise CheckpointError(
                 f"Refusing to write checkpoint {str(path)!r}: {len(bad)} tensor(s) hold NaN/inf ({', '.join(bad[:5])}"
