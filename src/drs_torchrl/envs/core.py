@@ -54,6 +54,7 @@ from drs_torchrl.envs import rewards as R
 from drs_torchrl.envs.actions import ACTION_TABLE, HOLD, WHEELBASE, bicycle_step
 from drs_torchrl.envs.backends import BACKENDS, SumoBackend
 from drs_torchrl.envs.scenarios import SCENARIO_CLASSES, Scenario
+from drs_torchrl.envs.validation import as_action_array
 from drs_torchrl.geometry.boxes import box_corners, boxes_overlap, points_in_boxes, segments_hit_boxes
 from drs_torchrl.geometry.surrogate import swept_box_ttc
 
@@ -725,7 +726,8 @@ class MASCSSimulation:
 
     # ------------------------------------------------------------------ step
     def step(self, actions) -> StepResult:
-        """Apply one action per AV (int64 ``[A]``), advance SUMO by one step and return the result."""
+        """Apply one action per AV (int64 ``[A]``), advance SUMO by one decision step (``decision_interval``
+        simulation steps, see :meth:`_advance_repeated`) and return the result."""
         if not self.backend.live or self._seed is None:
             raise RuntimeError("call reset() before step()")
         if self.t >= self.horizon or not self.alive.any():
@@ -733,7 +735,7 @@ class MASCSSimulation:
         act = np.asarray(actions)
         if act.shape != (self.n_av,):
             raise ValueError(f"actions must have shape ({self.n_av},), got {act.shape}")
-        act = act.astype(np.int64)
+        act = as_action_array(act, self.agents)  # refuses bools, fractions and NaN instead of casting them
         live = np.flatnonzero(self.alive)
         for i in live:
             a = int(act[i])
