@@ -15,9 +15,7 @@ from drs_torchrl.training.checkpoint import (
 from drs_torchrl.training.collector import DeterministicEpisodes, SeededEnvFactory, iteration_seed, make_collector, seed_iteration
 from drs_torchrl.training.logger import BACKENDS, RunLogger, make_logger, run_name
 from drs_torchrl.training.recipe import Checkpointer, ReplayContents, evaluate_checkpoint, final_evaluation, end_iteration, hydra_run_dir, make_run_collector, seed_everything, start_run
-<<<<<<< HEAD
 from drs_torchrl.training.targets import scale_rewards_, step_discount
-=======
 from drs_torchrl.training.guard import NonFiniteError, StepGuard, nonfinite_tensors
 from drs_torchrl.training.reliability import (
     INTERRUPT,
@@ -27,7 +25,6 @@ from drs_torchrl.training.reliability import (
     continue_history,
     validate_run_config,
 )
->>>>>>> reliability
 from drs_torchrl.training.stats import LossAverager, TrainingStats, optimise_epochs, parameter_norms
 
 __all__ = [
