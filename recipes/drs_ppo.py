@@ -26,7 +26,7 @@ def main(cfg: DictConfig) -> None:
 
     from drs_torchrl.data import RiskRolloutMinibatcher
     from drs_torchrl.evaluation import env_step_length
-    from drs_torchrl.objectives import DEFAULT_MAX_NORM, DualPPOLoss, ParameterNormProjection
+    from drs_torchrl.objectives import DualPPOLoss, ParameterNormProjection
     from drs_torchrl.training import (
         Checkpointer, TrainingStats, build_policy, end_iteration, final_evaluation, make_env_factory,
         make_run_collector, optimise_epochs, scale_rewards_, seed_iteration, start_run, step_discount,
@@ -53,10 +53,13 @@ def main(cfg: DictConfig) -> None:
     loss.make_value_estimator(gamma=gamma, lmbda=cfg.loss.lmbda)  # both GAEs, built before any resume
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
     projection = None
-    if cfg.projection.enabled:
+    if cfg.projection.enabled and cfg.projection.max_norm is not None:  # a fixed C (the paper's preset: 12)
         projection = ParameterNormProjection(modules["task_actor"], modules["safety_actor"],
-                                             max_norm=cfg.projection.max_norm or DEFAULT_MAX_NORM,
-                                             ratio=cfg.projection.safety_ratio)
+                                             max_norm=cfg.projection.max_norm, ratio=cfg.projection.safety_ratio)
+    elif cfg.projection.enabled:  # C from the initial norms: inactive at initialisation (docs/learner.md)
+        projection = ParameterNormProjection.from_initial_norms(modules["task_actor"], modules["safety_actor"],
+                                                                ratio=cfg.projection.safety_ratio,
+                                                                headroom=cfg.projection.headroom)
     minibatcher = RiskRolloutMinibatcher(int(cfg.optim.minibatch_size), kappa=cfg.sampler.kappa,
                                          beta=cfg.sampler.beta, floor=cfg.sampler.floor,
                                          without_replacement=cfg.sampler.without_replacement)

@@ -29,7 +29,8 @@ sampler:                # RiskRolloutMinibatcher (on-policy, risk-prioritised mi
   without_replacement: false
 projection:             # ParameterNormProjection
   enabled: true
-  max_norm: null        # C; null = the objective's documented default
+  max_norm: null        # C; null = headroom x max(|theta_0|, |phi_0| / rho): inactive at initialisation
+  headroom: 1.5         # (the paper's preset fixes C = 12, which crushes the safety head from the first step)
   safety_ratio: 0.27    # rho
 optim:
   lr: 7.5e-4

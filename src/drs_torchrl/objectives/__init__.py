@@ -2,11 +2,12 @@
 
 from drs_torchrl.objectives.dual_ppo import RATIO_MODES, DualPPOLoss
 from drs_torchrl.objectives.ppo_lagrangian import COST_KEY, COST_VALUE_KEY, PPOLagrangianLoss, make_cost_critic
-from drs_torchrl.objectives.projection import DEFAULT_MAX_NORM, DEFAULT_NORM_RATIO, ParameterNormProjection
+from drs_torchrl.objectives.projection import DEFAULT_HEADROOM, DEFAULT_MAX_NORM, DEFAULT_NORM_RATIO, ParameterNormProjection
 
 __all__ = [
     "COST_KEY",
     "COST_VALUE_KEY",
+    "DEFAULT_HEADROOM",
     "DEFAULT_MAX_NORM",
     "DEFAULT_NORM_RATIO",
     "DualPPOLoss",

@@ -9,8 +9,11 @@ Default ``C`` (:data:`DEFAULT_MAX_NORM` = 12.0): measured on the default-sized n
 10.79, 10.75) and the safety actor (27 % of the parameters) at ``||phi|| ~= 7.5``. With ``C = 12`` the task bound
 sits about 11 % above the initial norm, so it becomes active once training has grown the weights by that much
 (see docs/learner.md for the measured growth), while the safety bound ``0.27 * 12 = 3.24`` is active from the first
-step: it keeps the safety model "weak" in norm as the paper intends. Networks of other sizes need their own ``C``:
-:meth:`ParameterNormProjection.norms` measures the current norms.
+step: it keeps the safety model "weak" in norm as the paper intends, but so weak that it stays near uniform (the
+measured failure of docs/results.md). :meth:`ParameterNormProjection.from_initial_norms` derives ``C`` from the
+initial norms instead, so neither bound is active at initialisation; the recipes use it unless
+``projection.max_norm`` is given. Networks of other sizes need their own ``C``: :meth:`ParameterNormProjection.norms`
+measures the current norms.
 """
 
 from __future__ import annotations
@@ -20,12 +23,14 @@ from collections.abc import Iterable
 import torch
 from torch import Tensor, nn
 
-__all__ = ["ParameterNormProjection", "DEFAULT_MAX_NORM", "DEFAULT_NORM_RATIO"]
+__all__ = ["ParameterNormProjection", "DEFAULT_MAX_NORM", "DEFAULT_NORM_RATIO", "DEFAULT_HEADROOM"]
 
 #: Default ``C`` for the default-sized task actor (initial norm ~10.8); see the module docstring.
 DEFAULT_MAX_NORM = 12.0
 #: The paper's safety/task norm ratio ``rho``.
 DEFAULT_NORM_RATIO = 0.27
+#: Default factor between the initial norms and the bounds of :meth:`ParameterNormProjection.from_initial_norms`.
+DEFAULT_HEADROOM = 1.5
 
 
 def _params(obj: nn.Module | Iterable[Tensor]) -> list[Tensor]:
@@ -80,6 +85,39 @@ class ParameterNormProjection:
             raise ValueError(f"task and safety models share {len(shared)} parameter tensors; they must be disjoint")
         self.max_norm = float(max_norm)
         self.ratio = float(ratio)
+
+    @classmethod
+    def from_initial_norms(
+        cls,
+        task_model: nn.Module | Iterable[Tensor],
+        safety_model: nn.Module | Iterable[Tensor],
+        *,
+        ratio: float = DEFAULT_NORM_RATIO,
+        headroom: float = DEFAULT_HEADROOM,
+    ) -> ParameterNormProjection:
+        """A projection that is inactive at initialisation: ``C = headroom * max(||theta_0||, ||phi_0|| / rho)``.
+
+        With the paper's ``rho = 0.27`` and a fixed ``C`` near the task actor's initial norm, the safety bound
+        ``rho * C`` lies far below the safety actor's initial norm (3.2 vs 7.4 at the default sizes), so the very
+        first projection shrinks every safety weight by more than half and keeps the safety head close to uniform
+        for the whole run. Deriving ``C`` from the initial norms keeps both balls' meaning (a trust region around
+        the scale the networks start at, the safety one ``rho`` times the task one) without crushing either head.
+
+        Examples:
+            >>> import torch
+            >>> task, safe = torch.nn.Linear(10, 10), torch.nn.Linear(10, 3)
+            >>> proj = ParameterNormProjection.from_initial_norms(task, safe, headroom=1.5)
+            >>> proj()["scale_task"], proj()["scale_safe"]
+            (1.0, 1.0)
+        """
+        if not headroom >= 1.0:
+            raise ValueError(f"headroom must be >= 1 (the projection must not be active at initialisation), got {headroom}")
+        if not ratio > 0:
+            raise ValueError(f"ratio (rho) must be > 0, got {ratio}")
+        with torch.no_grad():
+            n_t = float(_global_norm(_params(task_model)))
+            n_s = float(_global_norm(_params(safety_model)))
+        return cls(task_model, safety_model, max_norm=headroom * max(n_t, n_s / ratio), ratio=ratio)
 
     @property
     def bounds(self) -> tuple[float, float]:
