@@ -1,4 +1,4 @@
-"""CPPO: centralised PPO over the same GCN task network as DRS-PPO, with TorchRL's stock ``ClipPPOLoss``.
+"""CPPO: centralised PPO over the same GCN task network as DRS-PPO, with TorchRL's ``ClipPPOLoss`` (masked).
 
     python recipes/ppo.py                                   # LVEB, 2 AVs, default budget
     python recipes/ppo.py env.scenario=opi -m seed=0,1,2    # a seed sweep
@@ -20,11 +20,10 @@ from omegaconf import DictConfig, OmegaConf
 @hydra.main(config_path="config", config_name="ppo", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
-    from torchrl.objectives import ClipPPOLoss, ValueEstimators
     from tqdm.auto import tqdm
 
-    from drs_torchrl.contract import Keys
     from drs_torchrl.evaluation import env_step_length
+    from drs_torchrl.objectives import make_cppo_loss
     from drs_torchrl.training import (
         Checkpointer, TrainingStats, build_policy, end_iteration, final_evaluation, make_env_factory,
         make_run_collector, optimise_epochs, seed_iteration, start_run,
@@ -40,16 +39,13 @@ def main(cfg: DictConfig) -> None:
     probe.close()
     actor, modules = build_policy(algorithm, cfg)
 
-    # Loss: stock ClipPPOLoss on the per-agent keys, finished agents masked out
-    loss = ClipPPOLoss(
+    # Loss: TorchRL's ClipPPOLoss on the per-agent keys with GAE; finished agents masked out of the loss, the
+    # advantage standardisation and the logged diagnostics (MaskedClipPPOLoss)
+    loss = make_cppo_loss(
         actor, modules["critic"], clip_epsilon=cfg.loss.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff,
         critic_coeff=cfg.loss.critic_coeff, loss_critic_type=cfg.loss.loss_critic_type,
-        normalize_advantage=cfg.loss.normalize_advantage,
+        normalize_advantage=cfg.loss.normalize_advantage, gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda,
     )
-    loss.set_keys(reward=Keys.reward, action=Keys.action, sample_log_prob=Keys.action_log_prob,
-                  value=Keys.state_value, done=Keys.done, terminated=Keys.terminated)
-    loss.loss_mask_key = Keys.mask
-    loss.make_value_estimator(ValueEstimators.GAE, gamma=cfg.loss.gamma, lmbda=cfg.loss.lmbda)
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
     fpb = int(cfg.collector.frames_per_batch)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(fpb), sampler=SamplerWithoutReplacement(),

@@ -15,7 +15,8 @@ reward-like entry, so GAE runs on it). ``ttc_threshold=None`` gives a collision-
 
 A **cost critic** ``V_c`` (any value module writing ``cost_value``, e.g. :func:`make_cost_critic`, the project's
 GCN critic) is regressed on its GAE target. The policy is trained by TorchRL's :class:`~torchrl.objectives.ClipPPOLoss`
-(wrapped, not rewritten) on the Lagrangian advantage
+(wrapped, not rewritten; as :class:`~drs_torchrl.objectives.MaskedClipPPOLoss`, so advantage standardisation and
+diagnostics count alive agent-steps only) on the Lagrangian advantage
 
 ``A_L = (A_r - lambda A_c) / (1 + lambda)``
 
@@ -35,11 +36,12 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule
 from tensordict.utils import NestedKey
 from torch import Tensor
-from torchrl.objectives import ClipPPOLoss, LossModule
+from torchrl.objectives import LossModule
 from torchrl.objectives.utils import distance_loss
 from torchrl.objectives.value import GAE
 
 from drs_torchrl.contract import AGENT_GROUP, Keys
+from drs_torchrl.objectives.masked_ppo import MaskedClipPPOLoss
 from drs_torchrl.modules.critics import make_value_module
 
 __all__ = ["PPOLagrangianLoss", "make_cost_critic", "COST_KEY", "COST_VALUE_KEY"]
@@ -89,7 +91,8 @@ class PPOLagrangianLoss(LossModule):
         ttc_cost_weight (float): cost of a low-TTC step. Defaults to 0.5.
         gamma, lmbda (float): discount and GAE lambda of both advantages. Defaults to 0.99, 0.95.
         clip_epsilon, entropy_coeff, critic_coeff, loss_critic_type, normalize_advantage: forwarded to
-            :class:`~torchrl.objectives.ClipPPOLoss`.
+            :class:`~drs_torchrl.objectives.MaskedClipPPOLoss` (``normalize_advantage`` standardises the Lagrangian
+            advantage over the alive agent-steps of each minibatch).
         cost_critic_coeff (float): weight of the cost-critic regression. Defaults to 1.0.
         use_prioritized_weights (bool): weight every term by ``"priority_weight"`` when present. Defaults to True.
 
@@ -191,7 +194,7 @@ class PPOLagrangianLoss(LossModule):
         self.use_prioritized_weights = bool(use_prioritized_weights)
         self.gamma, self.lmbda = float(gamma), float(lmbda)
         self.register_buffer("lagrange_multiplier", torch.tensor(float(lagrange_init)))
-        self.ppo = ClipPPOLoss(
+        self.ppo = MaskedClipPPOLoss(
             actor_network,
             critic_network,
             clip_epsilon=clip_epsilon,
