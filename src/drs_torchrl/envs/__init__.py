@@ -4,6 +4,7 @@
   constructor for ``ParallelEnv`` / multi-process collectors);
 * :class:`MASCSParallelEnv` (PettingZoo ``ParallelEnv``, usable through TorchRL's ``PettingZooWrapper``);
 * :class:`MASCSSimulation`, :data:`SCENARIOS`, the evaluation seeds and :data:`ACTION_TABLE` from the core;
+* :class:`BrakeOrCrashEnv`, a vectorised pure-torch toy task with the same key contract (learning checks);
 * :class:`MaskedRandomPolicy` for warm-up; :class:`TopDownRenderer`, :func:`render_rgb`, :func:`save_png`.
 
 Names are imported lazily (PEP 562), so ``import drs_torchrl.envs.actions`` does not pull in TorchRL,
@@ -36,6 +37,7 @@ _EXPORTS = {
     "validate_env_args": "factory",
     "N_AV_RANGE": "factory",
     "MaskedRandomPolicy": "random_policy",
+    "BrakeOrCrashEnv": "toy",
     "TopDownRenderer": "render",
     "render_rgb": "render",
     "save_png": "render",
