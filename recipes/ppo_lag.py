@@ -21,11 +21,12 @@ def main(cfg: DictConfig) -> None:
     from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
     from tqdm.auto import tqdm
 
+    from drs_torchrl.contract import Keys
     from drs_torchrl.evaluation import env_step_length
     from drs_torchrl.objectives.ppo_lagrangian import PPOLagrangianLoss
     from drs_torchrl.training import (
         Checkpointer, TrainingStats, build_policy, end_iteration, final_evaluation, make_env_factory,
-        make_run_collector, optimise_epochs, seed_iteration, start_run,
+        make_run_collector, optimise_epochs, scale_rewards_, seed_iteration, start_run, step_discount,
     )
 
     algorithm = cfg.algorithm
@@ -33,15 +34,16 @@ def main(cfg: DictConfig) -> None:
 
     env_factory = make_env_factory(cfg, algorithm)
     probe = env_factory()
-    dt = env_step_length(probe)
+    dt = env_step_length(probe)  # the decision step (s)
     probe.close()
     actor, modules = build_policy(algorithm, cfg)
+    gamma = step_discount(dt, gamma=cfg.loss.gamma, gamma_per_second=cfg.loss.gamma_per_second)
 
     lc = cfg.loss
     loss = PPOLagrangianLoss(
         actor, modules["critic"], modules["cost_critic"], cost_limit=lc.cost_limit, lagrange_init=lc.lagrange_init,
         lagrange_lr=lc.lagrange_lr, lagrange_max=lc.lagrange_max, ttc_threshold=lc.ttc_threshold,
-        ttc_cost_weight=lc.ttc_cost_weight, gamma=lc.gamma, lmbda=lc.lmbda, clip_epsilon=lc.clip_epsilon,
+        ttc_cost_weight=lc.ttc_cost_weight, gamma=gamma, lmbda=lc.lmbda, clip_epsilon=lc.clip_epsilon,
         entropy_coeff=lc.entropy_coeff, critic_coeff=lc.critic_coeff, cost_critic_coeff=lc.cost_critic_coeff,
         loss_critic_type=lc.loss_critic_type, normalize_advantage=lc.normalize_advantage,
     )
@@ -64,8 +66,9 @@ def main(cfg: DictConfig) -> None:
         batch = next(data_iter)
         t_collect = time.perf_counter() - t0
         frames += batch.numel()
-        log = stats.update(batch)
+        log = stats.update(batch)  # raw rewards: logged returns stay in the paper's units
 
+        scale_rewards_(batch, cfg.loss.reward_scale, keys=[("next", *Keys.reward)])  # the cost stays raw
         with torch.no_grad():
             loss.compute_advantages(batch)  # cost, task GAE, cost GAE, Lagrangian advantage
         log["train/mean_cost"] = float(loss.mean_cost(batch))
