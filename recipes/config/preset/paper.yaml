@@ -1,0 +1,18 @@
+# @package _global_
+# The paper's own settings (and the authors' where the paper is silent), reachable from every PPO-family recipe:
+#   python recipes/drs_ppo.py +preset=paper      python recipes/ppo.py +preset=paper
+# The recipe defaults differ where issue 9's measurements say the paper's settings do not learn here
+# (docs/results.md, "What changed and why").
+env:
+  decision_interval: 1          # act every 0.1 s
+  constraints: [a, b, c, d]     # no lateral-safety constraint (f)
+loss:
+  gamma: 0.9                    # per 0.1 s step (a ~1 s horizon)
+  gamma_per_second: null
+  reward_scale: 1.0
+optim:
+  lr: 7.5e-4
+  epochs: 3
+  minibatch_size: 64
+projection:                     # DRS-PPO only (ignored by the other recipes)
+  max_norm: 12.0                # a fixed C: the safety bound 0.27 C = 3.24 is active from the first step
