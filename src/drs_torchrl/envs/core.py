@@ -55,12 +55,15 @@ from drs_torchrl.geometry.surrogate import swept_box_ttc
 
 __all__ = [
     "SCENARIOS", "EVAL_SEEDS", "eval_seeds", "train_seed", "StepResult", "MASCSSimulation", "SENSING_RANGE",
-    "MAX_AVS", "OBS_MODES", "CONSTRAINTS",
+    "MAX_AVS", "OBS_MODES", "CONSTRAINTS", "AV_DRIVERS",
 ]
 
 SCENARIOS: tuple[str, ...] = ("lveb", "opi", "rpc", "ij")
 MAX_AVS = 4
 OBS_MODES = ("fused", "local")
+#: who drives the AVs: ``"model"`` = the actions through our bicycle model; ``"sumo"`` = SUMO's own driver model
+#: (Krauss car following, default speed and lane-change modes, the AV's limits), actions ignored (a reference row)
+AV_DRIVERS = ("model", "sumo")
 #: action constraints enforced by the env's mask: (a) off-road, (b) reversing, (c) U-turn, (d) lane-change rate
 CONSTRAINTS = ("a", "b", "c", "d")
 #: sensing range (m): perception, adjacency and the neighbour features
@@ -142,6 +145,11 @@ class MASCSSimulation:
         gui: open sumo-gui (``backend="traci"`` only).
         constraints: which action constraints the mask enforces (subset of ``("a", "b", "c", "d")``).
         net_file: override the scenario's net (must exist).
+        av_driver: ``"model"`` (default: the actions move the AVs) or ``"sumo"``: SUMO's driver model drives the AVs
+            (default speed mode and lane-change mode, accel/decel/emergency decel ``A_MAX``, max speed ``v_max``,
+            desired speed ``v_des``; lane changes take 2 s instead of SUMO's instantaneous jump), actions are ignored
+            and the env reads the AVs' resulting state each step; observations, our box collisions, rewards and info
+            are computed as for ``"model"``.
         **scenario_overrides: scenario parameters (see ``Scenario.params`` of each scenario), e.g.
             ``brake_decel=(9.0, 9.0)``.
 
@@ -164,6 +172,7 @@ class MASCSSimulation:
         gui: bool = False,
         constraints: tuple[str, ...] = CONSTRAINTS,
         net_file: str | pathlib.Path | None = None,
+        av_driver: str = "model",
         **scenario_overrides,
     ) -> None:
         if scenario not in SCENARIOS:
@@ -174,6 +183,9 @@ class MASCSSimulation:
             raise ValueError(f"unknown obs_mode {obs_mode!r}; expected one of {OBS_MODES}")
         if backend not in BACKENDS:
             raise ValueError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
+        if av_driver not in AV_DRIVERS:
+            raise ValueError(f"unknown av_driver {av_driver!r}; expected one of {AV_DRIVERS}")
+        self.av_driver = av_driver
         bad = [c for c in constraints if c not in CONSTRAINTS]
         if bad:
             raise ValueError(f"unknown constraints {bad}; expected a subset of {CONSTRAINTS}")
@@ -312,7 +324,7 @@ class MASCSSimulation:
             "--time-to-teleport", "-1",
             "--insertion-checks", "collision",
             "--pedestrian.model", "striping",
-            "--lanechange.duration", "0",
+            "--lanechange.duration", "2" if self.av_driver == "sumo" else "0",
             "--default.speeddev", "0.1",
         ] + (["--start", "true", "--quit-on-end", "true"] if self.backend.gui else [])
 
@@ -350,8 +362,11 @@ class MASCSSimulation:
         self._av = np.zeros((self.n_av, 4))  # x, y, psi, v (centre of box)
         self._av_len, self._av_wid = np.zeros(self.n_av), np.zeros(self.n_av)
         for i, av in enumerate(self.agents):
-            V.setSpeedMode(av, 0)
-            V.setLaneChangeMode(av, 0)
+            if self.av_driver == "sumo":  # SUMO drives it with the AV's limits and the scenario's desired speed
+                self._sumo_driver_limits(av)
+            else:
+                V.setSpeedMode(av, 0)
+                V.setLaneChangeMode(av, 0)
             ln, wd = V.getLength(av), V.getWidth(av)
             self._av_len[i], self._av_wid[i] = ln, wd
             fx, fy = V.getPosition(av)
@@ -665,7 +680,8 @@ class MASCSSimulation:
             raise ValueError(f"actions must have shape ({self.n_av},), got {act.shape}")
         act = act.astype(np.int64)
         live = np.flatnonzero(self.alive)
-        for i in live:
+        sumo_driven = self.av_driver == "sumo"
+        for i in live if not sumo_driven else ():  # SUMO's driver model: the actions are ignored
             a = int(act[i])
             if not 0 <= a < N_ACTIONS:
                 raise ValueError(f"action {a} of {self.agents[i]} is outside 0..{N_ACTIONS - 1}")
@@ -679,7 +695,8 @@ class MASCSSimulation:
         was_alive = self.alive.copy()
         acc = np.zeros(A)
         steer = np.zeros(A)
-        acc[live], steer[live] = ACTION_TABLE[act[live], 0], ACTION_TABLE[act[live], 1]
+        if not sumo_driven:
+            acc[live], steer[live] = ACTION_TABLE[act[live], 0], ACTION_TABLE[act[live], 1]
         s = self._av
         v0 = s[:, 3].copy()
         xn, yn, pn, vn = bicycle_step(s[:, 0], s[:, 1], s[:, 2], s[:, 3], acc, steer, self.step_length, self.scenario.v_max)
@@ -688,7 +705,7 @@ class MASCSSimulation:
         lat_acc = 0.5 * (v0 + vn) * yaw
         off_road = np.zeros(A, dtype=bool)
         off_road[live] = ~self.on_road(xn[live], yn[live])
-        for i in live:
+        for i in live if not sumo_driven else ():
             av = self.agents[i]
             if off_road[i]:
                 continue
@@ -698,17 +715,20 @@ class MASCSSimulation:
                 V.setSpeed(av, float(vn[i]))
             except self.backend.error:
                 off_road[i] = True
-        s[live, 0], s[live, 1], s[live, 2], s[live, 3] = xn[live], yn[live], _wrap(pn[live]), vn[live]
-        self._av_acc[live], self._av_yaw[live] = lon_acc[live], yaw[live]
-        new_lane = self.av_lane_index(s[:, 1])
-        changed = new_lane != self._av_lane
-        self._lc_timer = np.where(changed, 0.0, self._lc_timer + self.step_length)
-        self._av_lane = new_lane
+        if sumo_driven:
+            off_road[:] = False
+        else:
+            s[live, 0], s[live, 1], s[live, 2], s[live, 3] = xn[live], yn[live], _wrap(pn[live]), vn[live]
+            self._av_acc[live], self._av_yaw[live] = lon_acc[live], yaw[live]
+            self._update_av_lanes()
         for i in np.flatnonzero(off_road):
             self._remove_av(i)
         self.scenario.control(self, self._variant)
         api.simulationStep()
         self.t += 1
+        if sumo_driven:  # read the state SUMO's driver model gave the AVs
+            lon_acc, lat_acc, off_road = self._read_sumo_avs(live)
+            acc = lon_acc.copy()  # the safety reward's braking term sees the realised acceleration
         self._read_world()
         # collisions of every live AV with every participant, one vectorised box test
         collided = np.zeros(A, dtype=bool)
@@ -764,6 +784,55 @@ class MASCSSimulation:
         }
         assert tuple(info) == INFO_FIELDS
         return StepResult(obs, task, safe, terminated, truncated, info)
+
+    def _update_av_lanes(self) -> None:
+        new_lane = self.av_lane_index(self._av[:, 1])
+        self._lc_timer = np.where(new_lane != self._av_lane, 0.0, self._lc_timer + self.step_length)
+        self._av_lane = new_lane
+
+    def _sumo_driver_limits(self, av: str) -> None:
+        """``av_driver="sumo"``: SUMO's default speed / lane-change modes, the AV's limits, desired speed v_des."""
+        from drs_torchrl.envs.actions import A_MAX
+
+        V, sc = self.api.vehicle, self.scenario
+        V.setSpeedMode(av, 31)
+        V.setLaneChangeMode(av, 1621)
+        V.setAccel(av, A_MAX)
+        V.setDecel(av, A_MAX)
+        V.setEmergencyDecel(av, A_MAX)
+        V.setMaxSpeed(av, sc.v_max)
+        # SUMO's desired speed is speed factor x lane speed limit: make it v_des on the AV's lane
+        V.setSpeedFactor(av, sc.v_des / max(self.api.lane.getMaxSpeed(V.getLaneID(av)), 1e-3))
+
+    def _read_sumo_avs(self, live: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``av_driver="sumo"``: read the AVs' poses from SUMO after a step; ``(lon_acc, lat_acc, gone)`` per AV.
+
+        An AV that SUMO no longer lists (it left its route) before the goal is ``gone`` (removed, reported like an
+        off-road AV); past the goal it stays live for the arrival check of the step.
+        """
+        A, dt = self.n_av, self.step_length
+        V = self.api.vehicle
+        present = set(V.getIDList())
+        s = self._av
+        lon_acc, lat_acc, gone = np.zeros(A), np.zeros(A), np.zeros(A, dtype=bool)
+        for i in live:
+            av = self.agents[i]
+            if av not in present:
+                gone[i] = s[i, 0] < self.scenario.goal_x
+                continue
+            ln = self._av_len[i]
+            fx, fy = V.getPosition(av)
+            psi = math.radians(90.0 - V.getAngle(av))
+            v = V.getSpeed(av)
+            yaw = _wrap(psi - s[i, 2]) / dt
+            lon_acc[i] = (v - s[i, 3]) / dt
+            lat_acc[i] = 0.5 * (v + s[i, 3]) * yaw
+            s[i] = (fx - 0.5 * ln * math.cos(psi), fy - 0.5 * ln * math.sin(psi), psi, v)
+            self._av_acc[i], self._av_yaw[i] = lon_acc[i], yaw
+        self._update_av_lanes()
+        for i in np.flatnonzero(gone):
+            self._remove_av(i)
+        return lon_acc, lat_acc, gone
 
     def _remove_av(self, i: int) -> None:
         av = self.agents[i]
