@@ -2,11 +2,14 @@
 
     python recipes/evaluate.py 'checkpoints=[outputs/drs_ppo_lveb_s0_*/checkpoints/last.pt]'
     python recipes/evaluate.py 'checkpoints=[multirun/*/s*/checkpoints/last.pt]' episodes=200
+    python recipes/evaluate.py 'checkpoints=[...]' 'reference=[scripted,sumo]'   # + reference-driver rows
 
 Each checkpoint is rebuilt from the config stored in it (same env, transforms and network sizes), run on the first
 `episodes` fixed evaluation seeds of its scenario with deterministic actions, and scored with
 drs_torchrl.evaluation (CR, AS, TT, ALA, ALO, Reward). Checkpoints of one (scenario, algorithm) are aggregated over
-their training seeds: mean and 95 % Student-t interval. Writes <stem>.md/.json/.csv and runs.json in the output dir
+their training seeds: mean and 95 % Student-t interval. ``reference=[scripted, sumo, keep]`` adds the reference
+drivers (drs_torchrl.evaluation.evaluate_reference) as rows on the same evaluation seeds of every scenario evaluated
+(or of ``scenario`` when no checkpoint is given). Writes <stem>.md/.json/.csv and runs.json in the output dir
 and prints the table.
 """
 
@@ -38,13 +41,21 @@ def expand(patterns) -> list[str]:
 
 @hydra.main(config_path="config", config_name="evaluate", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    from drs_torchrl.evaluation import aggregate_seeds, markdown_table, summary_markdown, write_results
+    from drs_torchrl.evaluation import (
+        REFERENCE_NAMES,
+        aggregate_seeds,
+        evaluate_reference,
+        markdown_table,
+        summary_markdown,
+        write_results,
+    )
     from drs_torchrl.training import evaluate_checkpoint, hydra_run_dir
 
     torch.set_num_threads(int(cfg.torch_threads))
     out_dir = hydra_run_dir()
     runs, grouped = [], {}
-    for path in expand(cfg.checkpoints):
+    reference = list(cfg.get("reference") or [])
+    for path in (expand(cfg.checkpoints) if cfg.checkpoints or not reference else []):
         res, ckpt = evaluate_checkpoint(path, episodes=int(cfg.episodes), scenario=cfg.scenario,
                                         deterministic=bool(cfg.deterministic), progress=bool(cfg.progress),
                                         overrides=dict(cfg.overrides))
@@ -55,6 +66,12 @@ def main(cfg: DictConfig) -> None:
         runs.append({"checkpoint": path, "algorithm": ckpt["algorithm"], "scenario": scenario, "seed": c.get("seed"),
                      "frames": ckpt["frames"], "episodes": len(res.seeds), "summary": res.summary})
         grouped.setdefault(scenario, {}).setdefault(algo, []).append(res.summary)
+    for scenario in list(grouped) or ([cfg.scenario] if cfg.scenario else []):
+        for d in reference:  # deterministic drivers: one row each, same seeds and metrics
+            res = evaluate_reference(str(d), scenario, episodes=int(cfg.episodes), progress=bool(cfg.progress))
+            print(summary_markdown(res.summary, title=f"{REFERENCE_NAMES[d]} ({scenario})"), flush=True)
+            runs.append({"reference": str(d), "scenario": scenario, "episodes": len(res.seeds), "summary": res.summary})
+            grouped.setdefault(scenario, {})[REFERENCE_NAMES[d]] = [res.summary]
     results = {s: {a: aggregate_seeds(v, confidence=float(cfg.confidence)) for a, v in by_a.items()}
                for s, by_a in grouped.items()}
     paths = write_results(results, out_dir, stem=cfg.stem)

@@ -19,32 +19,17 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-NAMES = {"scripted": "Scripted look-ahead", "sumo": "SUMO driver", "keep": "Keep speed"}
-
-
-def evaluate_driver(driver: str, scenario: str, *, episodes: int = 200, n_av: int = 2, progress: bool = False,
-                    env_kwargs: dict | None = None):
-    """One reference driver on the first ``episodes`` evaluation seeds of ``scenario``: an ``EvaluationResult``."""
-    from drs_torchrl.envs import make_env
-    from drs_torchrl.envs.reference import REFERENCE_DRIVERS, HoldPolicy, LookAheadDriver
-    from drs_torchrl.evaluation import evaluate_policy
-
-    if driver not in REFERENCE_DRIVERS:
-        raise ValueError(f"unknown driver {driver!r}; expected one of {REFERENCE_DRIVERS}")
-    kw = dict(env_kwargs or {})
-    if driver == "sumo":
-        kw["av_driver"] = "sumo"
-    env = make_env(scenario, n_av=n_av, **kw)
-    try:
-        policy = LookAheadDriver.for_scenario(scenario) if driver == "scripted" else HoldPolicy()
-        return evaluate_policy(env, policy, episodes=episodes, scenario=scenario, progress=progress)
-    finally:
-        env.close()
-
 
 @hydra.main(config_path="config", config_name="reference", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    from drs_torchrl.evaluation import aggregate_seeds, markdown_table, summary_markdown, write_results
+    from drs_torchrl.evaluation import (
+        REFERENCE_NAMES as NAMES,
+        aggregate_seeds,
+        evaluate_reference,
+        markdown_table,
+        summary_markdown,
+        write_results,
+    )
     from drs_torchrl.training import hydra_run_dir
 
     torch.set_num_threads(int(cfg.torch_threads))
@@ -55,8 +40,8 @@ def main(cfg: DictConfig) -> None:
     for sc in scenarios:
         for d in cfg.drivers:
             t = time.perf_counter()
-            res = evaluate_driver(str(d), sc, episodes=int(cfg.episodes), n_av=int(cfg.n_av),
-                                  progress=bool(cfg.progress), env_kwargs=env_kwargs)
+            res = evaluate_reference(str(d), sc, episodes=int(cfg.episodes), n_av=int(cfg.n_av),
+                                     progress=bool(cfg.progress), env_kwargs=env_kwargs)
             wall = time.perf_counter() - t
             print(summary_markdown(res.summary, title=f"{NAMES[d]} on {sc} ({len(res.seeds)} episodes, {wall:.0f} s)"),
                   flush=True)

@@ -4,7 +4,7 @@ scenarios: []            # e.g. [lveb, opi, rpc, ij]
 drivers: [scripted, sumo, keep]
 episodes: 200            # the fixed evaluation seeds of the scenario
 n_av: 2
-env_kwargs: {}           # forwarded to make_env, e.g. {lead_gap: [10, 22]} or {horizon: 100}
+env_kwargs: {}           # forwarded to make_env; add keys with +env_kwargs.horizon=100 or +env_kwargs.lead_gap=[10,22]
 stem: reference
 progress: false
 torch_threads: 1

@@ -7,6 +7,7 @@ from drs_torchrl.evaluation.aggregate import SeedStat, aggregate_seeds, t_interv
 from drs_torchrl.evaluation.figures import load_history, plot_training_curves
 from drs_torchrl.evaluation.metrics import METRIC_LABELS, METRICS, EpisodeMetrics, summarize
 from drs_torchrl.evaluation.runner import EvaluationResult, env_step_length, evaluate_policy, evaluation_seeds, play_episode
+from drs_torchrl.evaluation.reference import REFERENCE_NAMES, evaluate_reference
 from drs_torchrl.evaluation.tables import (
     BETTER,
     TABLE_METRICS,
@@ -20,6 +21,7 @@ __all__ = [
     "BETTER",
     "METRICS",
     "METRIC_LABELS",
+    "REFERENCE_NAMES",
     "TABLE_METRICS",
     "EpisodeMetrics",
     "EvaluationResult",
@@ -27,6 +29,7 @@ __all__ = [
     "aggregate_seeds",
     "env_step_length",
     "evaluate_policy",
+    "evaluate_reference",
     "evaluation_seeds",
     "load_history",
     "markdown_table",
