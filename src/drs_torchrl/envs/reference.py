@@ -11,8 +11,12 @@
     deceleration when that is stronger): ``gap' + v_l^2 / (2 b_l) - margin >= v' t_r + v'^2 / (2 b)``, with ``'``
     the state after the step, ``b`` = 5 m/s^2 and ``t_r`` one step of reaction plus one half step of
     discretisation;
-  - a pedestrian is a *stop point* when its linearly extrapolated path enters the ego's corridor (half width plus
-    ``ped_margin``) before the ego would have cleared it at its current speed plus ``ped_buffer_s``;
+  - a pedestrian (walking, or standing on the carriageway) is a *stop point* when its linearly extrapolated path
+    enters the ego's corridor (half width plus ``ped_margin``) before the ego would have cleared it at its current
+    speed plus ``ped_buffer_s``;
+  - next to a parked vehicle (stationary, off the driving lanes, beside the corridor: something may be hidden behind
+    it) it keeps its speed low enough to be at most ``occluded_speed`` when it passes that vehicle's front end,
+    braking comfortably (3 m/s^2);
   - otherwise it drives towards the scenario's desired speed ``v_des``.
 
 * SUMO's own driver model: ``MASCSSimulation(..., av_driver="sumo")`` / ``make_env(..., av_driver="sumo")`` (the
@@ -76,6 +80,8 @@ class LookAheadDriver(TensorDictModuleBase):
         ped_stop: distance (m) to keep from a pedestrian's crossing point.
         ped_buffer_s: time buffer (s) around the ego's passage for a pedestrian conflict.
         predict_s: horizon (s) of the lateral extrapolation of vehicles (cut-ins).
+        occluded_speed: speed cap (m/s) when passing the front end of a parked vehicle beside the corridor
+            (``None``: no cap).
         dt: step length (s).
         kinematics_key, node_mask_key, action_mask_key, action_key: TensorDict keys.
     """
@@ -92,6 +98,7 @@ class LookAheadDriver(TensorDictModuleBase):
         ped_stop: float = 2.0,
         ped_buffer_s: float = 1.0,
         predict_s: float = 1.0,
+        occluded_speed: float | None = 7.0,
         dt: float = 0.1,
         kinematics_key=Keys.kinematics,
         node_mask_key=Keys.node_mask,
@@ -102,6 +109,7 @@ class LookAheadDriver(TensorDictModuleBase):
         self.v_des, self.v_max, self.decel, self.other_decel = float(v_des), float(v_max), float(decel), float(other_decel)
         self.margin, self.ped_margin, self.ped_stop, self.ped_buffer_s = float(margin), float(ped_margin), float(ped_stop), float(ped_buffer_s)
         self.predict_s, self.dt = float(predict_s), float(dt)
+        self.occluded_speed = None if occluded_speed is None else float(occluded_speed)
         self.kinematics_key, self.node_mask_key = kinematics_key, node_mask_key
         self.action_mask_key, self.action_key = action_mask_key, action_key
         self.in_keys = [kinematics_key, node_mask_key, action_mask_key]
@@ -153,6 +161,7 @@ class LookAheadDriver(TensorDictModuleBase):
         v_l = np.maximum(vlon, 0.0)
         # ---- pedestrians: a stop point when their path enters the corridor before the ego has cleared it
         ped = m & (kind == NodeKind.PED) & (lon > -0.5 * el) & (lon < 60.0)
+        ped &= (vo > 0.2) | (kin[..., Kin.ON_ROAD] > 0.5)  # a pedestrian standing on the sidewalk is no conflict
         hp = 0.5 * ew + 0.5 * W + self.ped_margin
         with np.errstate(divide="ignore", invalid="ignore"):
             t1 = np.where(np.abs(vlat) > 0.05, (-hp - lat) / vlat, np.where(np.abs(lat) < hp, -np.inf, np.inf))
@@ -173,6 +182,13 @@ class LookAheadDriver(TensorDictModuleBase):
         ok_v = np.where(lead[:, None], room_v >= need, True).all(-1)
         ok_p = np.where(ped_conf[:, None], room_p >= need, True).all(-1)
         ok = ok_v & ok_p  # [B, 11]
+        if self.occluded_speed is not None:  # parked vehicles beside the corridor: pass their front end slowly
+            side_gap = np.abs(lat) - 0.5 * (ew + W)
+            parked = veh & (vo < 0.1) & (kin[..., Kin.ON_ROAD] < 0.5) & (side_gap > 0) & (side_gap < 2.0)
+            d_front = lon + 0.5 * L - 0.5 * el  # ego front to the parked vehicle's front end
+            occ = parked & (d_front > -1.0) & (d_front < 50.0)
+            cap2 = self.occluded_speed ** 2 + 2 * 3.0 * np.maximum(d_front[:, None] - s1, 0.0)
+            ok &= np.where(occ[:, None], v1 ** 2 <= cap2 + 1e-6, True).all(-1)
         # towards v_des: no level that overshoots it (a gentle -1 above it)
         v = ev[:, 0]
         towards = (v[:, None] + _LON_ACC[None] * dt <= self.v_des + 1e-6) | (_LON_ACC[None] <= -1.0)
