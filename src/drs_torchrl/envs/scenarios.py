@@ -25,7 +25,7 @@ import numpy as np
 
 from drs_torchrl.sumo_nets import NETS_DIR, net_path
 
-__all__ = ["Scenario", "LVEB", "OPI", "RPC", "IJ", "SCENARIO_CLASSES", "NETS_DIR"]
+__all__ = ["Scenario", "LVEB", "OPI", "RPC", "IJ", "SCENARIO_CLASSES", "NETS_DIR", "PRESETS"]
 
 _CAR_LEN = 4.5
 
@@ -132,14 +132,17 @@ class LVEB(Scenario):
 
     name = "lveb"
     horizon = 300
-    hazard_steps = 80
+    hazard_steps = 100
     v_des = 15.0
     av_edges = ("AB",)
     goal_x = 380.0
     defaults = {
         "av_speed": (11.0, 15.0),
         "av_x": (60.0, 90.0),
-        "lead_gap": (10.0, 22.0),
+        # calibrated (docs/scenarios.md): 25..40 m (1.7..3.6 s headway) lets a driver braking at 5 m/s^2 after a
+        # 1 s reaction stop behind a lead braking at 10 m/s^2; the earlier 10..22 m needed a near-instant reaction
+        # (PRESETS["paper"]["lveb"])
+        "lead_gap": (25.0, 40.0),
         "brake_decel": (8.0, 10.0),
         "brake_time": (1.0, 4.0),
         "stop_hold": (4.0, 6.0),
@@ -461,3 +464,11 @@ class IJ(Scenario):
 
 
 SCENARIO_CLASSES: dict[str, type[Scenario]] = {"lveb": LVEB, "opi": OPI, "rpc": RPC, "ij": IJ}
+
+
+#: Named sets of scenario overrides, ``{preset: {scenario: {parameter: (lo, hi)}}}``: e.g.
+#: ``MASCSSimulation("lveb", **PRESETS["paper"]["lveb"])``. ``"paper"`` holds the ranges before the calibration of
+#: docs/scenarios.md (the earlier defaults, closer to the paper's authors' LVEB: lead at -10 m/s^2 right ahead).
+PRESETS: dict[str, dict[str, dict[str, object]]] = {
+    "paper": {"lveb": {"lead_gap": (10.0, 22.0)}, "opi": {}, "rpc": {}, "ij": {}},
+}
