@@ -173,3 +173,40 @@ def test_training_stats_completed_episodes_only():
     st2 = TrainingStats(dt=0.1, window=3)
     st2.load_state_dict(st.state_dict())
     assert list(st2.recent) == list(st.recent)
+
+
+def test_training_stats_count_the_collision_of_an_av_that_finished_first():
+    # AV 1 collides at t=1 and is done; AV 0 drives on to the episode's end at t=4. The collector's traj_ids (which
+    # also read the per-agent done keys) start a new "trajectory" at every step after AV 1 finished: the episode
+    # must still count as one episode with a collision.
+    b = _batch(rewards=[[1, 1], [1, -9], [2, 0], [2, 0], [2, 0]],
+               dones=[False, False, False, False, True],
+               collided=[[0, 0], [0, 1], [0, 0], [0, 0], [0, 0]],
+               traj_ids=[0, 0, 1, 2, 3])
+    b["agents", "mask"][2:, 1] = False
+    s = TrainingStats(dt=0.1).update(b)
+    assert s["train/episodes"] == 1
+    assert s["train/episode_cr"] == 100.0
+    assert s["train/task_return"] == pytest.approx((8 + -8) / 2)
+
+
+def test_training_stats_collision_types_from_a_real_collector():
+    from torchrl.collectors import Collector
+
+    from drs_torchrl.envs import MaskedRandomPolicy, make_env
+
+    env = make_env("lveb", n_av=2, seed=0, decision_interval=5, horizon=100)
+    col = Collector(env, MaskedRandomPolicy(seed=0), frames_per_batch=100, total_frames=100)
+    try:
+        batch = next(iter(col))
+    finally:
+        col.shutdown()
+    s = TrainingStats(dt=0.5).update(batch)
+    hit = (batch["next", "agents", "info", "collided"] & batch["agents", "mask"]).sum().item()
+    assert hit > 0  # keep-speed-like random play crashes into the braking lead
+    assert sum(s[f"train/coll_{k}"] for k in ("av_av", "bv_ahead", "bv_side", "ped")) == hit
+    # every collision belongs to a completed episode here (reset at each batch start, horizon 100 = 20 decisions)
+    n_eps = int(batch["next", "done"].sum())
+    assert s["train/episodes"] == n_eps
+    crashed_eps = s["train/episode_cr"] / 100 * n_eps
+    assert crashed_eps >= 1

@@ -24,6 +24,9 @@ from drs_torchrl.training.guard import StepGuard
 __all__ = ["LossAverager", "TrainingStats", "optimise_epochs", "parameter_norms"]
 
 
+_EPISODE_IDS = ("collector", "episode_ids")
+
+
 class TrainingStats:
     """Per-iteration training statistics.
 
@@ -94,6 +97,14 @@ class TrainingStats:
         n = alive.sum()
         return float((x * alive).sum() / n) if n > 0 else float("nan")
 
+    def _with_episode_ids(self, batch: TensorDictBase) -> TensorDictBase:
+        """A shallow copy of a ``[T]`` batch with episode ids from the root done (an episode ends at its done)."""
+        done = batch.get(self.done_key).reshape(batch.shape[-1], -1).any(-1).long()
+        ids = torch.cumsum(done, 0) - done  # the done step still belongs to its episode
+        out = batch.copy()
+        out.set(_EPISODE_IDS, ids)
+        return out
+
     def _collision_types(self, batch: TensorDictBase, alive: torch.Tensor) -> dict[str, float]:
         """Counts of this batch's AV collisions by contact (AV-AV, AV-BV ahead, AV-BV beside/behind, AV-pedestrian)
         and of off-road exits, from the env's ``collided_with`` / ``collided_ahead`` / ``off_road`` info."""
@@ -135,7 +146,10 @@ class TrainingStats:
 
         # [W, T] (several workers): split per worker, so trajectories never join across workers
         parts = batch.reshape(-1, batch.shape[-1]).unbind(0) if batch.batch_dims > 1 else (batch,)
-        trajs = [split_trajectories(b, done_key=self.done_key) for b in parts]
+        # episodes by the env's own (root) done: the collector's traj_ids start a new "trajectory" on every step
+        # after the first AV finished (it reads the per-agent done keys too), which split an episode into a head and
+        # one-step tails and hid the head's collisions from the metrics
+        trajs = [split_trajectories(self._with_episode_ids(b), trajectory_key=_EPISODE_IDS) for b in parts]
         task, safe, collided = [], [], []
         for tr in trajs:
             valid = tr.get(("collector", "mask"))
