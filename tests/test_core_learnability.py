@@ -151,7 +151,8 @@ def test_decision_interval_sums_the_substeps():
 
 def test_decision_interval_collision_ends_the_av_mid_repeat():
     # keep speed into the braking lead: the crash happens inside a repeated decision and is reported once
-    sim = MASCSSimulation("lveb", n_av=1, horizon=200, decision_interval=7, brake_time=(1.0, 1.0), lead_gap=(10.0, 10.0))
+    sim = MASCSSimulation("lveb", n_av=1, horizon=200, decision_interval=7, brake_time=(1.0, 1.0), lead_gap=(10.0, 10.0),
+                          crash_penalty="flat")
     try:
         sim.reset(seed=2)
         res = None
@@ -168,3 +169,35 @@ def test_bad_decision_interval():
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match="decision_interval"):
             MASCSSimulation("lveb", n_av=1, decision_interval=bad)
+
+
+def test_severity_crash_penalty_scales_with_the_impact_speed():
+    from drs_torchrl.envs.rewards import C0, collision_severity
+
+    out = {}
+    for brake in (HOLD, 7):  # keep speed, or brake at 2 m/s^2: the same crash, at a lower impact speed
+        for kind in ("flat", "severity"):
+            sim = MASCSSimulation("lveb", n_av=1, horizon=200, brake_time=(1.0, 1.0), lead_gap=(10.0, 10.0),
+                                  brake_decel=(10.0, 10.0), crash_penalty=kind)
+            try:
+                sim.reset(seed=2)
+                t, res = 0, None
+                while sim.alive.any() and sim.t < sim.horizon:
+                    res = sim.step(np.array([HOLD if t < 10 else brake]))
+                    t += 1
+                ids, w = sim.world_kinematics()
+                lead_v = float(w[ids.index("lead"), Kin.SPEED])
+                out[brake, kind] = (float(res.reward[0]), bool(res.info["collided"][0]), float(sim._av[0, 3]), lead_v)
+            finally:
+                sim.close()
+    for brake in (HOLD, 7):
+        r_flat, hit, v_av, v_lead = out[brake, "flat"]
+        r_sev = out[brake, "severity"][0]
+        assert hit and r_flat == -C0
+        assert r_sev == pytest.approx(-C0 * float(collision_severity(abs(v_av - v_lead))), rel=1e-4)
+    assert out[7, "severity"][0] > out[HOLD, "severity"][0]  # braking before the unavoidable crash pays
+
+
+def test_bad_crash_penalty():
+    with pytest.raises(ValueError, match="crash_penalty"):
+        MASCSSimulation("lveb", n_av=1, crash_penalty="soft")

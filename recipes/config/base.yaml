@@ -10,6 +10,7 @@ env:
   max_nodes: null
   decision_interval: 1  # simulation steps (0.1 s) per action: action repeat; 1 = the paper
   constraints: null     # action constraints of the env mask; null = all (a)-(d) + (f) lateral; [a,b,c,d] = the paper
+  crash_penalty: severity  # severity (C0 scaled by the impact speed) | flat (the paper's C0)
   kwargs: {}            # scenario overrides forwarded to the simulation core
 risk:                   # DCZRiskAnnotator keyword arguments (its documented defaults for the rest)
   ttc_mask_threshold: 1.2  # mask constraint (e) of the paper (no hold / accelerate under TTC 1.2 s, the authors' value); null = off

@@ -6,6 +6,7 @@
 env:
   decision_interval: 1          # act every 0.1 s
   constraints: [a, b, c, d]     # no lateral-safety constraint (f)
+  crash_penalty: flat           # C0 = 100 whatever the impact speed
 loss:
   gamma: 0.9                    # per 0.1 s step (a ~1 s horizon)
   gamma_per_second: null

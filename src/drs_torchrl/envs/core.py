@@ -60,7 +60,7 @@ from drs_torchrl.geometry.surrogate import swept_box_ttc
 
 __all__ = [
     "SCENARIOS", "EVAL_SEEDS", "eval_seeds", "train_seed", "StepResult", "MASCSSimulation", "SENSING_RANGE",
-    "MAX_AVS", "OBS_MODES", "CONSTRAINTS", "PAPER_CONSTRAINTS", "AV_DRIVERS",
+    "MAX_AVS", "OBS_MODES", "CONSTRAINTS", "PAPER_CONSTRAINTS", "AV_DRIVERS", "CRASH_PENALTIES",
 ]
 
 SCENARIOS: tuple[str, ...] = ("lveb", "opi", "rpc", "ij")
@@ -73,6 +73,8 @@ AV_DRIVERS = ("model", "sumo")
 #: (f) lateral safety (no steering towards a vehicle beside or about to be beside the AV; beyond the paper, which
 #: has no lateral constraint; constraint (e), no accelerating under a low TTC, is the DCZ annotator's)
 CONSTRAINTS = ("a", "b", "c", "d", "f")
+#: collision penalty kinds: scaled by the impact speed (default) or the paper's flat C0
+CRASH_PENALTIES = ("severity", "flat")
 #: the paper's constraint set (a)-(d) (plus (e) in the DCZ annotator)
 PAPER_CONSTRAINTS = ("a", "b", "c", "d")
 #: sensing range (m): perception, adjacency and the neighbour features
@@ -170,6 +172,9 @@ class MASCSSimulation:
         constraints: which action constraints the mask enforces (subset of :data:`CONSTRAINTS`
             ``("a", "b", "c", "d", "f")``; :data:`PAPER_CONSTRAINTS` is the paper's ``("a", "b", "c", "d")``).
         net_file: override the scenario's net (must exist).
+        crash_penalty: ``"severity"`` (default): a collision costs ``C0`` scaled by its impact speed
+            (:func:`~drs_torchrl.envs.rewards.collision_severity`); ``"flat"``: the paper's ``C0`` whatever the
+            impact. Off-road always costs ``C0``.
         decision_interval: simulation steps (of ``step_length`` = 0.1 s) each action is held for (action repeat; see
             :meth:`step`); the horizon stays counted in simulation steps, :attr:`dt` is the decision step (s).
         av_driver: ``"model"`` (default: the actions move the AVs) or ``"sumo"``: SUMO's driver model drives the AVs
@@ -205,6 +210,7 @@ class MASCSSimulation:
         constraints: tuple[str, ...] = CONSTRAINTS,
         net_file: str | pathlib.Path | None = None,
         decision_interval: int = 1,
+        crash_penalty: str = "severity",
         av_driver: str = "model",
         **scenario_overrides,
     ) -> None:
@@ -242,6 +248,9 @@ class MASCSSimulation:
         if isinstance(decision_interval, bool) or not isinstance(decision_interval, (int, np.integer)) or decision_interval < 1:
             raise ValueError(f"decision_interval must be an integer >= 1 (simulation steps per action), got {decision_interval!r}")
         self.decision_interval = int(decision_interval)
+        if crash_penalty not in CRASH_PENALTIES:
+            raise ValueError(f"unknown crash_penalty {crash_penalty!r}; expected one of {CRASH_PENALTIES}")
+        self.crash_penalty = crash_penalty
         self.backend = SumoBackend(backend, gui=gui, owner=f"MASCSSimulation({scenario!r}, n_av={n_av}) id={id(self):#x}")
         self._load_road()
         self.alive = np.zeros(self.n_av, dtype=bool)
@@ -853,6 +862,7 @@ class MASCSSimulation:
         collided = np.zeros(A, dtype=bool)
         coll_with = np.zeros(A, dtype=np.int64)
         coll_ahead = np.zeros(A, dtype=bool)
+        impact = np.full(A, np.inf)  # impact speed of the first contact; inf (flat C0) for off-road
         w, na = self._w, self._n_live
         if na:
             # boxes can only overlap when the centres are closer than the sum of the half diagonals
@@ -875,13 +885,16 @@ class MASCSSimulation:
                 ddx, ddy, eh = w[first, Kin.X] - w[:na, Kin.X], w[first, Kin.Y] - w[:na, Kin.Y], w[:na, Kin.HEADING]
                 c_lon, c_lat = ddx * np.cos(eh) + ddy * np.sin(eh), -ddx * np.sin(eh) + ddy * np.cos(eh)
                 coll_ahead[rows] = anyhit & (c_lon > np.abs(c_lat))
+                vx, vy = w[:, Kin.SPEED] * np.cos(w[:, Kin.HEADING]), w[:, Kin.SPEED] * np.sin(w[:, Kin.HEADING])
+                impact[rows] = np.where(anyhit, np.hypot(vx[first] - vx[:na], vy[first] - vy[:na]), 0.0)
         arrived = self.alive & ~collided & (s[:, 0] >= self.scenario.goal_x)
         # rewards: following distance after the step, conflict of the state where the action was chosen
         feats, self._front_gap = self._neighbour_features(w)
         front_gap = np.full(A, np.inf)
         front_gap[self._live] = self._front_gap[:na]
         crash = collided | off_road
-        task = R.task_reward(crash, s[:, 3], self.scenario.v_des, front_gap, lon_acc, lat_acc)
+        task = R.task_reward(crash, s[:, 3], self.scenario.v_des, front_gap, lon_acc, lat_acc,
+                             impact_speed=impact if self.crash_penalty == "severity" else None)
         c = self._conflict
         if self.scenario.safety_kind == "brake" and (acc[live] < 0).any():
             c = self._conflicts(ttc=True, pre=self._pre)

@@ -2,7 +2,8 @@
 
 Task reward (per AV and step)::
 
-    R_task = -C0                                          if the AV collided on this step
+    R_task = -C0                                          if the AV collided on this step (the paper; or
+                                                          -C0 * severity(impact speed), collision_severity)
            = W_VEL * r_vel + W_DIST * r_dist + W_COMF * r_comf   otherwise
     r_vel  = clip(1 - |v - v_des| / v_des, -1, 1)         (f4 of the speed error Delta v = v - v_des)
     r_dist = -min(1/d - 1/D_MAX, R_DIST_MAX) if d < D_MAX else 0   (f3 of the bumper gap d to the participant ahead)
@@ -46,12 +47,17 @@ def _clip(a, lo, hi):
 
 __all__ = [
     "C0", "W_VEL", "W_DIST", "W_COMF", "D_MAX", "R_DIST_MAX", "A_LON_REF_ACC", "A_LON_REF_BRAKE", "A_LAT_REF",
-    "W_AVOID", "W_BRAKE", "LAMBDA", "DELTA0", "A0", "EPS", "TTC_HORIZON", "task_reward", "avoid_reward", "brake_reward",
+    "SEVERITY_FLOOR", "V_IMPACT", "collision_severity", "W_AVOID", "W_BRAKE", "LAMBDA", "DELTA0", "A0", "EPS", "TTC_HORIZON", "task_reward", "avoid_reward", "brake_reward",
     "safety_reward",
 ]
 
 #: collision penalty C0 (authors' value)
 C0 = 100.0
+#: impact-severity scaling of the collision penalty (beyond the paper; ``crash_penalty="severity"`` of the core):
+#: a collision at impact speed v costs C0 * (SEVERITY_FLOOR + (1 - SEVERITY_FLOOR) * min(v / V_IMPACT, 1)); with the
+#: flat C0 braking that only lowers the impact speed earns nothing, so a learner must find a complete avoidance by
+#: chance before braking pays at all
+SEVERITY_FLOOR, V_IMPACT = 0.25, 15.0
 #: weights of the velocity, following-distance and comfort terms (authors' values)
 W_VEL, W_DIST, W_COMF = 4.0, 3.0, 0.5
 #: following-distance horizon (m) and the cap of the distance penalty (authors' values)
@@ -71,8 +77,24 @@ EPS = 0.1
 TTC_HORIZON = 5.0
 
 
-def task_reward(collided, speed, v_des, front_gap, lon_accel, lat_accel) -> np.ndarray:
-    """Task reward ``[A]`` (see the module doc). ``front_gap`` is the bumper gap to the participant ahead (m)."""
+def collision_severity(impact_speed) -> np.ndarray:
+    """Share of ``C0`` a collision costs at a given impact speed (m/s, the norm of the relative velocity):
+    ``SEVERITY_FLOOR + (1 - SEVERITY_FLOOR) * min(v / V_IMPACT, 1)`` (beyond the paper, see the module doc).
+
+    Examples:
+        >>> collision_severity(np.array([0.0, 7.5, 30.0])).round(3).tolist()
+        [0.25, 0.625, 1.0]
+    """
+    v = np.maximum(np.asarray(impact_speed, dtype=np.float64), 0.0)
+    return SEVERITY_FLOOR + (1.0 - SEVERITY_FLOOR) * np.minimum(v / V_IMPACT, 1.0)
+
+
+def task_reward(collided, speed, v_des, front_gap, lon_accel, lat_accel, impact_speed=None) -> np.ndarray:
+    """Task reward ``[A]`` (see the module doc). ``front_gap`` is the bumper gap to the participant ahead (m).
+
+    ``impact_speed`` (m/s per AV, ``inf`` for a flat penalty, e.g. off-road): when given, a collision costs
+    ``C0 * collision_severity(impact_speed)`` instead of the paper's flat ``C0``.
+    """
     v = np.asarray(speed, dtype=np.float64)
     r_vel = _clip(1.0 - np.abs(v - v_des) / v_des, -1.0, 1.0)
     d = np.maximum(np.asarray(front_gap, dtype=np.float64), 1e-3)
@@ -81,7 +103,8 @@ def task_reward(collided, speed, v_des, front_gap, lon_accel, lat_accel) -> np.n
     lon_ref = np.where(a_lon >= 0, A_LON_REF_ACC, A_LON_REF_BRAKE)
     r_comf = -np.minimum(0.5 * ((a_lon / lon_ref) ** 2 + (np.asarray(lat_accel) / A_LAT_REF) ** 2), 1.0)
     r = W_VEL * r_vel + W_DIST * r_dist + W_COMF * r_comf
-    return np.where(np.asarray(collided, dtype=bool), -C0, r).astype(np.float32)
+    penalty = C0 if impact_speed is None else C0 * collision_severity(impact_speed)
+    return np.where(np.asarray(collided, dtype=bool), -penalty, r).astype(np.float32)
 
 
 def avoid_reward(gap, closing_speed, obstacle_lat, steer) -> np.ndarray:
