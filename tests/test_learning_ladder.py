@@ -5,7 +5,7 @@ obstacle that appears at a random step; AVs finish at different times, so every 
 Each case runs the recipe's machinery on it - TorchRL ``Collector``, the recipe's networks (``build_policy``), its
 loss, minibatches and ``optimise_epochs`` - for a fixed, seeded budget, then scores the greedy policy on 100 fixed
 evaluation episodes (200 AV-episodes). The plumbing checks run on one collected batch of the ``LVEB_LIKE`` variant
-(raw LVEB-scale rewards, 25-30 % dead rows): per-AV GAE against a reference, and dead rows kept out of the advantage
+(raw LVEB-scale rewards, goals 20-120 m: 16-30 % dead rows): per-AV GAE against a reference, and dead rows kept out of the advantage
 statistics, every loss term and the logged entropy (the old CPPO path fails this). Measured numbers, the seed sweep
 and why the success of the old path does not differ are in ``docs/learner.md`` ("Learning ladder").
 """
