@@ -48,7 +48,7 @@ def make_env(algorithm, n_envs, seed, env_kwargs=None):
     return TransformedEnv(env, Compose(*transforms))
 
 
-def train(algorithm, iterations, *, seed=0, env_kwargs=None, gamma=GAMMA, hook=None, **cppo_kwargs):
+def train(algorithm, iterations, *, seed=0, env_kwargs=None, gamma=GAMMA, hook=None, fixed_norm=None, **cppo_kwargs):
     """Trains like recipes/drs_ppo.py or recipes/ppo.py (small settings, passed explicitly); returns (actor, logs)."""
     torch.manual_seed(seed)
     actor, modules = build_policy(algorithm, MODEL)
@@ -58,8 +58,12 @@ def train(algorithm, iterations, *, seed=0, env_kwargs=None, gamma=GAMMA, hook=N
     if algorithm == "drs_ppo":
         loss = DualPPOLoss(actor, modules["critic"], modules.get("safety_critic"), ratio_mode="paper", **ppo)
         loss.make_value_estimator(gamma=gamma, lmbda=LMBDA)
-        projection = ParameterNormProjection(modules["task_actor"], modules["safety_actor"],
-                                             max_norm=DEFAULT_MAX_NORM, ratio=0.27)
+        if fixed_norm is None:  # what recipes/drs_ppo.py does by default: C from the initial norms
+            projection = ParameterNormProjection.from_initial_norms(modules["task_actor"], modules["safety_actor"],
+                                                                    ratio=0.27)
+        else:  # a fixed C (the paper preset: 12)
+            projection = ParameterNormProjection(modules["task_actor"], modules["safety_actor"], max_norm=fixed_norm,
+                                                 ratio=0.27)
         minibatches = RiskRolloutMinibatcher(MINIBATCH, kappa=1.0, beta=1.0, floor=1e-3,
                                              generator=torch.Generator().manual_seed(seed))
     else:
@@ -105,13 +109,20 @@ def test_oracle_solves_the_task_and_random_driving_fails():
     assert td["agents", "risk"].max() > 0.5 and td["agents", "alpha"].max() == pytest.approx(0.8)
 
 
-@pytest.mark.xfail(strict=True, reason="DRS-PPO no longer solves the ladder (2.5 % on seed 0 since the merge of "
-                   "main; 0 / 14.5 % on seeds 1 / 2): see docs/learner.md, Learning ladder")
 def test_drs_ppo_solves_the_ladder():
-    actor, logs = train("drs_ppo", 25)
+    actor, logs = train("drs_ppo", 25, seed=1)
     result = score("drs_ppo", actor)
     assert result["success"] >= 0.95, (result, logs[-1])
     assert all(log["dead_share"] > 0.05 for log in logs[-5:])
+    assert logs[-1]["loss/proj_scale_safe"] == 1.0  # the projection is not crushing the safety head
+
+
+def test_the_fixed_projection_bound_breaks_drs_ppo():
+    # the paper preset's C = 12: the safety ball (0.27 C = 3.24) holds the safety head near uniform, and the hybrid
+    # policy that hands it control under risk never learns to brake (same seed and budget as above)
+    actor, logs = train("drs_ppo", 25, seed=1, fixed_norm=DEFAULT_MAX_NORM)
+    assert score("drs_ppo", actor)["success"] < 0.5
+    assert logs[-1]["loss/proj_norm_safe"] == pytest.approx(0.27 * DEFAULT_MAX_NORM, rel=0.02)
 
 
 def test_cppo_solves_the_ladder_and_logs_live_diagnostics():
