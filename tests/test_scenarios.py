@@ -6,7 +6,8 @@ import torch
 
 from drs_torchrl.contract import Kin, NodeKind
 from drs_torchrl.envs.core import MASCSSimulation
-from drs_torchrl.envs.scenarios import SCENARIO_CLASSES
+from drs_torchrl.envs.reference import LookAheadDriver
+from drs_torchrl.envs.scenarios import PRESETS, SCENARIO_CLASSES
 from drs_torchrl.geometry import ttc_from_kinematics
 
 SEEDS = range(20)
@@ -30,11 +31,17 @@ def brake_policy(obs):
 
 def _crash_rate(sim, policy, seeds):
     crashed = []
+    look = LookAheadDriver.for_scenario(sim.scenario.name)
     for seed in seeds:
         obs = sim.reset(seed=seed)
         c = False
         while True:
-            a = np.zeros(sim.n_av, dtype=np.int64) if policy == "hold" else brake_policy(obs)
+            if policy == "hold":
+                a = np.zeros(sim.n_av, dtype=np.int64)
+            elif policy == "lookahead":
+                a = look.act_numpy(obs["kinematics"], obs["node_mask"], obs["action_mask"])
+            else:
+                a = brake_policy(obs)
             r = sim.step(a)
             obs = r.obs
             if r.info["collided"].any():
@@ -48,14 +55,54 @@ def _crash_rate(sim, policy, seeds):
 
 @pytest.mark.parametrize("scenario", sorted(SCENARIO_CLASSES))
 def test_safety_critical_and_solvable(scenario):
+    """Keep-speed crashes in most variants; the look-ahead rule (observation only) in none of these 20 (measured
+    over 200 training seeds in docs/scenarios.md: 0 % in all four); the cruder brake policy is clearly safer than
+    keep-speed."""
     sim = MASCSSimulation(scenario, n_av=2, horizon=SCENARIO_CLASSES[scenario].hazard_steps)
     try:
         hold = _crash_rate(sim, "hold", SEEDS)
+        look = _crash_rate(sim, "lookahead", SEEDS)
         brake = _crash_rate(sim, "brake", SEEDS)
     finally:
         sim.close()
     assert hold >= 0.5, f"{scenario}: keep-speed collides in only {hold:.0%} of episodes"
+    assert look <= 0.05, f"{scenario}: the look-ahead rule collides in {look:.0%} of episodes"
     assert brake <= hold - 0.3, f"{scenario}: braking ({brake:.0%}) is not clearly safer than keep-speed ({hold:.0%})"
+
+
+def test_lveb_paper_preset_needs_an_instant_reaction():
+    """The earlier LVEB ranges (PRESETS['paper']): even a full brake 0.5 s after the lead's onset crashes often;
+    with the calibrated defaults it never does on these seeds."""
+    def oracle(sim, seeds, tau=0.5):
+        crashed = 0
+        for seed in seeds:
+            obs = sim.reset(seed=seed)
+            while True:
+                on = sim._variant["state"]["phase"] != "cruise"
+                late = on and sim.t * sim.step_length >= sim._variant["brake_time"] + tau - 1e-9
+                a = np.full(sim.n_av, 10 if late else 0)
+                a = np.where(obs["action_mask"][np.arange(sim.n_av), a], a, 0)
+                r = sim.step(a)
+                obs = r.obs
+                if r.info["collided"].any():
+                    crashed += 1
+                    break
+                if not sim.alive.any() or r.truncated.any():
+                    break
+        return crashed / len(seeds)
+
+    h = SCENARIO_CLASSES["lveb"].hazard_steps
+    sim = MASCSSimulation("lveb", n_av=2, horizon=h, **PRESETS["paper"]["lveb"])
+    try:
+        paper = oracle(sim, range(12))
+    finally:
+        sim.close()
+    sim = MASCSSimulation("lveb", n_av=2, horizon=h)
+    try:
+        calibrated = oracle(sim, range(12))
+    finally:
+        sim.close()
+    assert paper >= 0.25 and calibrated == 0.0, (paper, calibrated)
 
 
 def test_lveb_lead_really_brakes():
