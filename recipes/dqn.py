@@ -37,7 +37,7 @@ def main(cfg: DictConfig) -> None:
         raise ValueError(f"recipes/dqn.py trains algorithm=cdqn or algorithm=cd3qn, got algorithm={algorithm!r}.")
     run_dir, run_logger, start_iter, frames = start_run(cfg, algorithm)
 
-    env_factory = make_env_factory(cfg, algorithm)
+    env_factory = make_env_factory(cfg, algorithm, training=True)
     probe = env_factory()
     dt, action_spec = env_step_length(probe), probe.full_action_spec.clone()
     probe.close()

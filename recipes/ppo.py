@@ -33,7 +33,7 @@ def main(cfg: DictConfig) -> None:
     run_dir, run_logger, start_iter, frames = start_run(cfg, algorithm)
 
     # Environment (one SUMO per worker) and the networks
-    env_factory = make_env_factory(cfg, algorithm)
+    env_factory = make_env_factory(cfg, algorithm, training=True)
     probe = env_factory()
     dt = env_step_length(probe)  # the decision step (s)
     probe.close()

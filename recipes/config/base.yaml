@@ -6,9 +6,11 @@ env:
   n_av: 2
   obs_mode: fused       # fused (V2V) | local
   backend: libsumo      # libsumo | traci
-  horizon: null         # episode length in 0.1 s steps; null = the scenario's (LVEB: 300)
+  horizon: null         # episode length in 0.1 s steps; null = the scenario's (LVEB: 300); evaluation plays this
+  train_horizon: 140    # training episodes only (0.1 s steps): every scenario's hazard is over by 12 s, so the
+                        # collector stops there (truncated, bootstrapped) and sees ~2x more hazards per frame; null = horizon
   max_nodes: null
-  decision_interval: 1  # simulation steps (0.1 s) per action: action repeat; 1 = the paper
+  decision_interval: 5  # simulation steps (0.1 s) per action (action repeat: a decision every 0.5 s); 1 = the paper
   constraints: null     # action constraints of the env mask; null = all (a)-(d) + (f) lateral; [a,b,c,d] = the paper
   crash_penalty: severity  # severity (C0 scaled by the impact speed) | flat (the paper's C0)
   kwargs: {}            # scenario overrides forwarded to the simulation core
@@ -17,7 +19,7 @@ risk:                   # DCZRiskAnnotator keyword arguments (its documented def
 collector:
   num_workers: 1        # 1 = in process; >1 = one SUMO process per worker (MultiSyncCollector)
   frames_per_batch: 600 # env steps per iteration over all workers (>= one horizon, so episodes are rarely cut)
-  total_frames: 24000   # the frame budget
+  total_frames: 48000   # the frame budget (env steps = decisions of 0.5 s)
   reset_at_each_iter: true  # needed for exact resume (see docs/recipes.md)
 model:
   gcn_hidden: [64, 128]

@@ -14,11 +14,11 @@ model:
 loss:
   ratio_mode: paper     # paper | hybrid
   gamma: 0.9             # discount per env (decision) step; ignored when gamma_per_second is set
-  gamma_per_second: null # discount per second of simulated time (gamma = gamma_per_second ** dt)
-  reward_scale: 1.0      # both rewards x this before the GAEs (logged returns stay raw)
+  gamma_per_second: 0.9  # discount per second of simulated time (gamma = gamma_per_second ** dt); null = gamma
+  reward_scale: 0.01     # both rewards x this before the GAEs (logged returns stay raw)
   lmbda: 0.95
   clip_epsilon: 0.2
-  entropy_coeff: 0.01
+  entropy_coeff: 0.003
   critic_coeff: 0.5
   loss_critic_type: smooth_l1
   normalize_advantage: true
@@ -33,8 +33,8 @@ projection:             # ParameterNormProjection
   headroom: 1.5         # (the paper's preset fixes C = 12, which crushes the safety head from the first step)
   safety_ratio: 0.27    # rho
 optim:
-  lr: 7.5e-4
-  epochs: 3
+  lr: 1.5e-3
+  epochs: 10
   minibatch_size: 64
   max_grad_norm: 1.0
   max_bad_steps: 3       # non-finite optimiser steps in a row (skipped, logged) before the run stops with an error

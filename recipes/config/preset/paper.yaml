@@ -5,12 +5,16 @@
 # (docs/results.md, "What changed and why").
 env:
   decision_interval: 1          # act every 0.1 s
+  train_horizon: null           # train on full episodes
   constraints: [a, b, c, d]     # no lateral-safety constraint (f)
   crash_penalty: flat           # C0 = 100 whatever the impact speed
 loss:
   gamma: 0.9                    # per 0.1 s step (a ~1 s horizon)
   gamma_per_second: null
   reward_scale: 1.0
+  entropy_coeff: 0.01           # the kit's earlier default (the authors use none)
+collector:
+  total_frames: 24000           # the kit's earlier budget (the authors: 31-38k env steps)
 optim:
   lr: 7.5e-4
   epochs: 3

@@ -49,7 +49,7 @@ def _plain(x: Any) -> Any:
     return x
 
 
-def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None):
+def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None, training: bool = False):
     """The picklable env factory of a run (``cfg.env``, ``cfg.risk``, ``cfg.alpha``).
 
     The env it builds is a :class:`~drs_torchrl.training.DeterministicEpisodes` (every reset seeded from the
@@ -60,6 +60,8 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None):
             DCZRiskAnnotator's keyword arguments) and, for DRS-PPO, ``alpha`` (AlphaScheduler keyword arguments).
         algorithm: the run's algorithm (decides whether alpha is scheduled).
         seed: seed of the first reset (collectors reseed per iteration anyway).
+        training: the collection env of a run: ``env.train_horizon`` (when set) replaces ``env.horizon``, so
+            training episodes can stop once every hazard is over while evaluation plays the full horizon.
     """
     from drs_torchrl.training.collector import SeededEnvFactory
     from drs_torchrl.transforms import AlphaScheduler, DCZRiskAnnotator
@@ -67,7 +69,8 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None):
     env_kw = {"obs_mode": cfg_get(cfg, "env.obs_mode", "fused"), "backend": cfg_get(cfg, "env.backend", "libsumo")}
     from drs_torchrl.envs.validation import check_horizon
 
-    if (value := cfg_get(cfg, "env.horizon")) is not None:
+    horizon_key = "env.train_horizon" if training and cfg_get(cfg, "env.train_horizon") is not None else "env.horizon"
+    if (value := cfg_get(cfg, horizon_key)) is not None:
         env_kw["horizon"] = check_horizon(value)  # 1.5 is refused, not truncated to 1
     for name in ("max_nodes", "decision_interval"):
         if (value := cfg_get(cfg, f"env.{name}")) is not None:
