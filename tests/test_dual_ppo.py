@@ -145,7 +145,7 @@ def test_alpha1_equals_clip_ppo_on_safety_head(ratio_mode):
     )
     with torch.no_grad():
         td[Keys.action_log_prob] = safe_only.get_dist(td.clone()).log_prob(td[Keys.action])
-    _perturb(safe, 0.08)
+    _perturb(safe, 0.15)  # the safety head is smaller: a larger step moves its ratios past the clip
     dual = DualPPOLoss(drs, critic, ratio_mode=ratio_mode)
     ref = _clip_loss(safe_only, make_value_module(out_keys=[Keys.safety_state_value]), SADV, SVT, Keys.safety_state_value)
     ref = ref(td.clone())

@@ -6,7 +6,7 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from drs_torchrl.contract import Keys
+from drs_torchrl.contract import NODE_FEATURES, Keys
 from drs_torchrl.data import RiskRolloutMinibatcher
 from drs_torchrl.modules import make_task_actor, make_value_module
 from drs_torchrl.objectives.ppo_lagrangian import COST_KEY, PPOLagrangianLoss
@@ -19,7 +19,7 @@ def _obs(g: torch.Generator) -> dict:
     mask[..., 0] = True
     return {
         "observation": {
-            "nodes": torch.randn(T, A, N, 22, generator=g),
+            "nodes": torch.randn(T, A, N, NODE_FEATURES, generator=g),
             "adjacency": torch.ones(T, A, N, N),
             "node_mask": torch.ones(T, A, N, dtype=torch.bool),
         },

@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from drs_torchrl.contract import NODE_FEATURES
 
 from drs_torchrl.modules import TaskActorNet, build_safety_actor_net
 from drs_torchrl.objectives import DEFAULT_MAX_NORM, DEFAULT_NORM_RATIO, ParameterNormProjection
@@ -16,7 +17,7 @@ def test_bounds_hold_after_optimiser_steps():
     task, safe = TaskActorNet(), build_safety_actor_net(TaskActorNet())
     proj = ParameterNormProjection(task, safe, max_norm=8.0, ratio=0.27)
     opt = torch.optim.SGD([*task.parameters(), *safe.parameters()], lr=0.5)
-    x = torch.randn(4, 2, 5, 22)
+    x = torch.randn(4, 2, 5, NODE_FEATURES)
     adj, nm = torch.ones(4, 2, 5, 5), torch.ones(4, 2, 5, dtype=torch.bool)
     for _ in range(5):
         lt = task(x, adj, nm)

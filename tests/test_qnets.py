@@ -9,7 +9,7 @@ from torchrl.data import Categorical, Composite
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import DQNLoss, SoftUpdate
 
-from drs_torchrl.contract import N_ACTIONS, Keys
+from drs_torchrl.contract import N_ACTIONS, NODE_FEATURES, Keys
 from drs_torchrl.modules.qnets import (
     ACTION_VALUE_KEY,
     CHOSEN_ACTION_VALUE_KEY,
@@ -35,7 +35,7 @@ def _obs(batch: int, seed: int = 0, legal_p: float = 0.3) -> TensorDict:
         {
             "agents": {
                 "observation": {
-                    "nodes": torch.randn(batch, A, N, 22, generator=g),
+                    "nodes": torch.randn(batch, A, N, NODE_FEATURES, generator=g),
                     "adjacency": (torch.rand(batch, A, N, N, generator=g) > 0.5).float(),
                     "node_mask": node_mask,
                 },
@@ -116,7 +116,7 @@ def test_dueling_identity_over_legal_actions():
 def test_plain_net_has_no_dueling_streams():
     net = GraphQNet()
     with pytest.raises(RuntimeError, match="dueling"):
-        net.dueling_streams(torch.zeros(1, 3, 22), torch.zeros(1, 3, 3), torch.ones(1, 3, dtype=torch.bool))
+        net.dueling_streams(torch.zeros(1, 3, NODE_FEATURES), torch.zeros(1, 3, 3), torch.ones(1, 3, dtype=torch.bool))
 
 
 def test_bad_action_spec_is_rejected():
