@@ -3,6 +3,7 @@
     python recipes/evaluate.py 'checkpoints=[outputs/drs_ppo_lveb_s0_*/checkpoints/last.pt]'
     python recipes/evaluate.py 'checkpoints=[multirun/*/s*/checkpoints/last.pt]' episodes=200
     python recipes/evaluate.py 'checkpoints=[...]' 'reference=[scripted,sumo]'   # + reference-driver rows
+    python recipes/evaluate.py 'from_runs=[<eval dirs>/*/runs.json]'   # aggregate evaluations made earlier
 
 Each checkpoint is rebuilt from the config stored in it (same env, transforms and network sizes), run on the first
 `episodes` fixed evaluation seeds of its scenario with deterministic actions, and scored with
@@ -55,7 +56,14 @@ def main(cfg: DictConfig) -> None:
     out_dir = hydra_run_dir()
     runs, grouped = [], {}
     reference = list(cfg.get("reference") or [])
-    for path in (expand(cfg.checkpoints) if cfg.checkpoints or not reference else []):
+    for runs_file in expand(cfg.get("from_runs") or []) if cfg.get("from_runs") else []:
+        # aggregate evaluations already made (their runs.json), e.g. one evaluation per seed as each run finished
+        for r in json.loads(open(runs_file).read()):
+            runs.append(r)
+            name = NAMES.get(r["algorithm"], r["algorithm"]) if "algorithm" in r else None
+            if name is not None:
+                grouped.setdefault(r["scenario"], {}).setdefault(name, []).append(r["summary"])
+    for path in (expand(cfg.checkpoints) if cfg.checkpoints or not (reference or cfg.get("from_runs")) else []):
         res, ckpt = evaluate_checkpoint(path, episodes=int(cfg.episodes), scenario=cfg.scenario,
                                         deterministic=bool(cfg.deterministic), progress=bool(cfg.progress),
                                         overrides=dict(cfg.overrides))

@@ -2,6 +2,7 @@
 checkpoints: []          # checkpoint paths or glob patterns, e.g. '[multirun/*/s*/checkpoints/last.pt]'
 episodes: 200            # evaluation episodes per checkpoint (the fixed evaluation seeds of the scenario)
 scenario: null           # evaluate on another scenario than the one trained on
+from_runs: []            # runs.json files of earlier evaluations to aggregate (no re-evaluation)
 reference: []            # reference-driver rows on the same seeds: any of [scripted, sumo, keep]
 deterministic: true      # arg-max / greedy actions
 overrides: {}            # stored-config overrides, e.g. {env.horizon: 100}

@@ -60,8 +60,8 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None, train
             DCZRiskAnnotator's keyword arguments) and, for DRS-PPO, ``alpha`` (AlphaScheduler keyword arguments).
         algorithm: the run's algorithm (decides whether alpha is scheduled).
         seed: seed of the first reset (collectors reseed per iteration anyway).
-        training: the collection env of a run: ``env.train_horizon`` (when set) replaces ``env.horizon``, so
-            training episodes can stop once every hazard is over while evaluation plays the full horizon.
+        training: the collection env of a run: ``env.train_horizon`` (when set) caps the horizon, so training
+            episodes can stop once every hazard is over while evaluation plays the full ``env.horizon``.
     """
     from drs_torchrl.training.collector import SeededEnvFactory
     from drs_torchrl.transforms import AlphaScheduler, DCZRiskAnnotator
@@ -69,9 +69,14 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None, train
     env_kw = {"obs_mode": cfg_get(cfg, "env.obs_mode", "fused"), "backend": cfg_get(cfg, "env.backend", "libsumo")}
     from drs_torchrl.envs.validation import check_horizon
 
-    horizon_key = "env.train_horizon" if training and cfg_get(cfg, "env.train_horizon") is not None else "env.horizon"
-    if (value := cfg_get(cfg, horizon_key)) is not None:
-        env_kw["horizon"] = check_horizon(value)  # 1.5 is refused, not truncated to 1
+    horizon = cfg_get(cfg, "env.horizon")
+    if horizon is not None:
+        horizon = check_horizon(horizon)  # 1.5 is refused, not truncated to 1
+    if training and (train_horizon := cfg_get(cfg, "env.train_horizon")) is not None:
+        train_horizon = check_horizon(train_horizon)
+        horizon = train_horizon if horizon is None else min(horizon, train_horizon)
+    if horizon is not None:
+        env_kw["horizon"] = horizon
     for name in ("max_nodes", "decision_interval"):
         if (value := cfg_get(cfg, f"env.{name}")) is not None:
             env_kw[name] = int(value)
