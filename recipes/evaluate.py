@@ -60,9 +60,8 @@ def main(cfg: DictConfig) -> None:
         # aggregate evaluations already made (their runs.json), e.g. one evaluation per seed as each run finished
         for r in json.loads(open(runs_file).read()):
             runs.append(r)
-            name = NAMES.get(r["algorithm"], r["algorithm"]) if "algorithm" in r else None
-            if name is not None:
-                grouped.setdefault(r["scenario"], {}).setdefault(name, []).append(r["summary"])
+            name = NAMES.get(r["algorithm"], r["algorithm"]) if "algorithm" in r else REFERENCE_NAMES[r["reference"]]
+            grouped.setdefault(r["scenario"], {}).setdefault(name, []).append(r["summary"])
     for path in (expand(cfg.checkpoints) if cfg.checkpoints or not (reference or cfg.get("from_runs")) else []):
         res, ckpt = evaluate_checkpoint(path, episodes=int(cfg.episodes), scenario=cfg.scenario,
                                         deterministic=bool(cfg.deterministic), progress=bool(cfg.progress),
