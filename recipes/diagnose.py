@@ -27,13 +27,14 @@ def main(cfg: DictConfig) -> None:
     from tqdm.auto import tqdm
 
     from drs_torchrl.contract import Keys
-    from drs_torchrl.evaluation import evaluation_seeds, play_episode
+    from drs_torchrl.evaluation import env_step_length, evaluation_seeds, play_episode
     from drs_torchrl.training import build_policy, hydra_run_dir, load_checkpoint, make_env_factory
 
     torch.set_num_threads(int(cfg.torch_threads))
     ckpt = load_checkpoint(cfg.checkpoint)
     algorithm, run_cfg = ckpt["algorithm"], ckpt["config"]
     env = make_env_factory(run_cfg, algorithm)()
+    dt = env_step_length(env)  # the decision step (s): windows and warning times are in env steps
     actor, modules = build_policy(algorithm, run_cfg, env.full_action_spec)
     load_checkpoint(cfg.checkpoint, components={f"model.{k}": m for k, m in modules.items()})
     seeds = evaluation_seeds(run_cfg["env"]["scenario"], int(cfg.episodes))
@@ -77,7 +78,7 @@ def main(cfg: DictConfig) -> None:
                     start = t
                     while start > 0 and risk[start - 1, a] >= tau:
                         start -= 1
-                    lead_times.append((t - start + 1) * 0.1)
+                    lead_times.append((t - start + 1) * dt)
                 else:
                     lead_times.append(0.0)
     env.close()
@@ -97,7 +98,7 @@ def main(cfg: DictConfig) -> None:
     report = {
         "checkpoint": str(cfg.checkpoint), "algorithm": algorithm, "episodes": len(seeds),
         "av_episodes": n_av_eps, "av_collisions": n_coll,
-        "window_s": w * 0.1, "tau_risk": tau,
+        "window_s": w * dt, "tau_risk": tau,
         "before_collisions": agg(pre),
         "all_alive_steps": agg(every),
         "warning_time_s": {"mean": sum(lead_times) / len(lead_times) if lead_times else None,

@@ -113,3 +113,50 @@ def test_native_env_render():
         assert KIND_COLOURS[int(NodeKind.AV)] in found and PARKED_COLOUR in found
     finally:
         env.close()
+
+
+# ---------------------------------------------------------------- episode videos (drs_torchrl.evaluation.video)
+
+
+def test_episode_frames_gif_and_side_by_side(tmp_path):
+    from PIL import Image, ImageSequence
+
+    from drs_torchrl.envs import MaskedRandomPolicy, make_env
+    from drs_torchrl.evaluation import episode_frames, play_episode, save_gif, side_by_side
+
+    env = make_env("lveb", n_av=2, horizon=20)
+    try:
+        traj = play_episode(env, MaskedRandomPolicy(seed=0), seed=3)
+        frames = episode_frames(env, MaskedRandomPolicy(seed=0), seed=3, size=(360, 120), title="random")
+    finally:
+        env.close()
+    # one frame at the reset and one per env step of the same episode
+    assert len(frames) == traj.shape[0] + 1
+    assert all(f.shape == (120, 360, 3) and f.dtype == np.uint8 for f in frames)
+    assert KIND_COLOURS[int(NodeKind.AV)] in {c for c in _ALL_COLOURS if (np.abs(frames[0].astype(int) - _rgb(c)).max(-1) <= 3).any()}
+    assert not np.array_equal(frames[0], frames[-1])  # the scene moves
+
+    path = save_gif(frames, tmp_path / "sub" / "ep.gif", fps=4)
+    assert path.is_file() and path.stat().st_size > 1_000
+    with Image.open(path) as gif:
+        read = [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(gif)]
+    assert len(read) == len(frames) and read[0].shape == frames[0].shape
+    # the palette is shared and undithered: colours survive up to the quantisation of the background tones
+    assert np.abs(read[-1].astype(int) - frames[-1].astype(int)).mean() < 4
+
+    short = frames[:3]
+    stacked = side_by_side(frames, short, labels=["A", "B"])
+    assert len(stacked) == len(frames)
+    h = stacked[0].shape[0]
+    assert h == 2 * 120 + 4 + 2 * 26 and stacked[0].shape[1] == 360
+    top, bottom = slice(26, 26 + 120), slice(h - 120, h)
+    assert np.array_equal(stacked[-1][top], frames[-1])
+    assert np.array_equal(stacked[-1][bottom], short[-1])  # the shorter episode holds its last frame
+    assert np.array_equal(stacked[1][bottom], short[1])
+    plain = side_by_side(short, [f[:, :200] for f in frames[:2]])  # no labels, narrower panel padded on the right
+    assert len(plain) == 3 and plain[0].shape == (244, 360, 3)
+    assert (plain[2][124:, 200:] == 255).all() and np.array_equal(plain[2][124:, :200], frames[1][:, :200])
+    with pytest.raises(ValueError, match="two names"):
+        side_by_side(short, short, labels=["only one"])
+    with pytest.raises(ValueError, match="one shape"):
+        save_gif([frames[0], frames[0][:, :200]], tmp_path / "bad.gif")

@@ -1,4 +1,4 @@
-"""Evaluation room: the one metrics module, aggregation over seeds, tables, figures and the evaluation runner.
+"""Evaluation room: the one metrics module, aggregation over seeds, tables, figures, the evaluation runner and episode videos.
 
 Above ``objectives``/``data`` and below ``training`` and ``recipes``; nothing here imports a recipe.
 """
@@ -16,6 +16,7 @@ from drs_torchrl.evaluation.tables import (
     summary_markdown,
     write_results,
 )
+from drs_torchrl.evaluation.video import episode_frames, save_gif, side_by_side
 
 __all__ = [
     "BETTER",
@@ -28,6 +29,7 @@ __all__ = [
     "SeedStat",
     "aggregate_seeds",
     "env_step_length",
+    "episode_frames",
     "evaluate_policy",
     "evaluate_reference",
     "evaluation_seeds",
@@ -36,6 +38,8 @@ __all__ = [
     "play_episode",
     "plot_training_curves",
     "read_results",
+    "save_gif",
+    "side_by_side",
     "summarize",
     "summary_markdown",
     "t_interval",
