@@ -6,7 +6,7 @@ import pytest
 from drs_torchrl.contract import INFO_FIELDS, KIN_FEATURES, N_ACTIONS, NODE_FEATURES, Kin, NodeKind
 from drs_torchrl.envs.actions import ACTION_TABLE
 from drs_torchrl.envs.backends import LibsumoBusyError
-from drs_torchrl.envs.core import EVAL_SEEDS, SCENARIOS, MASCSSimulation, eval_seeds, train_seed
+from drs_torchrl.envs.core import EVAL_SEEDS, ROAD_LOOKAHEAD, SCENARIOS, MASCSSimulation, eval_seeds, train_seed
 from drs_torchrl.geometry import boxes_overlap
 
 
@@ -251,13 +251,20 @@ def test_mask_predicts_with_the_bicycle_model():
             R = 1.0 / (np.cos(np.arctan(0.5 * np.tan(0.15))) * np.tan(0.15) / 2.7)
             dev = pn[:, None]
             side = (R * (1 - np.cos(dev)) + v * 0.1 * np.abs(np.sin(dev)) + 0.05) * np.sign(dev)
-            back = sim.on_road(cor[..., 0] + R * np.abs(np.sin(dev)), cor[..., 1] + side)
-            want = on & back.all(-1)
+            bx, by = cor[..., 0] + R * np.abs(np.sin(dev)), cor[..., 1] + side
+            back = sim.on_road(bx, by)
+            ahead = sim.on_road(bx + ROAD_LOOKAHEAD, by)  # ... and ROAD_LOOKAHEAD m further along the road
+            want = on & back.all(-1) & ahead.all(-1)
             m = obs["action_mask"][0]
-            if want.any():
+            e_box = sim.off_road_distance(cor[..., 0], cor[..., 1]).sum(-1)
+            cur = box_corners(x, y, psi, sim._av_len[0], sim._av_wid[0])
+            e0 = sim.off_road_distance(cur[:, 0], cur[:, 1]).sum()
+            if e0 > 0:  # a corner already off (after a fallback): only what reduces the off-road extent
+                assert m.any() and ((e_box[m] < e0 - 1e-6).all() or (e_box[m] <= e_box.min() + 1e-9).all())
+            elif want.any():
                 np.testing.assert_array_equal(m, want)
-            else:  # nothing safe: the actions turning most towards the road direction
-                np.testing.assert_array_equal(m, np.abs(pn) <= np.abs(pn).min() + 1e-9)
+            else:  # nothing safe: the least off-road predicted boxes, turning most towards the road direction
+                assert m.any() and (e_box[m] <= e_box.min() + 1e-9).all()
             obs = sim.step(np.array([rng.choice(np.flatnonzero(m))])).obs
             if not sim.alive.any():
                 break
@@ -336,3 +343,116 @@ def test_random_legal_play_stays_on_road_and_never_crashes_sumo():
     out = json.loads(res.stdout.strip().splitlines()[-1])
     for sc, (off, steps) in out.items():
         assert off == 0 and steps > 100, (sc, off, steps)
+
+
+def _box_off_extent(sim, i, x=None, y=None, psi=None):
+    """Summed distance (m) of AV ``i``'s box corners to the drivable area (its current pose unless given)."""
+    from drs_torchrl.geometry import box_corners
+
+    s = sim._av[i]
+    x, y, psi = (s[0] if x is None else x), (s[1] if y is None else y), (s[2] if psi is None else psi)
+    cor = box_corners(np.asarray(x), np.asarray(y), np.asarray(psi), sim._av_len[i], sim._av_wid[i])
+    return sim.off_road_distance(cor[..., 0], cor[..., 1]).sum(-1)
+
+
+def _predicted_extent(sim, i):
+    from drs_torchrl.envs.actions import bicycle_step
+
+    x, y, psi, v = sim._av[i]
+    xn, yn, pn, _ = bicycle_step(x, y, psi, v, ACTION_TABLE[:, 0], ACTION_TABLE[:, 1], 0.1, sim.scenario.v_max)
+    return _box_off_extent(sim, i, xn, yn, pn)
+
+
+def test_off_road_distance_matches_on_road():
+    sim = MASCSSimulation("ij", n_av=1)
+    try:
+        rng = np.random.default_rng(0)
+        px, py = rng.uniform(-40, 40, 20_000), rng.uniform(-20, 20, 20_000)
+        d = sim.off_road_distance(px, py)
+        np.testing.assert_array_equal(d == 0.0, sim.on_road(px, py))
+        assert (d >= 0).all() and d.max() > 5.0
+        # the east arm ends at y = +-6.4 m: a point 0.3 m past its edge is 0.3 m off
+        np.testing.assert_allclose(sim.off_road_distance([20.0, 20.0], [-6.7, 6.7]), [0.3, 0.3], atol=1e-6)
+    finally:
+        sim.close()
+
+
+def test_mask_a_brings_a_box_with_a_corner_off_back():
+    """Unit level, issue 12: an AV whose box already has a corner off the drivable area (here 0.1 m past the right
+    edge of IJ's east arm) gets only actions that reduce its off-road extent (before: only the straight actions,
+    which keep the corner off for good); at standstill it may accelerate; some action is always legal, even far off
+    the road; and in the junction, where the crossing road widens the drivable area, driving straight at the edge
+    of what the exit arm allows is illegal (the look-ahead box)."""
+    sim = MASCSSimulation("ij", n_av=1)
+    try:
+        sim.reset(seed=0)
+        w = sim._av_wid[0]
+        for psi, v in ((0.0, 10.0), (0.05, 10.0), (-0.05, 6.0), (0.0, 2.0)):
+            sim._av[0] = (20.0, -6.4 - 0.1 + 0.5 * w, psi, v)
+            e0 = _box_off_extent(sim, 0)
+            assert e0 > 0.05
+            m = sim._action_mask()[0]
+            legal = np.flatnonzero(m)
+            assert len(legal), (psi, v)
+            assert (_predicted_extent(sim, 0)[legal] <= e0 + 0.02).all(), (psi, v, legal)  # (a turn back first swings the rear out)
+            if psi <= 0:  # not the straight actions of the old fallback: it steers left, back onto the arm
+                assert (ACTION_TABLE[legal, 1] > 0).all(), (psi, v, legal)
+        sim._av[0] = (20.0, -6.4 - 0.1 + 0.5 * w, 0.0, 0.0)  # standstill: no pose change, accelerating is legal
+        m = sim._action_mask()[0]
+        assert m[1:6].all() and not m[6:11].any()
+        rng = np.random.default_rng(1)
+        for _ in range(300):  # some action is always legal, wherever the AV is
+            sim._av[0] = (rng.uniform(-40, 60), rng.uniform(-15, 15), rng.uniform(-np.pi, np.pi), rng.uniform(0, 16))
+            assert sim._action_mask()[0].any()
+        # junction: the box fits between the crossing road's edges but sits 0.1 m past the exit arm's right edge;
+        # going straight would carry a corner off the road 1..2 steps later, so only turns back are legal
+        sim._av[0] = (-0.5, -6.4 - 0.1 + 0.5 * w, 0.0, 10.0)
+        assert _box_off_extent(sim, 0) == 0.0
+        m = sim._action_mask()[0]
+        assert m.any() and not m[:11].any() and (ACTION_TABLE[m, 1] > 0).all()
+    finally:
+        sim.close()
+
+
+#: issue 12, the recorded episode: IJ, 4 AVs, seed 136, random legal actions under the old mask (a), one letter per
+#: action (a = 0 ... w = 22), one string per AV, steps 0..89. av_2 drifts across the junction to the left edge of
+#: the westbound lanes; after step 89 its box has a corner off the road, the old mask left only {0..10} legal, and
+#: at t=213 it left the road on a legal straight action.
+_IJ136 = (
+    "wdckjkuphpgngoahilkhuelrftkbempagjmdidmdqvamvleedmusekfvulmludtbjealmmlrklldfgkjfckfebhegw",
+    "cctvdjconkvlokkllmnwteclajhcglhkkqlqdserctwfterrogmrodolhtvtttqqleftusjoftgbmdgaclgbgjagtp",
+    "ohpopejwdrgdcqhqbrhbatarvcfiouqpgtidfvugcwiekgehbotpntvcmrtdecgrrkaehrckebadjejcgeiffmqkvt",
+    "bilesdlogevqfgrjoiscevivwndbkvjogbqkcddjlclrchfgdgjaeldbelrlirlbrlirlrlirlerlarlbhrlrlhrle",
+)
+
+
+def test_recorded_ij_episode_stays_on_road():
+    """Regression (issue 12): replay the recorded episode's actions (forced, past the mask) to where av_2 has a box
+    corner off the road. The new mask forbids the step that put it there, and from that state random legal play
+    brings the box back onto the road and never leaves it."""
+    acts = np.array([[ord(c) - ord("a") for c in s] for s in _IJ136]).T  # [90, 4]
+    sim = MASCSSimulation("ij", n_av=4)
+    try:
+        obs = sim.reset(seed=136)
+        refused = 0
+        for t, a in enumerate(acts):
+            assert sim.alive.all()
+            refused += int(not obs["action_mask"][2, a[2]])
+            obs = sim._advance(a).obs  # forced: the old mask's choices
+        assert refused >= 1  # the new mask refuses an action that led there
+        e0 = _box_off_extent(sim, 2)
+        assert e0 > 0.0 and sim.alive[2]
+        m = obs["action_mask"][2]
+        assert m.any() and not m[:11].all() and (_predicted_extent(sim, 2)[m] <= e0 + 0.02).all()
+        rng = np.random.default_rng(0)
+        back_at = None
+        while sim.alive.any() and sim.t < sim.horizon:
+            assert obs["action_mask"].any(1).all()
+            r = sim.step(_random_legal(rng, obs["action_mask"]))
+            obs = r.obs
+            assert not r.info["off_road"].any(), sim.t
+            if back_at is None and sim.alive[2] and _box_off_extent(sim, 2) == 0.0:
+                back_at = sim.t
+        assert back_at is not None and back_at <= 90 + 40, back_at  # measured: t=115
+    finally:
+        sim.close()

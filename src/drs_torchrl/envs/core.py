@@ -61,6 +61,7 @@ from drs_torchrl.geometry.surrogate import swept_box_ttc
 __all__ = [
     "SCENARIOS", "EVAL_SEEDS", "eval_seeds", "train_seed", "StepResult", "MASCSSimulation", "SENSING_RANGE",
     "MAX_AVS", "OBS_MODES", "CONSTRAINTS", "PAPER_CONSTRAINTS", "AV_DRIVERS", "CRASH_PENALTIES",
+    "ROAD_LOOKAHEAD",
 ]
 
 SCENARIOS: tuple[str, ...] = ("lveb", "opi", "rpc", "ij")
@@ -86,6 +87,10 @@ LANE_CHANGE_COOLDOWN = 5.0
 #: constraint (f): a vehicle is "beside" when its centre is 0.25..1.5 lane widths to one side and its box overlaps
 #: the AV's longitudinally (plus LATERAL_MARGIN m) now or within LATERAL_HORIZON s at the current speeds
 LATERAL_HORIZON, LATERAL_MARGIN = 2.0, 2.0
+#: constraint (a): the straightened predicted box must also fit the road this far (m) ahead along the road direction
+ROAD_LOOKAHEAD = 2.5
+#: constraint (a), recovery of a box with a corner off the road: steps an action is held for when judging its effect
+RECOVERY_STEPS = 5
 #: maximum heading deviation from the road direction (rad) of constraint (c)
 MAX_HEADING_DEV = math.radians(30.0)
 _SIX = np.arange(6)
@@ -311,6 +316,15 @@ class MASCSSimulation:
         dx = np.asarray(px, dtype=np.float64)[..., None] - cx
         dy = np.asarray(py, dtype=np.float64)[..., None] - cy
         return ((np.abs(dx * c + dy * s) <= hl) & (np.abs(dy * c - dx * s) <= hw)).any(-1)
+
+    def off_road_distance(self, px, py) -> np.ndarray:
+        """Distance (m) of points to the drivable area: 0 exactly where :meth:`on_road` is True."""
+        cx, cy, c, s, hl, hw = self._road_fast
+        dx = np.asarray(px, dtype=np.float64)[..., None] - cx
+        dy = np.asarray(py, dtype=np.float64)[..., None] - cy
+        u = np.maximum(np.abs(dx * c + dy * s) - hl, 0.0)
+        w = np.maximum(np.abs(dy * c - dx * s) - hw, 0.0)
+        return np.sqrt(u * u + w * w).min(-1)
 
     def av_lane_index(self, y) -> np.ndarray:
         """Driving-lane index (0 = rightmost) of the AV road nearest to ``y``."""
@@ -657,8 +671,37 @@ class MASCSSimulation:
             fwd = _TURN_RADIUS * np.abs(np.sin(dev))
             sx = fwd * math.cos(rh) - side * math.sin(rh)
             sy = fwd * math.sin(rh) + side * math.cos(rh)
-            # one on-road test for both boxes: [L, 23, 8] corners
-            ok &= self.on_road(np.concatenate([px, px + sx], -1), np.concatenate([py, py + sy], -1)).all(-1)
+            # ... and the straightened box must still fit the road ROAD_LOOKAHEAD m further along the road direction:
+            # where the drivable area narrows ahead (a junction's crossing road ends), a box that drifted sideways
+            # inside the wider part would otherwise be caught with a corner past the narrower exit lanes
+            ax, ay = ROAD_LOOKAHEAD * math.cos(rh), ROAD_LOOKAHEAD * math.sin(rh)
+            qx, qy = px + sx, py + sy
+            # one on-road test for the three boxes: [L, 23, 12] corners
+            ok_a = self.on_road(np.concatenate([px, qx, qx + ax], -1), np.concatenate([py, qy, qy + ay], -1)).all(-1)
+            # recovery: a box that already has a corner off the drivable area (it can get there only through the
+            # fallback below) may only take actions that reduce its off-road extent (the summed distance of its corners
+            # to the drivable area), or, if none does, the ones that leave it least off
+            cur = self._av[live]
+            cc, cs = np.cos(cur[:, 2:3]), np.sin(cur[:, 2:3])
+            dl0, dw0 = dl[:, 0], dw[:, 0]  # [L, 4]
+            e0 = self.off_road_distance(cur[:, :1] + dl0 * cc - dw0 * cs, cur[:, 1:2] + dl0 * cs + dw0 * cc).sum(-1)
+            off_now = np.flatnonzero(e0 > 0.0)
+            if len(off_now):
+                e1 = self.off_road_distance(px[off_now], py[off_now]).sum(-1)  # [k, 23]
+                # (a turn back first swings the rear corner out a little: also allow, by at most 2 cm, an action whose
+                # extent is smaller after RECOVERY_STEPS steps of holding it)
+                ex, ey, ep, ev = (a_[off_now] for a_ in (xn, yn, pn, v))
+                for _ in range(RECOVERY_STEPS - 1):
+                    ev = _clip(ev + acc * dt, 0.0, vmax)
+                    ex, ey = ex + ev * dt * np.cos(ep + _BETA), ey + ev * dt * np.sin(ep + _BETA)
+                    ep = ep + ev * dt * _YAW_GAIN
+                ce, se = np.cos(ep)[..., None], np.sin(ep)[..., None]
+                dlk, dwk = dl[off_now], dw[off_now]
+                ek = self.off_road_distance(ex[..., None] + dlk * ce - dwk * se, ey[..., None] + dlk * se + dwk * ce).sum(-1)
+                back = (e1 < e0[off_now, None] - 1e-6) | ((ek < e0[off_now, None] - 1e-6) & (e1 <= e0[off_now, None] + 0.02))
+                least = e1 <= e1.min(1, keepdims=True) + 1e-9
+                ok_a[off_now] = np.where(back.any(1, keepdims=True), back, least)
+            ok &= ok_a
         if "b" in self.constraints:  # no reversing: no braking at standstill; no accelerating beyond v_max
             ok &= ~((acc < 0) & (v <= 1e-3))
             ok &= ~((acc > 0) & (v >= vmax - 1e-6))
@@ -677,9 +720,25 @@ class MASCSSimulation:
                 towards = (sgn * dev_s > 1e-9) & (sgn * dev_s >= sgn * dev_s0 - 1e-9)
                 ok &= ~(side[:, k : k + 1] & towards)
         stuck = ~ok.any(1)
-        if stuck.any():  # nothing satisfies the constraints: allow what turns most towards the road direction
-            best = dev_new <= dev_new.min(1, keepdims=True) + 1e-9
-            ok[stuck] = best[stuck]
+        if stuck.any():
+            # nothing satisfies the constraints: keep (a) if it alone allows something (the road before the other
+            # constraints), else the actions whose predicted box, then straightened and look-ahead boxes, are least
+            # off the road; among those, the ones that turn most towards the road direction
+            rows = np.flatnonzero(stuck)
+            cand = np.ones((len(rows), N_ACTIONS), dtype=bool)
+            if "a" in self.constraints:
+                cand = ok_a[rows].copy()
+                empty = np.flatnonzero(~cand.any(1))
+                if len(empty):
+                    r_ = rows[empty]
+                    e_box = self.off_road_distance(px[r_], py[r_]).sum(-1)
+                    e_ahead = self.off_road_distance(np.concatenate([qx[r_], qx[r_] + ax], -1),
+                                                     np.concatenate([qy[r_], qy[r_] + ay], -1)).sum(-1)
+                    least = e_box <= e_box.min(1, keepdims=True) + 1e-9
+                    e_ahead = np.where(least, e_ahead, np.inf)
+                    cand[empty] = e_ahead <= e_ahead.min(1, keepdims=True) + 1e-9
+            d = np.where(cand, dev_new[rows], np.inf)
+            ok[rows] = cand & (d <= d.min(1, keepdims=True) + 1e-9)
         mask[live] = ok
         return mask
 
