@@ -112,7 +112,7 @@ class ParameterNormProjection:
         """
         if not headroom >= 1.0:
             raise ValueError(f"headroom must be >= 1 (the projection must not be active at initialisation), got {headroom}")
-        if not ratio > 0:
+        if not ratio > 0:  # checked here too: the bound below divides by it
             raise ValueError(f"ratio (rho) must be > 0, got {ratio}")
         with torch.no_grad():
             n_t = float(_global_norm(_params(task_model)))

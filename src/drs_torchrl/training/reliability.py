@@ -25,7 +25,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from drs_torchrl.training.builders import cfg_get
+from drs_torchrl.training.builders import _plain, cfg_get
 from drs_torchrl.training.checkpoint import CheckpointError
 
 __all__ = [
@@ -143,17 +143,6 @@ def check_resume(cfg: Any, ckpt: Mapping[str, Any], path: str | Path, n_iters: i
             f"to evaluate it, run python recipes/evaluate.py checkpoints=[{path}]."
         )
     return soft
-
-
-def _plain(cfg: Any) -> Any:
-    try:
-        from omegaconf import OmegaConf
-
-        if OmegaConf.is_config(cfg):
-            return OmegaConf.to_container(cfg, resolve=True)
-    except ImportError:  # pragma: no cover
-        pass
-    return cfg
 
 
 def continue_history(history_path: Path, checkpoint: str | Path, frames: int, step_key: str = "frames") -> int:
