@@ -19,12 +19,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-from tensordict.nn import InteractionType, TensorDictModule, TensorDictSequential
+from tensordict.nn import InteractionType, TensorDictSequential
 from torch import Tensor, nn
 from torchrl.modules import MLP, MaskedCategorical, ProbabilisticActor
 
 from drs_torchrl.contract import N_ACTIONS, NODE_FEATURES, Keys
 from drs_torchrl.modules.distributions import HybridMaskedCategorical, masked_log_softmax
+from drs_torchrl.modules._tdmodule import TensorOutModule
 from drs_torchrl.modules.gcn import GraphEncoder
 
 __all__ = [
@@ -240,8 +241,8 @@ def make_drs_actor(
     safety_net = build_safety_actor_net(task_net, safety_ratio) if safety_net is None else safety_net
     obs = _obs_keys(nodes_key, adjacency_key, node_mask_key)
     nets = TensorDictSequential(
-        TensorDictModule(task_net, in_keys=obs, out_keys=[logits_task_key]),
-        TensorDictModule(safety_net, in_keys=[*obs, logits_task_key, action_mask_key], out_keys=[logits_safe_key]),
+        TensorOutModule(task_net, in_keys=obs, out_keys=[logits_task_key]),
+        TensorOutModule(safety_net, in_keys=[*obs, logits_task_key, action_mask_key], out_keys=[logits_safe_key]),
     )
     return ProbabilisticActor(
         nets,
@@ -281,7 +282,7 @@ def make_task_actor(
         True
     """
     task_net = TaskActorNet() if task_net is None else task_net
-    module = TensorDictModule(
+    module = TensorOutModule(
         task_net, in_keys=_obs_keys(nodes_key, adjacency_key, node_mask_key), out_keys=[logits_key]
     )
     return ProbabilisticActor(

@@ -16,6 +16,7 @@ from torch import Tensor, nn
 from torchrl.modules import MLP
 
 from drs_torchrl.contract import NODE_FEATURES, Keys
+from drs_torchrl.modules._tdmodule import TensorOutModule
 from drs_torchrl.modules.gcn import GraphEncoder
 
 __all__ = ["ValueNet", "make_critics", "make_value_module"]
@@ -76,7 +77,7 @@ def make_value_module(
     """
     out_keys = list(out_keys)
     net = ValueNet(n_heads=len(out_keys)) if net is None else net
-    return TensorDictModule(net, in_keys=[nodes_key, adjacency_key, node_mask_key], out_keys=out_keys)
+    return TensorOutModule(net, in_keys=[nodes_key, adjacency_key, node_mask_key], out_keys=out_keys)
 
 
 def make_critics(

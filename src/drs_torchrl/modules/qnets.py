@@ -21,13 +21,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictSequential
 from tensordict.utils import NestedKey
 from torch import Tensor, nn
 from torchrl.data import Categorical, Composite, TensorSpec
 from torchrl.modules import MLP, EGreedyModule, QValueActor
 
 from drs_torchrl.contract import AGENT_GROUP, N_ACTIONS, NODE_FEATURES, Keys
+from drs_torchrl.modules._tdmodule import TensorOutModule
 from drs_torchrl.modules.gcn import GraphEncoder
 
 __all__ = [
@@ -197,7 +198,7 @@ def make_qvalue_actor(
     in_keys = [nodes_key, adjacency_key, node_mask_key]
     if getattr(net, "dueling", False):
         in_keys.append(action_mask_key)
-    module = TensorDictModule(net, in_keys=in_keys, out_keys=[action_value_key])
+    module = TensorOutModule(net, in_keys=in_keys, out_keys=[action_value_key])
     spec = _action_spec(action_spec, action_key, net.n_actions)
     return QValueActor(
         module,
