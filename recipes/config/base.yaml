@@ -21,6 +21,9 @@ collector:
   frames_per_batch: 600 # env steps per iteration over all workers (>= one horizon, so episodes are rarely cut)
   total_frames: 48000   # the frame budget (env steps = decisions of 0.5 s)
   reset_at_each_iter: true  # needed for exact resume (see docs/recipes.md)
+  backend: local        # local (this machine's processes) | ray (RayCollector actors, the [ray] extra)
+  ray_address: null     # backend=ray: a running cluster (auto, ray://head:10001); null = start a local instance
+  ray_num_cpus: null    # CPUs of that local instance; null = num_workers
 model:
   gcn_hidden: [64, 128]
   mlp_hidden: [128]

@@ -3,7 +3,10 @@
 ``num_workers=1`` builds TorchRL's in-process :class:`~torchrl.collectors.Collector`; ``num_workers > 1`` a
 :class:`~torchrl.collectors.MultiSyncCollector` with one process (one SUMO simulation) per worker. TorchRL uses the
 ``spawn`` start method, so the env factory must be picklable (a module-level class or ``functools.partial``, not a
-lambda) and scripts need ``if __name__ == "__main__":``.
+lambda) and scripts need ``if __name__ == "__main__":``. ``backend="ray"`` runs the same workers as Ray actors
+(:class:`~torchrl.collectors.distributed.RayCollector`, synchronous: one batch per actor per iteration, stacked
+``[num_workers, T]`` like the multi-process collector), on a running cluster (``ray_address``) or on a local
+instance started with ``ray_num_cpus`` CPUs.
 
 Reproducibility and resume: by default the collector resets its environments at the start of every batch
 (``reset_at_each_iter=True``; the last step of a batch is left not-done, so GAE and DQN targets bootstrap from
@@ -20,12 +23,17 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import torch
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
 from drs_torchrl.envs import make_env, validate_env_args
 
-__all__ = ["DeterministicEpisodes", "SeededEnvFactory", "iteration_seed", "make_collector", "seed_iteration"]
+__all__ = ["BACKENDS", "DeterministicEpisodes", "SeededEnvFactory", "collector_options", "iteration_seed",
+           "make_collector", "seed_iteration"]
+
+#: Collection backends of ``collector.backend``.
+BACKENDS = ("local", "ray")
 
 #: Training episode seeds stay below the evaluation seeds of ``drs_torchrl.envs.core`` (>= 1_000_000).
 _TRAIN_SEED_MOD = 1_000_000
@@ -122,8 +130,11 @@ def make_collector(
     num_workers: int = 1,
     reset_at_each_iter: bool = True,
     device: str = "cpu",
+    backend: str = "local",
+    ray_address: str | None = None,
+    ray_num_cpus: int | None = None,
     **kwargs: Any,
-) -> Collector | MultiSyncCollector:
+) -> Any:
     """Builds the collector of a training recipe.
 
     Args:
@@ -134,18 +145,30 @@ def make_collector(
         num_workers: 1 = in process; > 1 = one process per worker.
         reset_at_each_iter: reset the envs at every batch (needed for exact resume, see the module docstring).
         device: the collector's device.
-        **kwargs: passed to the TorchRL collector.
+        backend: ``"local"`` (this machine's processes) or ``"ray"`` (one Ray actor per worker, each running an
+            in-process :class:`~torchrl.collectors.Collector`; needs the ``[ray]`` extra).
+        ray_address: address of a running Ray cluster (``"auto"``, ``"ray://head:10001"``); ``None`` starts a local
+            instance for this collector (shut down with it).
+        ray_num_cpus: CPUs of that local instance (default: ``num_workers``); ignored with ``ray_address``.
+        **kwargs: passed to the TorchRL collector (for ``"ray"``: to each actor's collector).
 
     Raises:
-        ValueError: ``num_workers < 1`` or ``frames_per_batch`` not divisible by ``num_workers``.
+        ValueError: ``num_workers < 1``, ``frames_per_batch`` not divisible by ``num_workers``, unknown backend.
+        ImportError: ``backend="ray"`` without ray installed.
     """
     if int(num_workers) < 1:
         raise ValueError(f"collector.num_workers={num_workers!r} must be >= 1 (1 = in process).")
+    if backend not in BACKENDS:
+        raise ValueError(f"collector.backend={backend!r} is not one of {BACKENDS}.")
     if frames_per_batch % num_workers:
         raise ValueError(
             f"collector.frames_per_batch={frames_per_batch} is not divisible by collector.num_workers={num_workers}; "
             f"use e.g. frames_per_batch={frames_per_batch - frames_per_batch % num_workers or num_workers}."
         )
+    if backend == "ray":
+        return _ray_collector(env_factory, policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
+                              num_workers=num_workers, reset_at_each_iter=reset_at_each_iter, device=device,
+                              address=ray_address, num_cpus=ray_num_cpus, **kwargs)
     common = dict(
         frames_per_batch=frames_per_batch,
         total_frames=total_frames,
@@ -157,6 +180,63 @@ def make_collector(
     if num_workers == 1:
         return Collector(env_factory, policy, **common)
     return MultiSyncCollector([env_factory] * num_workers, policy, **common)
+
+
+class _WorkerCollector(Collector):
+    """The collector of one Ray actor, seeded the way a :class:`~torchrl.collectors.MultiSyncCollector` worker is.
+
+    A multi-process worker that receives a seed seeds its env, then torch's and NumPy's global RNGs (the policy's
+    sampling) with it, and the parent resets every worker; this does the same, so a Ray run and a local
+    ``num_workers > 1`` run with the same seeds collect the same data.
+    """
+
+    def set_seed(self, seed: int, static_seed: bool = False) -> int:
+        out = super().set_seed(seed, static_seed=static_seed)
+        torch.manual_seed(seed)
+        np.random.seed(seed)
+        self.reset()
+        return out
+
+
+def _ray_collector(env_factory, policy, *, frames_per_batch, total_frames, num_workers, reset_at_each_iter, device,
+                   address, num_cpus, **kwargs):
+    """A synchronous :class:`~torchrl.collectors.distributed.RayCollector`: ``num_workers`` actors of one CPU each."""
+    try:
+        import ray  # noqa: F401
+        from torchrl.collectors.distributed import RayCollector
+    except ImportError as err:  # pragma: no cover - depends on the install
+        raise ImportError("collector.backend=ray needs ray: pip install -e '.[ray]' (ray[default]==2.60.0).") from err
+    init = {"address": address} if address is not None else {"num_cpus": int(num_cpus or num_workers)}
+    init.update(include_dashboard=False, log_to_driver=False)
+    return RayCollector(
+        [env_factory] * num_workers,
+        policy,
+        frames_per_batch=frames_per_batch,
+        total_frames=total_frames,
+        reset_at_each_iter=reset_at_each_iter,
+        device=device,
+        collector_class=_WorkerCollector,
+        collector_kwargs={"auto_register_policy_transforms": False, **kwargs},
+        sync=True,
+        ray_init_config=init,
+        remote_configs={"num_cpus": 1},
+    )
+
+
+def collector_options(collector_cfg: Any) -> dict[str, Any]:
+    """The keyword arguments of :func:`make_collector` held in a run's ``collector`` config section.
+
+    ``num_workers``, ``reset_at_each_iter``, ``backend``, ``ray_address`` and ``ray_num_cpus`` (missing keys keep
+    :func:`make_collector`'s defaults).
+
+    Examples:
+        >>> from drs_torchrl.training.collector import collector_options
+        >>> collector_options({"num_workers": 2, "frames_per_batch": 600, "backend": "ray", "ray_address": None})
+        {'num_workers': 2, 'backend': 'ray'}
+    """
+    casts = {"num_workers": int, "reset_at_each_iter": bool, "backend": str, "ray_address": str, "ray_num_cpus": int}
+    get = collector_cfg.get
+    return {k: cast(get(k)) for k, cast in casts.items() if get(k, None) is not None}
 
 
 def seed_iteration(collector: Collector | MultiSyncCollector, seed: int, iteration: int) -> int:

@@ -1,0 +1,121 @@
+"""Collector backends: config options, refusals, a short DRS-PPO training on a local Ray instance against the local
+multi-process collector, and the learner on CUDA when a GPU is present."""
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from drs_torchrl.training import build_policy, make_env_factory, optimise_epochs, scale_rewards_, seed_iteration
+from drs_torchrl.training.collector import collector_options, make_collector
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "recipes" / "config"
+
+
+def _cfg(*overrides):
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        return compose(config_name="drs_ppo", overrides=list(overrides))
+
+
+def test_collector_options_from_the_recipe_config():
+    cfg = _cfg("collector.num_workers=2", "collector.backend=ray", "collector.ray_num_cpus=2")
+    assert collector_options(cfg.collector) == {"num_workers": 2, "reset_at_each_iter": True, "backend": "ray",
+                                                "ray_num_cpus": 2}
+    assert collector_options(_cfg().collector)["backend"] == "local"  # the default
+
+
+def test_unknown_backend_is_refused():
+    with pytest.raises(ValueError, match="collector.backend"):
+        make_collector(None, None, frames_per_batch=10, total_frames=10, backend="dask")
+
+
+def _short_drs_ppo_run(cfg, backend: str, iterations: int = 2):
+    """Two DRS-PPO iterations (collect, both GAEs, risk-prioritised minibatches, DualPPOLoss, Adam) with 2 workers."""
+    from drs_torchrl.data import RiskRolloutMinibatcher
+    from drs_torchrl.objectives import DualPPOLoss
+
+    torch.manual_seed(0)
+    factory = make_env_factory(cfg, "drs_ppo", training=True)
+    actor, modules = build_policy("drs_ppo", cfg)
+    loss = DualPPOLoss(actor, modules["critic"], modules.get("safety_critic"), gamma=0.9, lmbda=0.95)
+    loss.make_value_estimator(gamma=0.9, lmbda=0.95)
+    optim = torch.optim.Adam(loss.parameters(), lr=1e-3)
+    batches = RiskRolloutMinibatcher(16)
+    fpb = int(cfg.collector.frames_per_batch)
+    collector = make_collector(factory, actor, frames_per_batch=fpb, total_frames=iterations * fpb,
+                               **{**collector_options(cfg.collector), "backend": backend})
+    out = []
+    try:
+        data = iter(collector)
+        for it in range(iterations):
+            seed_iteration(collector, int(cfg.seed), it)
+            batch = next(data)
+            raw = batch.clone()
+            scale_rewards_(batch, 0.01)
+            with torch.no_grad():
+                loss.estimate_advantages(batch)
+            batches.set_rollout(batch)
+            losses = optimise_epochs(loss, batches, optim, epochs=1, max_grad_norm=1.0)
+            collector.update_policy_weights_()
+            out.append((raw, losses))
+    finally:
+        collector.shutdown()
+    return out
+
+
+@pytest.mark.timeout(240)
+def test_ray_collector_trains_like_the_local_collector():
+    """Same seeds, same workers: the Ray actors collect the same batches (bit for bit) and the learner takes the same
+    steps as with the local multi-process collector, so the second batch (after a weight update) matches too."""
+    pytest.importorskip("ray")
+    cfg = _cfg("collector.num_workers=2", "collector.frames_per_batch=20", "env.train_horizon=20",
+               "collector.ray_num_cpus=2")
+    local = _short_drs_ppo_run(cfg, "local")
+    ray_run = _short_drs_ppo_run(cfg, "ray")
+    for (a, la), (b, lb) in zip(local, ray_run):
+        assert a.batch_size == b.batch_size == torch.Size([2, 10])
+        assert set(a.keys(True, True)) == set(b.keys(True, True))
+        for key in (("agents", "observation", "kinematics"), ("agents", "action"), ("next", "agents", "reward"),
+                    ("next", "agents", "safety_reward"), ("agents", "risk"), ("next", "done")):
+            assert torch.equal(a[key], b[key]), key
+        assert la.keys() == lb.keys()
+        for k in la:
+            assert la[k] == pytest.approx(lb[k], rel=1e-5, abs=1e-7), k
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+def test_learner_on_cuda_matches_cpu():
+    """The learner's device=cuda path: DualPPOLoss fwd+bwd and the DCZ annotator (torch path) on the GPU."""
+    from drs_torchrl.envs import MaskedRandomPolicy
+    from drs_torchrl.objectives import DualPPOLoss
+    from drs_torchrl.transforms import DCZRiskAnnotator
+
+    cfg = _cfg("env.train_horizon=20")
+    env = make_env_factory(cfg, "drs_ppo", training=True)()
+    try:
+        env.set_seed(0)
+        batch = env.rollout(20, MaskedRandomPolicy(seed=0), break_when_any_done=False)
+    finally:
+        env.close()
+    torch.manual_seed(0)
+    actor, modules = build_policy("drs_ppo", cfg)
+    results = {}
+    for device in ("cpu", "cuda"):
+        loss = DualPPOLoss(actor, modules["critic"], modules.get("safety_critic"), gamma=0.9, lmbda=0.95).to(device)
+        loss.make_value_estimator(gamma=0.9, lmbda=0.95)
+        td = batch.clone().to(device)
+        with torch.no_grad():
+            actor(td)  # log-probs of the current policy (ratio 1)
+            loss.estimate_advantages(td)
+        out = loss(td)
+        total = sum(v for k, v in out.items() if k.startswith("loss_"))
+        loss.zero_grad()
+        total.backward()
+        grads = torch.cat([p.grad.flatten().cpu() for p in loss.parameters() if p.grad is not None])
+        risk = DCZRiskAnnotator().to(device)(td.select(("agents", "observation")))["agents", "risk"].cpu()
+        results[device] = (total.detach().cpu(), grads, risk)
+        loss.cpu()
+    (lc, gc, rc), (lg, gg, rg) = results["cpu"], results["cuda"]
+    assert torch.allclose(lc, lg, atol=1e-4) and torch.allclose(gc, gg, atol=1e-3) and torch.allclose(rc, rg, atol=1e-5)
