@@ -5,7 +5,10 @@ for every live AV, episodes cut at ``--steps`` steps):
 
 (i)   raw libsumo: the SUMO calls one env step makes (``moveToXY`` + ``setSpeed`` per live AV, the scenario's
       trigger calls, ``simulationStep``, the id lists and per-vehicle/per-pedestrian getters of the world read, and
-      removal of AVs on the steps the env removes them), without any of the env's Python/numpy work;
+      removal of AVs on the steps the env removes them), without any of the env's Python/numpy work; the AV state
+      the scenario triggers read is kept up to date (so the OPI/IJ pedestrian is released and the RPC cut-in starts
+      as in the env), AVs are placed with ``keepRoute=2`` as the env does, and every episode must end with the
+      background participants where the env left them (checked);
 (ii)  the PettingZoo env :class:`~drs_torchrl.envs.MASCSParallelEnv` alone;
 (iii) the PettingZoo env through TorchRL's ``PettingZooWrapper`` (``use_mask=True, done_on_any=False``);
 (iv)  the native TorchRL env :class:`~drs_torchrl.envs.MASCSEnv`.
@@ -35,12 +38,31 @@ import torch
 _clock = time.process_time
 
 
+def _world_signature(api, av_set) -> dict[str, tuple[float, float]]:
+    """Positions of every background vehicle and pedestrian now (the check that both sides did the same SUMO work)."""
+    V, P = api.vehicle, api.person
+    out = {vid: V.getPosition(vid) for vid in V.getIDList() if vid not in av_set}
+    out.update({pid: P.getPosition(pid) for pid in P.getIDList()})
+    return out
+
+
+def _check_same_world(scenario: str, seed: int, ref: dict, got: dict, tol: float = 1e-3) -> None:
+    if ref.keys() != got.keys():
+        raise RuntimeError(f"{scenario} seed {seed}: the raw loop ends with participants {sorted(got)}, the env with "
+                           f"{sorted(ref)}: the loops did not make the same SUMO calls")
+    worst = max((abs(ref[k][0] - got[k][0]) + abs(ref[k][1] - got[k][1]) for k in ref), default=0.0)
+    if worst > tol:
+        raise RuntimeError(f"{scenario} seed {seed}: background participants end {worst:.3f} m apart in the raw loop "
+                           "and the env (a trigger fired differently): the loops did not make the same SUMO calls")
+
+
 def _episode_plan(scenario: str, n_av: int, seeds: list[int], steps: int):
-    """Run the core once per seed with the hold action; return per seed the alive mask before every step."""
+    """Run the core once per seed with the hold action; return per seed the alive mask before every step and the
+    final positions of the background participants."""
     from drs_torchrl.envs import MASCSSimulation
 
     sim = MASCSSimulation(scenario, n_av, horizon=steps)
-    plans = []
+    plans, worlds = [], []
     try:
         for seed in seeds:
             sim.reset(seed=seed)
@@ -51,27 +73,34 @@ def _episode_plan(scenario: str, n_av: int, seeds: list[int], steps: int):
                 if (res.terminated | res.truncated).all():
                     break
             plans.append(np.array(alive))
+            worlds.append(_world_signature(sim.api, set(sim.agents)))
     finally:
         sim.close()
-    return plans
+    return plans, worlds
 
 
-def bench_raw(scenario: str, n_av: int, seeds: list[int], plans) -> tuple[float, int]:
-    """(i): the env's SUMO calls only. Returns (seconds, steps)."""
+def bench_raw(scenario: str, n_av: int, seeds: list[int], plans, worlds) -> tuple[float, int]:
+    """(i): the env's SUMO calls only. Returns (seconds, steps).
+
+    The AV state the scenario triggers read (``sim._av``: the time-to-arrival that releases the OPI/IJ pedestrian
+    and starts the RPC cut-in; ``sim.alive``; ``sim.t``) is kept up to date as the env keeps it, the AVs are placed
+    with ``moveToXY(..., keepRoute=2)`` as the env places them, and at the end of every episode the background
+    participants must stand where the env left them (same SUMO work on both sides, else RuntimeError).
+    """
     from drs_torchrl.envs import MASCSSimulation
 
     sim = MASCSSimulation(scenario, n_av, horizon=max(len(p) for p in plans) + 1)
     total, n = 0.0, 0
+    cos, sin, deg = math.cos, math.sin, math.degrees
     try:
-        for seed, plan in zip(seeds, plans):
+        for seed, plan, world in zip(seeds, plans, worlds):
             sim.reset(seed=seed)  # populates the scenario with the env's own reset (untimed)
             api = sim.api
             V, P = api.vehicle, api.person
             agents = sim.agents
             av_set = set(agents)
-            # centre state x, y, heading, speed and lengths of the AVs as the core holds them (read once, untimed)
-            state = sim._av.copy()
-            lengths = sim._av_len.copy()
+            state = sim._av  # centre x, y, heading, speed of the AVs: updated in place, the triggers read it
+            half = 0.5 * sim._av_len
             variant = sim._variant
             dt = sim.step_length
             removed = np.zeros(n_av, dtype=bool)
@@ -79,13 +108,14 @@ def bench_raw(scenario: str, n_av: int, seeds: list[int], plans) -> tuple[float,
             for k, alive in enumerate(plan):
                 for i in np.flatnonzero(alive):
                     x, y, h, v = state[i]
-                    x += v * math.cos(h) * dt
-                    state[i, 0] = x
-                    V.moveToXY(agents[i], "", -1, x + 0.5 * lengths[i] * math.cos(h), y + 0.5 * lengths[i] * math.sin(h),
-                               90.0 - math.degrees(h), keepRoute=6)
+                    x, y = x + v * cos(h) * dt, y + v * sin(h) * dt  # the bicycle model under the hold action
+                    state[i, 0], state[i, 1] = x, y
+                    V.moveToXY(agents[i], "", -1, x + half[i] * cos(h), y + half[i] * sin(h), 90.0 - deg(h),
+                               keepRoute=2)
                     V.setSpeed(agents[i], float(v))
+                sim.alive[:] = alive
                 sim.t = k
-                sim.scenario.control(sim, variant)  # the scenario's trigger calls (lead braking)
+                sim.scenario.control(sim, variant)  # the scenario's trigger calls (lead braking, releases, cut-in)
                 api.simulationStep()
                 parked = sim._parked  # the core reads parked cars once and caches them
                 for vid in V.getIDList():
@@ -109,6 +139,7 @@ def bench_raw(scenario: str, n_av: int, seeds: list[int], plans) -> tuple[float,
                         pass
             total += _clock() - t0
             n += len(plan)
+            _check_same_world(scenario, seed, world, _world_signature(api, av_set))
     finally:
         sim.close()
     return total, n
@@ -250,9 +281,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     torch.set_num_threads(1)
     seeds = list(range(args.seed, args.seed + args.episodes))
 
-    plans = _episode_plan(args.scenario, args.n_av, seeds, args.steps)
+    plans, worlds = _episode_plan(args.scenario, args.n_av, seeds, args.steps)
     loops = {
-        "(i) raw libsumo": lambda: bench_raw(args.scenario, args.n_av, seeds, plans),
+        "(i) raw libsumo": lambda: bench_raw(args.scenario, args.n_av, seeds, plans, worlds),
         "(ii) PettingZoo env": lambda: bench_pettingzoo(args.scenario, args.n_av, seeds, args.steps),
         "(iii) PettingZooWrapper": lambda: bench_wrapper(args.scenario, args.n_av, seeds, args.steps),
         "(iv) native MASCSEnv": lambda: bench_native(args.scenario, args.n_av, seeds, args.steps),
