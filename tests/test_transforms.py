@@ -336,3 +336,57 @@ def test_numpy_and_torch_backends_agree():
     assert all(fast[key].dtype == torch.float32 for key in ("risk", "ttc", "pet", "ttc_nodes", "pet_nodes"))
     assert fast["events"].dtype == torch.bool and fast["action_mask"].dtype == torch.bool
     assert (fast["risk"] > 0.1).any() and torch.isfinite(fast["pet"]).any() and fast["events"].any()
+
+
+def test_low_ttc_action_mask_alone_masks_as_the_annotator():
+    """Constraint (e) as its own transform after a non-masking annotator = the annotator's own masking."""
+    from drs_torchrl.transforms import LowTTCActionMask
+
+    g = torch.Generator().manual_seed(0)
+    kin = torch.zeros(64, 2, 6, KIN_FEATURES)
+    kin[..., Kin.KIND] = torch.randint(0, 4, (64, 2, 6), generator=g).float()
+    kin[..., 0, Kin.KIND] = NodeKind.AV
+    kin[..., Kin.X] = torch.rand(64, 2, 6, generator=g) * 60 - 10
+    kin[..., Kin.Y] = torch.rand(64, 2, 6, generator=g) * 6 - 3
+    kin[..., Kin.SPEED] = torch.rand(64, 2, 6, generator=g) * 20
+    kin[..., Kin.HEADING] = torch.randn(64, 2, 6, generator=g) * 0.1
+    kin[..., Kin.LENGTH], kin[..., Kin.WIDTH] = L, W
+    amask = torch.rand(64, 2, N_ACTIONS, generator=g) < 0.6
+    amask[..., 0] = True
+    for front_only in (True, False):
+        both = DCZRiskAnnotator(ttc_mask_threshold=1.5, mask_front_only=front_only, action_table=_table())
+        ref = both(_td(kin.clone(), amask.clone()))["agents", "action_mask"]
+        alone = LowTTCActionMask(1.5, front_only=front_only, action_table=_table())
+        got = alone(DCZRiskAnnotator()(_td(kin.clone(), amask.clone())))["agents", "action_mask"]
+        assert torch.equal(got, ref) and not torch.equal(ref, amask)  # the sample exercises the constraint
+        # the torch path (what a GPU batch takes: here a tensor that requires grad) gives the same mask
+        td = _td(kin.clone().requires_grad_(True), amask.clone())
+        assert torch.equal(alone(DCZRiskAnnotator()(td))["agents", "action_mask"], ref)
+    with pytest.raises(ValueError, match="threshold"):
+        LowTTCActionMask(0.0)
+
+
+def test_a_new_hazard_event_is_one_spec():
+    from drs_torchrl.transforms import HazardEvent, default_hazard_events
+
+    stopped = HazardEvent("stopped_ahead", "vehicle", {"lon": (1e-6, 40.0), "abs_lat": (0.0, 1.6), "accel": (-0.1, 0.1)})
+    ann = DCZRiskAnnotator(events=(*default_hazard_events(), stopped), betas=(1.0, 1.0, 0.7, 0.6))
+    kin = _kin(lead=[{Kin.X: 35.0, Kin.SPEED: 15.0}])  # a vehicle 35 m ahead at our speed: no TTC, not braking
+    out = ann(_td(kin))["agents"]
+    assert ann.event_names == (*EVENT_NAMES, "stopped_ahead")
+    assert out["events"].squeeze(0).tolist() == [False, False, False, True]
+    assert out["risk"].item() == pytest.approx(0.5 * 0.6)  # lambda3 * beta of the new event
+    spec = ann.transform_observation_spec(Composite(
+        {"agents": Composite({"observation": Composite(
+            {"kinematics": Unbounded(shape=(2, 4, KIN_FEATURES))}, shape=(2,))}, shape=(2,))}))
+    assert spec["agents", "events"].shape == (2, 4)
+    # the defaults are the paper's three events, and the same results as before
+    assert tuple(e.name for e in default_hazard_events()) == EVENT_NAMES
+    base = DCZRiskAnnotator()(_td(kin))["agents"]
+    assert base["events"].shape[-1] == 3 and base["risk"].item() == pytest.approx(0.1)
+    with pytest.raises(ValueError, match="betas"):
+        DCZRiskAnnotator(events=(*default_hazard_events(), stopped))
+    with pytest.raises(ValueError, match="unknown features"):
+        HazardEvent("x", "vehicle", {"speed": (0.0, 1.0)})
+    with pytest.raises(ValueError, match="kind"):
+        HazardEvent("x", "cyclist")

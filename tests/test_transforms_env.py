@@ -135,3 +135,19 @@ def test_parallel_env_workers_and_offline_forward_on_a_replay_batch():
         torch.testing.assert_close(offline[key], online[key])
     torch.testing.assert_close(offline[Keys.alpha], torch.where(offline[Keys.risk] >= 0.5, 0.8, 0.2))
     assert batch[Keys.action_mask].shape[-1] == N_ACTIONS
+
+
+def test_constraint_e_as_its_own_transform_gives_the_same_rollout():
+    from drs_torchrl.transforms import LowTTCActionMask
+
+    runs = []
+    for transforms in ([DCZRiskAnnotator(ttc_mask_threshold=1.2)], [DCZRiskAnnotator(), LowTTCActionMask(1.2)]):
+        env = make_env("lveb", n_av=2, seed=0, horizon=60, transforms=transforms)
+        try:
+            runs.append(env.rollout(60, MaskedRandomPolicy(seed=1), break_when_any_done=False))
+        finally:
+            env.close()
+    a, b = runs
+    assert not a[Keys.action_mask].all()  # constraint (e) fired in this episode
+    for key in (Keys.action_mask, Keys.action, Keys.risk, ("next", *Keys.action_mask), ("next", *Keys.reward)):
+        assert torch.equal(a[key], b[key]), key

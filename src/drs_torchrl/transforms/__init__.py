@@ -6,6 +6,15 @@ Examples:
 """
 
 from drs_torchrl.transforms.alpha import AlphaScheduler
-from drs_torchrl.transforms.dcz import DCZRiskAnnotator, forbidden_under_low_ttc
+from drs_torchrl.transforms.dcz import (
+    EVENT_FEATURES,
+    DCZRiskAnnotator,
+    HazardEvent,
+    LowTTCActionMask,
+    default_hazard_events,
+    forbidden_under_low_ttc,
+    mask_low_ttc,
+)
 
-__all__ = ["AlphaScheduler", "DCZRiskAnnotator", "forbidden_under_low_ttc"]
+__all__ = ["AlphaScheduler", "DCZRiskAnnotator", "EVENT_FEATURES", "HazardEvent", "LowTTCActionMask",
+           "default_hazard_events", "forbidden_under_low_ttc", "mask_low_ttc"]

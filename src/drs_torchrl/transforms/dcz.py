@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -22,7 +23,8 @@ from drs_torchrl.contract import EVENT_NAMES, Keys, Kin, NodeKind
 from drs_torchrl.geometry import ttc_from_kinematics, ttc_pet_from_kinematics
 from drs_torchrl.geometry.surrogate import _ns
 
-__all__ = ["DCZRiskAnnotator", "forbidden_under_low_ttc"]
+__all__ = ["DCZRiskAnnotator", "EVENT_FEATURES", "HazardEvent", "LowTTCActionMask", "default_hazard_events",
+           "forbidden_under_low_ttc", "mask_low_ttc"]
 
 NestedKey = str | tuple[str, ...]
 
@@ -53,6 +55,197 @@ def forbidden_under_low_ttc(action_table: Tensor) -> Tensor:
     return (accel > 0) | ((accel == 0) & (steer == 0))
 
 
+#: Per-node features a hazard event is a box constraint on, all in the ego's road frame: ``lon`` (m ahead along the
+#: road, centre to centre), ``abs_lat`` (|m| from the ego lane centre), ``accel`` (m/s^2), ``on_road`` (1 on the
+#: carriageway), ``v_toward`` (m/s towards the ego lane centre, now or after the cut-in lookahead).
+EVENT_FEATURES = ("lon", "abs_lat", "accel", "on_road", "v_toward")
+_TINY = 1e-6  # "strictly ahead"
+
+
+@dataclass(frozen=True)
+class HazardEvent:
+    """One hazard event of the DCZ risk: fires for an agent when some node of kind ``kind`` lies inside ``bounds``.
+
+    Args:
+        name: the event's name (its column of ``events``, in the order the annotator is given the events).
+        kind: ``"vehicle"`` (AVs and background vehicles) or ``"pedestrian"``.
+        bounds: ``{feature: (low, high)}`` inclusive bounds on :data:`EVENT_FEATURES`; a missing feature is free.
+
+    Examples:
+        >>> from drs_torchrl.transforms import DCZRiskAnnotator, HazardEvent, default_hazard_events
+        >>> stopped = HazardEvent("stopped_ahead", "vehicle", {"lon": (1e-6, 40.0), "abs_lat": (0.0, 1.6)})
+        >>> ann = DCZRiskAnnotator(events=(*default_hazard_events(), stopped), betas=(1.0, 1.0, 0.7, 0.5))
+        >>> ann.event_names
+        ('lead_braking', 'ped_on_road', 'cut_in', 'stopped_ahead')
+    """
+
+    name: str
+    kind: str
+    bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("vehicle", "pedestrian"):
+            raise ValueError(f"HazardEvent {self.name!r}: kind must be 'vehicle' or 'pedestrian', got {self.kind!r}.")
+        unknown = set(self.bounds) - set(EVENT_FEATURES)
+        if unknown:
+            raise ValueError(f"HazardEvent {self.name!r}: unknown features {sorted(unknown)}; use {EVENT_FEATURES}.")
+
+    def box(self) -> tuple[list[float], list[float]]:
+        """``(low, high)`` per feature of :data:`EVENT_FEATURES` (``-inf``/``inf`` where free)."""
+        lo = [float(self.bounds.get(f, (-math.inf, math.inf))[0]) for f in EVENT_FEATURES]
+        hi = [float(self.bounds.get(f, (-math.inf, math.inf))[1]) for f in EVENT_FEATURES]
+        return lo, hi
+
+
+def default_hazard_events(*, lane_width: float = 3.2, lead_decel_threshold: float = -4.0, lead_range: float = 50.0,
+                          ped_range: float = 30.0, ped_lateral_range: float = 6.0, cut_in_range: float = 30.0,
+                          cut_in_lateral_range: float = 4.8, cut_in_min_offset: float = 0.3,
+                          cut_in_lat_speed: float = 0.3) -> tuple[HazardEvent, ...]:
+    """The three events of the paper (:data:`drs_torchrl.contract.EVENT_NAMES`) from the annotator's parameters."""
+    return (
+        HazardEvent("lead_braking", "vehicle", {"lon": (_TINY, lead_range), "abs_lat": (-math.inf, 0.5 * lane_width),
+                                                "accel": (-math.inf, lead_decel_threshold)}),
+        HazardEvent("ped_on_road", "pedestrian", {"lon": (_TINY, ped_range), "abs_lat": (-math.inf, ped_lateral_range),
+                                                  "on_road": (0.5, math.inf)}),
+        HazardEvent("cut_in", "vehicle", {"lon": (_TINY, cut_in_range),
+                                          "abs_lat": (cut_in_min_offset, cut_in_lateral_range),
+                                          "v_toward": (cut_in_lat_speed, math.inf)}),
+    )
+
+
+if tuple(e.name for e in default_hazard_events()) != EVENT_NAMES:  # pragma: no cover - guards a contract change
+    raise RuntimeError("default_hazard_events() must list the events of contract.EVENT_NAMES, in that order")
+
+
+def mask_low_ttc(action_mask, ttc, threshold: float, forbidden):
+    """Constraint (e) on NumPy arrays or tensors: drop the ``forbidden`` actions where ``ttc < threshold``.
+
+    ``action_mask`` ``[..., n_actions]`` bool, ``ttc`` ``[..., 1]``, ``forbidden`` ``[n_actions]`` bool (same
+    backend). Rows that would lose their last legal action keep the original mask.
+    """
+    if action_mask.shape[-1] != forbidden.shape[0]:
+        raise ValueError(f"action mask has {action_mask.shape[-1]} actions but the action table has "
+                         f"{forbidden.shape[0]}; pass the env's action_table.")
+    new = action_mask & ~((ttc < threshold) & forbidden)
+    xp = _ns(new)
+    return xp.where(xp.any(new, -1)[..., None], new, action_mask)
+
+
+def _node_roles(xp, kind, node_mask):
+    """``(real, is_ped, is_veh)`` ``[..., N]`` masks: real non-ego nodes, pedestrians among them, vehicles."""
+    real = kind != NodeKind.PAD
+    real[..., 0] = False  # the ego itself
+    if node_mask is not None:
+        real = real & node_mask
+    is_ped = real & (kind == NodeKind.PED)
+    return real, is_ped, real ^ is_ped
+
+
+def _longitudinal(xp, x, y, heading, road_heading, road_dir):
+    """``(lon, h0)``: node offsets ahead of the ego (m) in the road frame (or the ego's own, ``road_heading=None``)."""
+    dx, dy = x - x[..., :1], y - y[..., :1]
+    if road_heading is None:
+        h0 = heading[..., :1]
+        return dx * xp.cos(h0) + dy * xp.sin(h0), h0
+    return dx * road_dir[0] + dy * road_dir[1], road_heading
+
+
+def _front_ttc(xp, ttc_veh, lon, front_only: bool):
+    """``[..., 1]`` TTC constraint (e) looks at: the vehicles ahead of the ego (``front_only``) or all of them."""
+    return xp.amin(xp.where(lon > 0, ttc_veh, math.inf) if front_only else ttc_veh, -1)[..., None]
+
+
+def _table_or_default(action_table):
+    if action_table is None:
+        from drs_torchrl.envs.actions import ACTION_TABLE as action_table  # envs is a lower room
+    return forbidden_under_low_ttc(action_table)
+
+
+def _via_numpy(t: Tensor) -> bool:
+    """CPU tensors without gradient go through NumPy views (far less per-call overhead on the tiny arrays of a step)."""
+    return t.device.type == "cpu" and not t.requires_grad and t.dtype in (torch.float32, torch.float64)
+
+
+class LowTTCActionMask(Transform):
+    """Constraint (e) of the paper as its own transform: no accelerating or holding under a low TTC.
+
+    While the TTC to a vehicle ahead of the ego (``front_only``; any vehicle otherwise) is below ``threshold``, the
+    actions of :func:`forbidden_under_low_ttc` leave the action mask; braking and steering stay legal, and a row
+    that would become all-False is left as it was. The TTC is computed from the raw kinematics as in
+    :class:`DCZRiskAnnotator` (which applies the same rule itself when given ``ttc_mask_threshold``, from the TTCs it
+    has already computed); so ``[DCZRiskAnnotator(), LowTTCActionMask(1.2)]`` masks exactly as
+    ``[DCZRiskAnnotator(ttc_mask_threshold=1.2)]``.
+
+    Args:
+        threshold: TTC (s) under which the constraint applies.
+        front_only: only vehicles whose centre is ahead of the ego (in the road frame) count.
+        road_heading: heading (rad) of the road frame, as :class:`DCZRiskAnnotator`'s.
+        action_table: ``[n_actions, 2]`` (accel, steering); default ``drs_torchrl.envs.actions.ACTION_TABLE``.
+        kinematics_key, node_mask_key, action_mask_key: TensorDict keys (defaults from ``contract.Keys``).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from drs_torchrl.contract import KIN_FEATURES, N_ACTIONS, Kin, NodeKind
+        >>> from drs_torchrl.transforms import LowTTCActionMask
+        >>> kin = torch.zeros(1, 2, KIN_FEATURES)  # 1 agent, 2 nodes: a stopped car 10 m ahead at 15 m/s: TTC 0.37 s
+        >>> kin[..., Kin.LENGTH], kin[..., Kin.WIDTH], kin[..., Kin.KIND] = 4.5, 1.8, NodeKind.AV
+        >>> kin[0, 0, Kin.SPEED], kin[0, 1, Kin.X] = 15.0, 10.0
+        >>> td = TensorDict({"agents": {"observation": {"kinematics": kin}, "action_mask": torch.ones(1, N_ACTIONS, dtype=torch.bool)}})
+        >>> LowTTCActionMask(1.2)(td)["agents", "action_mask"][0, 0].item()  # hold is forbidden
+        False
+    """
+
+    def __init__(self, threshold: float = 1.2, *, front_only: bool = True, road_heading: float | None = 0.0,
+                 action_table: Tensor | None = None, kinematics_key: NestedKey = Keys.kinematics,
+                 node_mask_key: NestedKey = Keys.node_mask, action_mask_key: NestedKey = Keys.action_mask) -> None:
+        super().__init__(in_keys=[kinematics_key, node_mask_key, action_mask_key], out_keys=[action_mask_key])
+        if not threshold > 0:
+            raise ValueError(f"threshold must be > 0 (s), got {threshold!r}.")
+        self.threshold, self.front_only = float(threshold), bool(front_only)
+        self.road_heading = None if road_heading is None else float(road_heading)
+        rh = 0.0 if self.road_heading is None else self.road_heading
+        self._road_dir = (math.cos(rh), math.sin(rh))
+        self.kinematics_key, self.node_mask_key, self.action_mask_key = kinematics_key, node_mask_key, action_mask_key
+        self.register_buffer("forbidden", _table_or_default(action_table))
+
+    def ttc(self, kin, node_mask=None):
+        """``[..., 1]`` TTC (s) the constraint judges, from ``[..., N, K]`` kinematics (NumPy or torch)."""
+        xp = _ns(kin)
+        col = xp.unbind(kin)
+        _, _, is_veh = _node_roles(xp, col[Kin.KIND], node_mask)
+        ttc_veh = xp.where(is_veh, ttc_from_kinematics(kin, False), math.inf)
+        lon, _ = _longitudinal(xp, col[Kin.X], col[Kin.Y], col[Kin.HEADING], self.road_heading, self._road_dir)
+        return _front_ttc(xp, ttc_veh, lon, self.front_only)
+
+    def _call(self, tensordict: TensorDictBase) -> TensorDictBase:
+        kin = tensordict.get(self.kinematics_key)
+        mask = tensordict.get(self.node_mask_key, None)
+        amask = tensordict.get(self.action_mask_key)
+        if _via_numpy(kin):
+            with np.errstate(all="ignore"):
+                k = kin.numpy()
+                ttc = self.ttc(k, None if mask is None else mask.numpy())
+                ttc = np.where(np.isfinite(k).all(axis=(-2, -1))[..., None], ttc, 0.0)  # fail safe, as the annotator
+                new = torch.from_numpy(np.ascontiguousarray(
+                    mask_low_ttc(amask.numpy(), ttc, self.threshold, self.forbidden.numpy())))
+        else:
+            with torch.inference_mode():
+                ttc = self.ttc(kin, mask)
+                ttc = torch.where(torch.isfinite(kin).flatten(-2).all(-1)[..., None], ttc, 0.0)
+                new = mask_low_ttc(amask, ttc, self.threshold, self.forbidden.to(amask.device)).clone()
+        tensordict.set(self.action_mask_key, new)
+        return tensordict
+
+    forward = _call
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        return self._call(tensordict_reset)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(threshold={self.threshold}, front_only={self.front_only})"
+
+
 class DCZRiskAnnotator(Transform):
     """Annotates every agent and step with the DCZ risk of the paper, plus its TTC, PET and event diagnostics.
 
@@ -63,7 +256,7 @@ class DCZRiskAnnotator(Transform):
     * ``pet``: the minimum over pedestrian nodes of the predicted PET of the two constant-velocity paths
       (:func:`drs_torchrl.geometry.pet_from_kinematics`) whose encroachment starts within ``pet_horizon``; with
       ``vehicle_pet=True`` vehicles on crossing paths join the minimum;
-    * ``events``: ``[..., 3]`` bool indicators in the order of :data:`drs_torchrl.contract.EVENT_NAMES`:
+    * ``events``: ``[..., E]`` bool indicators, by default the 3 of :data:`drs_torchrl.contract.EVENT_NAMES`:
       ``lead_braking`` (a vehicle ahead in the ego lane, within ``lead_range``, accelerating at or below
       ``lead_decel_threshold``), ``ped_on_road`` (a pedestrian on the carriageway, ahead within ``ped_range`` and
       laterally within ``ped_lateral_range``), ``cut_in`` (a vehicle ahead within ``cut_in_range``, off the ego lane
@@ -76,7 +269,11 @@ class DCZRiskAnnotator(Transform):
     With ``ttc_mask_threshold`` set, it also applies constraint (e) to the action mask: while the TTC to a vehicle
     ahead of the ego (or any vehicle, ``mask_front_only=False``) is below the threshold, accelerating and holding
     are forbidden (:func:`forbidden_under_low_ttc`); braking and steering stay legal, and a mask that would become
-    all-False is left as it was.
+    all-False is left as it was. This is the rule of :class:`LowTTCActionMask` (the constraint on its own, for
+    pipelines that want it as a separate transform), applied here to the TTCs already computed.
+
+    The events are :class:`HazardEvent` specs (default: :func:`default_hazard_events` of the parameters below, the
+    three of ``EVENT_NAMES``); pass ``events=`` (and one ``beta`` per event) to add or replace one.
 
     It works on reset and step inside an env (also in ``ParallelEnv`` workers) and offline through ``forward`` on
     any batch holding the kinematics (e.g. a replay-buffer sample of shape ``[B, A, N, K]``).
@@ -87,7 +284,7 @@ class DCZRiskAnnotator(Transform):
         ttc_scale: TTC (s) at and below which ``TTC_norm`` is 1.
         pet_scale: PET (s) at and below which ``PET_norm`` is 1.
         lambdas: ``(lambda1, lambda2, lambda3)`` weights of the TTC, PET and event terms.
-        betas: per-event weights ``beta_k`` in the order of ``EVENT_NAMES``.
+        betas: per-event weights ``beta_k``, one per event, in the order of ``events``.
         w0: the risk floor, in ``[0, 1)``.
         pet_horizon: only PET conflicts whose encroachment starts within this many seconds count.
         vehicle_pet: also take the PET of vehicles on crossing paths (intersections) into ``pet``.
@@ -107,6 +304,9 @@ class DCZRiskAnnotator(Transform):
         cut_in_lat_speed: lateral speed (m/s) towards the ego lane centre that counts as cutting in.
         cut_in_lookahead: seconds of the vehicle's current yaw rate applied to its heading for the predicted
             lateral speed (so a car that starts turning out of a parking lane counts early).
+        events: the hazard events (:class:`HazardEvent`); ``None`` = :func:`default_hazard_events` of the
+            ``lane_width``, ``lead_*``, ``ped_*`` and ``cut_in_*`` arguments (which are ignored otherwise, except
+            ``cut_in_lookahead``, which defines ``v_toward``).
         ttc_mask_threshold: TTC (s) under which constraint (e) applies; ``None`` disables masking.
         mask_front_only: constraint (e) only looks at vehicles whose centre is ahead of the ego.
         action_table: ``[n_actions, 2]`` (accel, steering) table; defaults to
@@ -155,6 +355,7 @@ class DCZRiskAnnotator(Transform):
         cut_in_min_offset: float = 0.3,
         cut_in_lat_speed: float = 0.3,
         cut_in_lookahead: float = 0.5,
+        events: Sequence[HazardEvent] | None = None,
         ttc_mask_threshold: float | None = None,
         mask_front_only: bool = True,
         action_table: Tensor | None = None,
@@ -175,8 +376,19 @@ class DCZRiskAnnotator(Transform):
             raise ValueError(f"w0 (the risk floor) must lie in [0, 1), got {w0!r}.")
         if len(lambdas) != 3 or any(lam < 0 for lam in lambdas):
             raise ValueError(f"lambdas must be 3 non-negative weights (TTC, PET, events), got {tuple(lambdas)!r}.")
-        if len(betas) != len(EVENT_NAMES) or any(b < 0 for b in betas):
-            raise ValueError(f"betas must be {len(EVENT_NAMES)} non-negative weights for {EVENT_NAMES}, got "
+        if events is None:
+            events = default_hazard_events(
+                lane_width=lane_width, lead_decel_threshold=lead_decel_threshold, lead_range=lead_range,
+                ped_range=ped_range, ped_lateral_range=ped_lateral_range, cut_in_range=cut_in_range,
+                cut_in_lateral_range=cut_in_lateral_range, cut_in_min_offset=cut_in_min_offset,
+                cut_in_lat_speed=cut_in_lat_speed)
+        self.events = tuple(events)
+        self.event_names = tuple(e.name for e in self.events)
+        if not self.events or len(set(self.event_names)) != len(self.events):
+            raise ValueError(f"events must be a non-empty sequence of HazardEvent with distinct names, got "
+                             f"{self.event_names!r}.")
+        if len(betas) != len(self.events) or any(b < 0 for b in betas):
+            raise ValueError(f"betas must be {len(self.events)} non-negative weights for {self.event_names}, got "
                              f"{tuple(betas)!r}.")
         if lead_decel_threshold >= 0:
             raise ValueError(f"lead_decel_threshold is an acceleration and must be < 0, got {lead_decel_threshold!r}.")
@@ -207,22 +419,12 @@ class DCZRiskAnnotator(Transform):
         self.register_buffer("_taus", torch.tensor([self.tau_v2v, self.tau_v2p]), persistent=False)
         rh = 0.0 if self.road_heading is None else self.road_heading
         self._road_dir_f = (math.cos(rh), math.sin(rh))
-        inf, tiny = math.inf, 1e-6
-        # per event: bounds on [lon, |lat|, accel, on_road, v_toward]; lon > 0 is "ahead" (tiny: strictly ahead)
-        self.register_buffer("_event_lo", torch.tensor([
-            [tiny, -inf, -inf, -inf, -inf],  # lead_braking
-            [tiny, -inf, -inf, 0.5, -inf],  # ped_on_road
-            [tiny, self.cut_in_min_offset, -inf, -inf, self.cut_in_lat_speed],  # cut_in
-        ]), persistent=False)
-        self.register_buffer("_event_hi", torch.tensor([
-            [self.lead_range, 0.5 * self.lane_width, self.lead_decel_threshold, inf, inf],
-            [self.ped_range, self.ped_lateral_range, inf, inf, inf],
-            [self.cut_in_range, self.cut_in_lateral_range, inf, inf, inf],
-        ]), persistent=False)
+        boxes = [e.box() for e in self.events]  # per event: bounds on EVENT_FEATURES
+        self.register_buffer("_event_lo", torch.tensor([lo for lo, _ in boxes]), persistent=False)
+        self.register_buffer("_event_hi", torch.tensor([hi for _, hi in boxes]), persistent=False)
+        self._event_kind = [int(e.kind == "pedestrian") for e in self.events]  # index into (is_veh, is_ped)
         if self.ttc_mask_threshold is not None:
-            if action_table is None:
-                from drs_torchrl.envs.actions import ACTION_TABLE as action_table  # envs is a lower room
-            self.register_buffer("forbidden", forbidden_under_low_ttc(action_table))
+            self.register_buffer("forbidden", _table_or_default(action_table))
         else:
             self.forbidden = None
 
@@ -251,7 +453,7 @@ class DCZRiskAnnotator(Transform):
         run the same code on torch, in inference mode, and are cloned out of it so that they behave as ordinary
         tensors downstream (e.g. alpha inside a loss). ``keys`` restricts the returned entries.
         """
-        if kin.device.type == "cpu" and not kin.requires_grad and kin.dtype in (torch.float32, torch.float64):
+        if _via_numpy(kin):
             with np.errstate(all="ignore"):  # inf - inf in windows that the masks discard anyway
                 out = self._annotate(kin.numpy(), None if mask is None else mask.numpy())
                 self._fail_safe(out, ~np.isfinite(kin.numpy()).all(axis=(-2, -1)))
@@ -302,12 +504,7 @@ class DCZRiskAnnotator(Transform):
         col = xp.unbind(k)  # views of the Kin columns
         x, y, heading, speed, accel = col[Kin.X], col[Kin.Y], col[Kin.HEADING], col[Kin.SPEED], col[Kin.ACCEL]
         kind, on_road, yaw_rate, lat = col[Kin.KIND], col[Kin.ON_ROAD], col[Kin.YAW_RATE], col[Kin.LAT_OFFSET]
-        real = kind != NodeKind.PAD
-        real[..., 0] = False  # the ego itself
-        if node_mask is not None:
-            real = real & node_mask
-        is_ped = real & (kind == NodeKind.PED)
-        is_veh = real ^ is_ped  # AVs and BVs
+        real, is_ped, is_veh = _node_roles(xp, kind, node_mask)
 
         # one separating-axis pass gives the TTC and the PET to every node; vehicle pairs only keep crossing PETs
         if self.vehicle_pet or bool(xp.any(is_ped, None)):
@@ -320,28 +517,18 @@ class DCZRiskAnnotator(Transform):
         ttc_veh = xp.where(is_veh, ttc_all, math.inf)
         tp = xp.stack((xp.amin(ttc_veh, -1), xp.amin(pet_nodes, -1)), -1)  # [..., 2]: min TTC, min PET
 
-        # hazard events, each a box constraint on per-node features in the ego's road frame:
-        # [lon (m ahead along the road), |lat| (m from the ego lane centre), accel, on_road, v_toward (m/s)]
-        dx, dy = x - x[..., :1], y - y[..., :1]
-        if self.road_heading is None:
-            h0 = heading[..., :1]
-            lon = dx * xp.cos(h0) + dy * xp.sin(h0)
-        else:
-            h0 = self.road_heading
-            lon = dx * self._road_dir_f[0] + dy * self._road_dir_f[1]
+        # hazard events, each a box constraint on per-node features (EVENT_FEATURES) in the ego's road frame
+        lon, h0 = _longitudinal(xp, x, y, heading, self.road_heading, self._road_dir_f)
         rel_h = heading - h0
         # lateral speed towards the ego lane centre, now or after `cut_in_lookahead` s of the current yaw rate
         sin_h = xp.sin(xp.stack((rel_h, rel_h + yaw_rate * self.cut_in_lookahead), -1))
         v_toward = xp.amax(sin_h * (speed * -xp.sign(lat))[..., None], -1)
         feats = xp.stack((lon, xp.abs(lat), accel, on_road, v_toward), -1)[..., None, :]  # [..., N, 1, 5]
-        inside = xp.all((feats >= c["_event_lo"]) & (feats <= c["_event_hi"]), -1)  # [..., N, 3]
-        events = xp.any(inside & xp.stack((is_veh, is_ped, is_veh), -1), -2)
+        inside = xp.all((feats >= c["_event_lo"]) & (feats <= c["_event_hi"]), -1)  # [..., N, E]
+        events = xp.any(inside & xp.stack((is_veh, is_ped), -1)[..., self._event_kind], -2)
 
         risk = self._risk(tp, events, c)
-        if self.mask_front_only:
-            mask_ttc = xp.amin(xp.where(lon > 0, ttc_veh, math.inf), -1)[..., None]
-        else:
-            mask_ttc = tp[..., :1]
+        mask_ttc = _front_ttc(xp, ttc_veh, lon, self.mask_front_only)
         return {"risk": risk, "ttc": tp[..., :1], "pet": tp[..., 1:], "events": events, "ttc_nodes": ttc_veh,
                 "pet_nodes": pet_nodes, "mask_ttc": mask_ttc}
 
@@ -401,12 +588,7 @@ class DCZRiskAnnotator(Transform):
         return self._mask_e(action_mask, ttc)
 
     def _mask_e(self, action_mask, ttc):
-        if action_mask.shape[-1] != self.forbidden.shape[0]:
-            raise ValueError(f"action mask has {action_mask.shape[-1]} actions but the action table has "
-                             f"{self.forbidden.shape[0]}; pass the env's action_table.")
-        new = action_mask & ~((ttc < self.ttc_mask_threshold) & self._consts(ttc)["forbidden"])
-        xp = _ns(new)
-        return xp.where(xp.any(new, -1)[..., None], new, action_mask)
+        return mask_low_ttc(action_mask, ttc, self.ttc_mask_threshold, self._consts(ttc)["forbidden"])
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Annotates an offline batch (e.g. a replay-buffer sample) holding the kinematics key."""
@@ -424,7 +606,7 @@ class DCZRiskAnnotator(Transform):
                                                   device=dev)
         observation_spec[self.ttc_key] = Unbounded(shape=(*lead, 1), dtype=torch.float32, device=dev)
         observation_spec[self.pet_key] = Unbounded(shape=(*lead, 1), dtype=torch.float32, device=dev)
-        observation_spec[self.events_key] = Binary(n=len(EVENT_NAMES), shape=(*lead, len(EVENT_NAMES)),
+        observation_spec[self.events_key] = Binary(n=len(self.events), shape=(*lead, len(self.events)),
                                                    dtype=torch.bool, device=dev)
         return observation_spec
 
