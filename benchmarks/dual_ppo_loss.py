@@ -3,7 +3,8 @@
 Both losses see the same synthetic rollout (key contract shapes) with advantages precomputed, as inside the PPO
 epoch loop. ClipPPOLoss runs the task actor (``make_task_actor``) and a one-head GCN critic; DualPPOLoss runs the
 same task network plus the 27 % safety actor and V_task/V_safe (shared-trunk critic by default, or two separate
-critics). The ratio ``dual / clip`` is printed; the target is <= 1.5x.
+critics). The ratio ``dual / clip`` is printed; the target is <= 1.3x. Times are this process's CPU time (one
+thread), best of interleaved rounds, so other load on the machine disturbs them little.
 
 Usage::
 
@@ -67,11 +68,11 @@ def time_fb(loss, td, keys, reps, warmup=5):
     for i in range(warmup + reps):
         for p in params:
             p.grad = None
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         out = loss(td)
         sum(out[k] for k in keys).backward()
         if i >= warmup:
-            times.append(time.perf_counter() - t0)
+            times.append(time.process_time() - t0)
     return statistics.median(times)
 
 
@@ -82,6 +83,7 @@ def main():
     parser.add_argument("--nodes", type=int, default=10)
     parser.add_argument("--reps", type=int, default=30)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -104,14 +106,14 @@ def main():
     # interleave the measurements so that machine load affects all of them alike
     res = {"clip": [], "dual_shared": [], "dual_separate": [], "dual_hybrid": []}
     dual_hybrid = DualPPOLoss(drs_actor, shared_critic, ratio_mode="hybrid")
-    for _ in range(3):
+    for _ in range(args.rounds):
         res["clip"].append(time_fb(clip, td, clip_keys, args.reps))
         res["dual_shared"].append(time_fb(dual_shared, td, dual_shared.out_keys, args.reps))
         res["dual_separate"].append(time_fb(dual_sep, td, dual_sep.out_keys, args.reps))
         res["dual_hybrid"].append(time_fb(dual_hybrid, td, dual_hybrid.out_keys, args.reps))
-    med = {k: statistics.median(v) for k, v in res.items()}
+    med = {k: min(v) for k, v in res.items()}  # best round: least disturbed by other load
     print(f"batch {args.batch} x {args.agents} agents x {args.nodes} nodes, {args.threads} thread(s), "
-          f"median of 3 x {args.reps} forward+backward")
+          f"best of {args.rounds} interleaved rounds of the median of {args.reps} forward+backward (process CPU time)")
     for k, v in med.items():
         print(f"  {k:14s} {v * 1e3:8.2f} ms   ratio vs ClipPPOLoss {v / med['clip']:.2f}x")
 
