@@ -1,0 +1,239 @@
+"""What the AVs observe and what the rewards need, computed from one :class:`~drs_torchrl.envs.world.World`.
+
+* :func:`neighbour_features`: gap / relative speed to the nearest participant in each of six neighbour slots, the
+  front gap of the following-distance reward and the leading obstacle of the avoidance reward.
+* :func:`perception`: graph adjacency and what each AV senses (range + line of sight past parked vehicles; the
+  union over the AVs for ``obs_mode="fused"``).
+* :func:`graph_views`: the ego-centric graph views ``nodes``, ``adjacency``, ``node_mask``, ``kinematics``.
+* :func:`conflicts`: the per-AV conflict the safety reward of the next transition is computed from.
+
+All functions return values (no state); the layout of the views is described in :mod:`drs_torchrl.envs.core`.
+
+Examples:
+    >>> import numpy as np
+    >>> from drs_torchrl.contract import KIN_FEATURES, Kin, NodeKind
+    >>> w = np.zeros((2, KIN_FEATURES))
+    >>> w[:, Kin.LENGTH], w[:, Kin.WIDTH], w[:, Kin.ON_ROAD] = 4.5, 1.8, 1.0
+    >>> w[:, Kin.KIND] = NodeKind.AV, NodeKind.BV
+    >>> w[1, Kin.X] = 24.5  # a BV 20 m (bumper to bumper) ahead
+    >>> nb = neighbour_features(w, lane_width=3.2)
+    >>> nb.features.shape, nb.front_gap.tolist(), nb.obstacle["gap"].tolist()
+    ((2, 12), [20.0, inf], [20.0, inf])
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from drs_torchrl.contract import KIN_FEATURES, NODE_FEATURES, PAPER_NODE_FEATURES, PED_FEATURES, Kin, NodeFeat, NodeKind
+from drs_torchrl.envs._util import clip, wrap
+from drs_torchrl.geometry.boxes import segments_hit_boxes
+from drs_torchrl.geometry.surrogate import swept_box_ttc
+
+__all__ = [
+    "SENSING_RANGE", "POS_SCALE", "SPEED_SCALE", "ACCEL_SCALE", "Neighbours", "neighbour_features", "perception",
+    "graph_views", "conflicts",
+]
+
+#: sensing range (m): perception, adjacency and the neighbour features
+SENSING_RANGE = 50.0
+#: feature scales: relative positions by twice the sensing range (fused views reach past one AV's range), speeds
+POS_SCALE, SPEED_SCALE, ACCEL_SCALE = 2.0 * SENSING_RANGE, 20.0, 10.0
+_SIX = np.arange(6)
+
+
+class Neighbours(NamedTuple):
+    """Result of :func:`neighbour_features` (all rows of the world).
+
+    Attributes:
+        features: ``[M, 12]`` (gap / SENSING_RANGE, clipped dv / SPEED_SCALE) for front, rear, left-front, left-rear,
+            right-front, right-rear (defaults 1 and 0).
+        front_gap: ``[M]`` bumper gap (m) to the participant in front (``inf`` without one).
+        obstacle: the leading obstacle of the avoidance reward, ``{"gap", "closing", "lat"}`` each ``[M]``.
+    """
+
+    features: np.ndarray
+    front_gap: np.ndarray
+    obstacle: dict[str, np.ndarray]
+
+
+def neighbour_features(w: np.ndarray, lane_width: float) -> Neighbours:
+    """Neighbour slots, front gap and leading obstacle of every participant of the kinematics ``w [M, K]``."""
+    m = len(w)
+    if m == 0:  # nobody left on the road
+        return Neighbours(np.zeros((0, 12)), np.zeros(0), {"gap": np.zeros(0), "closing": np.zeros(0), "lat": np.zeros(0)})
+    x, y, h, v, ln = w[:, Kin.X], w[:, Kin.Y], w[:, Kin.HEADING], w[:, Kin.SPEED], w[:, Kin.LENGTH]
+    c, s = np.cos(h)[:, None], np.sin(h)[:, None]
+    dx, dy = x[None, :] - x[:, None], y[None, :] - y[:, None]
+    lon = dx * c + dy * s
+    lat = -dx * s + dy * c
+    gap = np.abs(lon) - 0.5 * (ln[:, None] + ln[None, :])
+    lw = lane_width
+    cand = (w[:, Kin.ON_ROAD] > 0)[None, :] & ~np.eye(m, dtype=bool) & (gap < SENSING_RANGE)
+    # neighbour category of every pair: 0 front, 1 rear, 2 left-front, 3 left-rear, 4 right-front, 5 right-rear
+    side = np.where(np.abs(lat) < 0.5 * lw, 0, np.where(lat > 0, 1, 2))
+    ok = cand & (np.abs(lat) < 1.5 * lw)
+    ahead = lon > 0
+    cat = 2 * side + (~ahead)
+    gap_c = clip(gap, 0.0, SENSING_RANGE)
+    dv = v[None, :] * np.cos(h[None, :] - h[:, None]) - v[:, None]
+    ar = np.arange(m)
+    g6 = np.full((m, 6, m), np.inf)
+    ri, ci = np.nonzero(ok)
+    g6[ri, cat[ri, ci], ci] = gap_c[ri, ci]
+    j = g6.argmin(2)  # [m, 6]
+    best = g6[ar[:, None], _SIX[None, :], j]
+    has = np.isfinite(best)
+    feats = np.empty((m, 12))
+    feats[:, 0::2] = np.where(has, best, SENSING_RANGE) / SENSING_RANGE
+    feats[:, 1::2] = clip(np.where(has, dv[ar[:, None], j], 0.0) / SPEED_SCALE, -1.0, 1.0)
+    front_gap = np.where(has[:, 0], np.maximum(gap[ar, j[:, 0]], 0.0), np.inf)
+    # leading obstacle (avoidance reward): nearest participant ahead overlapping the row's corridor
+    wd = w[:, Kin.WIDTH]
+    corridor = cand & ahead & (np.abs(lat) < 0.5 * (wd[:, None] + wd[None, :]) + 0.5)
+    g = np.where(corridor, gap_c, np.inf)
+    jo = g.argmin(1)
+    og = g[ar, jo]
+    fin = np.isfinite(og)
+    obstacle = {"gap": og, "closing": np.where(fin, -dv[ar, jo], 0.0), "lat": np.where(fin, lat[ar, jo], 0.0)}
+    return Neighbours(feats, front_gap, obstacle)
+
+
+def perception(w: np.ndarray, n_live: int, parked: np.ndarray, obs_mode: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(dist [M, M], adjacency [M, M], visible [n_live, M])`` of the world ``w`` whose first ``n_live`` rows are the
+    live AVs: adjacency links participants at most ``SENSING_RANGE`` apart and all AVs (V2V), without self loops;
+    an AV senses participants within range whose centre-to-centre line of sight no parked box blocks (``"local"``),
+    or what any live AV senses (``"fused"``, all live AVs always included)."""
+    na, m = n_live, len(w)
+    x, y = w[:, Kin.X], w[:, Kin.Y]
+    dist = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
+    adj = dist <= SENSING_RANGE
+    adj[:na, :na] = True
+    np.fill_diagonal(adj, False)
+    sensed = dist[:na] <= SENSING_RANGE
+    if parked.any() and na:
+        pk = np.flatnonzero(parked)
+        hit = segments_hit_boxes(
+            x[:na, None, None], y[:na, None, None], x[None, :, None], y[None, :, None],
+            x[pk][None, None], y[pk][None, None], w[pk, Kin.HEADING][None, None], w[pk, Kin.LENGTH][None, None],
+            w[pk, Kin.WIDTH][None, None],
+        )
+        hit &= pk[None, None, :] != np.arange(m)[None, :, None]  # a box does not hide itself
+        sensed &= ~hit.any(-1)
+    if na:
+        sensed[:, :na] |= np.eye(na, dtype=bool)
+    if obs_mode == "fused" and na:
+        vis = np.broadcast_to(sensed.any(0), (na, m)).copy()
+        vis[:, :na] = True
+    else:
+        vis = sensed
+    return dist, adj, vis
+
+
+def node_features(w: np.ndarray, lane: np.ndarray, n_live: int, neighbour: np.ndarray, lane_offset: np.ndarray) -> np.ndarray:
+    """The view-independent node features ``[M, NODE_FEATURES]`` (relative position columns 0, 1 left at 0);
+    ``lane_offset`` is the live AVs' signed offset from their lane centre in lane widths ``[n_live]``."""
+    m = len(w)
+    kind = w[:, Kin.KIND].astype(np.int64)
+    base = np.zeros((m, NODE_FEATURES))
+    base[:, 2] = wrap(w[:, Kin.HEADING]) / np.pi
+    base[:, 3] = clip(w[:, Kin.SPEED] / SPEED_SCALE, 0.0, 1.0)
+    on_lane = lane >= 0
+    base[np.flatnonzero(on_lane), 4 + clip(lane[on_lane], 0, 2)] = 1.0
+    base[np.arange(m), 7 + clip(kind - 1, 0, 2)] = 1.0
+    veh = kind != NodeKind.PED
+    base[veh, PED_FEATURES:PAPER_NODE_FEATURES] = neighbour[veh]
+    # beyond the paper: longitudinal acceleration (brake lights / V2V) and, for AVs, the lane-centre offset
+    base[veh, NodeFeat.ACCEL] = clip(w[veh, Kin.ACCEL] / ACCEL_SCALE, -1.0, 1.0)
+    if n_live:
+        base[:n_live, NodeFeat.LANE_OFFSET] = clip(lane_offset, -1.0, 1.0)
+    return base
+
+
+def graph_views(w, base, dist, adj, vis, live, n_av: int, max_nodes: int, lane_centre) -> dict[str, np.ndarray]:
+    """Gather one ego-centric view per live AV: ego first, then the other visible participants in world order (AVs,
+    BVs, pedestrians), the nearest ones when a view overflows ``max_nodes``; rows of finished AVs stay zero.
+
+    ``lane_centre`` is the y of each live AV's lane centre ``[n_live]`` (the kinematics' lateral offsets).
+    """
+    A, N, m, na = n_av, max_nodes, len(w), len(live)
+    x, y = w[:, Kin.X], w[:, Kin.Y]
+    nodes = np.zeros((A, N, NODE_FEATURES), dtype=np.float32)
+    adjv = np.zeros((A, N, N), dtype=np.float32)
+    nmask = np.zeros((A, N), dtype=bool)
+    kin = np.zeros((A, N, KIN_FEATURES), dtype=np.float32)
+    if na:
+        big = m + 1
+        key = np.where(vis, np.arange(m)[None, :], big).astype(np.float64)
+        if vis.sum(1).max() > N:  # keep the nearest participants when a view overflows max_nodes
+            order = np.argsort(np.where(vis, dist[:na], np.inf), axis=1, kind="stable")
+            rank = np.empty_like(order)
+            np.put_along_axis(rank, order, np.arange(m)[None, :].repeat(na, 0), axis=1)
+            key = np.where(rank < N, key, big)
+        key[np.arange(na), np.arange(na)] = -1
+        g = np.argsort(key, axis=1, kind="stable")[:, :N]  # [na, <=N]
+        valid = key[np.arange(na)[:, None], g] < big
+        nn = g.shape[1]
+        gi = np.where(valid, g, 0)
+        feat = base[gi]  # [na, nn, NODE_FEATURES]
+        ego = np.arange(na)
+        feat[..., 0] = clip((x[gi] - x[ego][:, None]) / POS_SCALE, -1.0, 1.0)
+        feat[..., 1] = clip((y[gi] - y[ego][:, None]) / POS_SCALE, -1.0, 1.0)
+        feat *= valid[..., None]
+        nodes[live, :nn] = feat
+        a = adj[gi[:, :, None], gi[:, None, :]] & valid[:, :, None] & valid[:, None, :]
+        adjv[live, :nn, :nn] = a
+        nmask[live, :nn] = valid
+        k = w[gi].copy()
+        k[..., Kin.LAT_OFFSET] = k[..., Kin.Y] - lane_centre[:, None]
+        k[:, 0, Kin.LAT_OFFSET] = 0.0
+        k *= valid[..., None]
+        kin[live, :nn] = k
+    return {"nodes": nodes, "adjacency": adjv, "node_mask": nmask, "kinematics": kin}
+
+
+def conflicts(w: np.ndarray, n_live: int, live: np.ndarray, n_av: int, safety_kind: str, obstacle=None,
+              ttc: bool = False) -> dict[str, np.ndarray]:
+    """The conflict of each AV the safety reward needs (ground truth, not the view), ``{"ttc", "gap", "closing",
+    "lat"}`` each ``[n_av]`` (defaults inf, inf, 0, 0).
+
+    ``"avoid"``: the leading ``obstacle`` of :func:`neighbour_features`. ``"brake"`` (only with ``ttc=True``: the
+    search runs only when an AV brakes): the participant within ``SENSING_RANGE`` with the smallest swept-box TTC
+    (:func:`~drs_torchrl.geometry.swept_box_ttc`).
+    """
+    A, na = n_av, n_live
+    out = {"ttc": np.full(A, np.inf), "gap": np.full(A, np.inf), "closing": np.zeros(A), "lat": np.zeros(A)}
+    rows = live
+    if not na or len(w) < 2:
+        return out
+    if safety_kind == "avoid":
+        for k in ("gap", "closing", "lat"):
+            out[k][rows] = obstacle[k][:na]
+        return out
+    if not ttc:
+        return out
+    d = np.hypot(w[:na, None, Kin.X] - w[None, :, Kin.X], w[:na, None, Kin.Y] - w[None, :, Kin.Y])
+    if not (d[:, na:] <= SENSING_RANGE).any() and na < 2:
+        return out
+    t = torch.from_numpy(w)
+    e, o = t[:na, None], t[None, :]
+    tt_ = swept_box_ttc(
+        e[..., Kin.X], e[..., Kin.Y], e[..., Kin.HEADING], e[..., Kin.SPEED], e[..., Kin.LENGTH], e[..., Kin.WIDTH],
+        o[..., Kin.X], o[..., Kin.Y], o[..., Kin.HEADING], o[..., Kin.SPEED], o[..., Kin.LENGTH], o[..., Kin.WIDTH],
+    ).numpy()
+    tt_[np.arange(na), np.arange(na)] = np.inf
+    tt_[d > SENSING_RANGE] = np.inf
+    j = tt_.argmin(1)
+    tt = tt_[np.arange(na), j]
+    ex, ey, eh, ev, el = (w[:na, c] for c in (Kin.X, Kin.Y, Kin.HEADING, Kin.SPEED, Kin.LENGTH))
+    dx, dy = w[j, Kin.X] - ex, w[j, Kin.Y] - ey
+    lon = dx * np.cos(eh) + dy * np.sin(eh)
+    lat = -dx * np.sin(eh) + dy * np.cos(eh)
+    out["ttc"][rows] = tt
+    out["gap"][rows] = np.maximum(np.abs(lon) - 0.5 * (el + w[j, Kin.LENGTH]), 0.0)
+    out["closing"][rows] = ev - w[j, Kin.SPEED] * np.cos(w[j, Kin.HEADING] - eh)
+    out["lat"][rows] = lat
+    return out

@@ -1,0 +1,119 @@
+"""The drivable area of a scenario net: on-road tests, off-road distance and the AV road's lane index.
+
+The drivable area is a set of oriented rectangles, one per straight lane piece open to passenger cars (contiguous
+straight lanes of one edge merge into one rectangle; curved turning lanes inside junctions are left out: they bulge
+past the straight lanes, and an AV on them could be trapped where the exit lanes are narrower). Built once per
+net with ``sumolib`` (no SUMO process).
+
+Examples:
+    >>> from drs_torchrl.envs.road import Road
+    >>> from drs_torchrl.sumo_nets import net_path
+    >>> road = Road.from_net(net_path("lveb"), av_edge="AB")
+    >>> road.lane_width, len(road.lane_y)
+    (3.2, 3)
+    >>> road.on_road([20.0, 20.0], [-4.8, 30.0]).tolist()
+    [True, False]
+    >>> float(road.off_road_distance(20.0, 30.0)) > 0.0
+    True
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+
+import numpy as np
+
+from drs_torchrl.envs._util import wrap
+
+__all__ = ["Road"]
+
+
+class Road:
+    """Drivable area (rectangles ``[R, 5]``: cx, cy, heading, length, width) and the AV road's driving lanes.
+
+    Args:
+        rects: the drivable rectangles ``[R, 5]``.
+        lane_y: y of the AV road's driving lanes at its start, right to left ``[L]``.
+        lane_width: width of the AV road's lanes (m).
+
+    Examples:
+        >>> import numpy as np
+        >>> road = Road(np.array([[0.0, 0.0, 0.0, 10.0, 4.0]]), lane_y=np.array([0.0]), lane_width=4.0)
+        >>> road.on_road([0.0, 6.0], [0.0, 0.0]).tolist(), road.lane_index([1.0]).tolist()
+        ([True, False], [0])
+    """
+
+    def __init__(self, rects: np.ndarray, lane_y: np.ndarray, lane_width: float) -> None:
+        self.rects = r = np.asarray(rects, dtype=np.float64)
+        self._fast = (r[:, 0], r[:, 1], np.cos(r[:, 2]), np.sin(r[:, 2]), 0.5 * r[:, 3] + 1e-9, 0.5 * r[:, 4] + 1e-9)
+        self.lane_y = np.asarray(lane_y)
+        self.lane_width = float(lane_width)
+
+    @classmethod
+    def from_net(cls, net_file: str | pathlib.Path, av_edge: str, vclass: str = "passenger") -> "Road":
+        """Read the drivable area of ``net_file`` (lanes that allow ``vclass``); the lanes of ``av_edge`` are the AV
+        road's driving lanes."""
+        import sumolib
+
+        net = sumolib.net.readNet(str(net_file), withInternal=True)
+        rects = []
+        for edge in net.getEdges(withInternal=True):
+            if edge.getFunction() in ("crossing", "walkingarea"):
+                continue
+            lanes = [ln for ln in edge.getLanes() if ln.allows(vclass)]
+            if not lanes:
+                continue
+            shapes = [np.asarray(ln.getShape(), dtype=np.float64) for ln in lanes]
+            idx = [ln.getIndex() for ln in lanes]
+            straight = all(len(sh) == 2 for sh in shapes)
+            if straight and idx == list(range(idx[0], idx[0] + len(idx))) and len(lanes) > 1:
+                # contiguous straight lanes of one edge: one rectangle spanning all of them
+                d = shapes[0][1] - shapes[0][0]
+                h = math.atan2(d[1], d[0])
+                nx, ny = -math.sin(h), math.cos(h)
+                offs = [float((sh[0] - shapes[0][0]) @ (nx, ny)) for sh in shapes]
+                wid = [ln.getWidth() for ln in lanes]
+                lo = min(o - 0.5 * w_ for o, w_ in zip(offs, wid))
+                hi = max(o + 0.5 * w_ for o, w_ in zip(offs, wid))
+                mid = 0.5 * (shapes[0][0] + shapes[0][1]) + 0.5 * (lo + hi) * np.array([nx, ny])
+                rects.append((mid[0], mid[1], h, float(np.hypot(*d)) + 0.5, hi - lo))
+                continue
+            for lane, shape in zip(lanes, shapes):
+                seg = np.diff(shape, axis=0)
+                heads = np.arctan2(seg[:, 1], seg[:, 0])
+                if edge.getFunction() == "internal" and np.abs(wrap(heads - heads[0])).max() > 0.01:
+                    continue  # a curved turning lane inside a junction (see the module doc)
+                for p0, p1 in zip(shape[:-1], shape[1:]):
+                    d = p1 - p0
+                    ln = float(np.hypot(*d))
+                    if ln < 1e-6:
+                        continue
+                    rects.append(((p0[0] + p1[0]) / 2, (p0[1] + p1[1]) / 2, math.atan2(d[1], d[0]), ln + 0.5, lane.getWidth()))
+        first = [ln for ln in net.getEdge(av_edge).getLanes() if ln.allows(vclass)]
+        lane_y = np.array([ln.getShape()[0][1] for ln in first])  # driving lanes of the AV road, right to left
+        return cls(np.asarray(rects, dtype=np.float64), lane_y, float(first[0].getWidth()))
+
+    def on_road(self, px, py) -> np.ndarray:
+        """Whether points lie on a lane open to passenger cars (the drivable area)."""
+        cx, cy, c, s, hl, hw = self._fast
+        dx = np.asarray(px, dtype=np.float64)[..., None] - cx
+        dy = np.asarray(py, dtype=np.float64)[..., None] - cy
+        return ((np.abs(dx * c + dy * s) <= hl) & (np.abs(dy * c - dx * s) <= hw)).any(-1)
+
+    def off_road_distance(self, px, py) -> np.ndarray:
+        """Distance (m) of points to the drivable area: 0 exactly where :meth:`on_road` is True."""
+        cx, cy, c, s, hl, hw = self._fast
+        dx = np.asarray(px, dtype=np.float64)[..., None] - cx
+        dy = np.asarray(py, dtype=np.float64)[..., None] - cy
+        u = np.maximum(np.abs(dx * c + dy * s) - hl, 0.0)
+        w = np.maximum(np.abs(dy * c - dx * s) - hw, 0.0)
+        return np.sqrt(u * u + w * w).min(-1)
+
+    def lane_index(self, y) -> np.ndarray:
+        """Driving-lane index (0 = rightmost) of the AV road nearest to ``y``."""
+        return np.abs(np.asarray(y)[..., None] - self.lane_y).argmin(-1)
+
+    def lane_centre(self, lane) -> np.ndarray:
+        """y of the centre of driving lane ``lane`` (clipped to the existing lanes)."""
+        return self.lane_y[np.minimum(np.maximum(lane, 0), len(self.lane_y) - 1)]
