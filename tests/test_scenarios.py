@@ -232,7 +232,7 @@ def test_every_range_is_randomised_within_bounds(scenario):
         vals = np.array([v[k] for v in variants], dtype=float)
         assert ((vals >= lo) & (vals <= hi)).all(), k
         assert len(np.unique(vals)) > 1, f"{scenario}.{k} never varies"
-    starts = {tuple(np.round([x for _, x, _ in v["av"]], 3)) for v in variants}
+    starts = {tuple(np.round([p.pos for p in v.av], 3)) for v in variants}
     assert len(starts) == len(variants)  # AV start positions differ from seed to seed
     # fixed ranges pin the variant
     pinned = SCENARIO_CLASSES[scenario](**{k: (sc.defaults[k][0],) * 2 for k in sampled})

@@ -59,7 +59,9 @@ from drs_torchrl.envs.masks import (  # noqa: F401 - re-exported (the constraint
 from drs_torchrl.envs.masks import nearest_legal as _nearest_legal
 from drs_torchrl.envs.observation import SENSING_RANGE, conflicts, graph_views, neighbour_features, node_features, perception
 from drs_torchrl.envs.road import Road
-from drs_torchrl.envs.scenarios import SCENARIO_CLASSES, Scenario
+from drs_torchrl.envs.scenarios import (  # noqa: F401 - SCENARIOS and the seeds are re-exported
+    EVAL_BASE, EVAL_SEEDS, SCENARIOS, Scenario, ScenarioAPI, eval_seeds, get_scenario, train_seed,
+)
 from drs_torchrl.envs.validation import as_action_array
 from drs_torchrl.envs.world import AVState, World, WorldReader, centre_pose, detect_collisions
 
@@ -69,7 +71,6 @@ __all__ = [
     "ROAD_LOOKAHEAD",
 ]
 
-SCENARIOS: tuple[str, ...] = ("lveb", "opi", "rpc", "ij")
 MAX_AVS = 4
 OBS_MODES = ("fused", "local")
 #: who drives the AVs: ``"model"`` = the actions through our bicycle model; ``"sumo"`` = SUMO's own driver model
@@ -84,31 +85,6 @@ CONSTRAINTS = ("a", "b", "c", "d", "f")
 CRASH_PENALTIES = ("severity", "flat")
 #: the paper's constraint set (a)-(d) (plus (e) in the DCZ annotator)
 PAPER_CONSTRAINTS = ("a", "b", "c", "d")
-_EVAL_BASE = 1_000_000
-_EVAL_OFFSET = {s: i * 10_000 for i, s in enumerate(SCENARIOS)}
-
-
-def eval_seeds(scenario: str, n: int = 200) -> tuple[int, ...]:
-    """The fixed evaluation seeds of ``scenario``: ``1_000_000 + 10_000 * index(scenario) + k`` for ``k < n``.
-
-    Training seeds (see :func:`train_seed`) are always below 1_000_000, so the two sets are disjoint.
-    """
-    if scenario not in SCENARIOS:
-        raise ValueError(f"unknown scenario {scenario!r}; expected one of {SCENARIOS}")
-    if not 0 < n <= 10_000:
-        raise ValueError(f"n must be in 1..10000, got {n}")
-    return tuple(_EVAL_BASE + _EVAL_OFFSET[scenario] + k for k in range(n))
-
-
-def train_seed(seed: int) -> int:
-    """Map any integer to a training seed (``seed mod 1_000_000``), disjoint from :func:`eval_seeds`."""
-    return int(seed) % _EVAL_BASE
-
-
-#: 200 evaluation seeds per scenario (disjoint from training seeds, which are < 1_000_000)
-EVAL_SEEDS: dict[str, tuple[int, ...]] = {s: eval_seeds(s) for s in SCENARIOS}
-
-
 @dataclass
 class StepResult:
     """What :meth:`MASCSSimulation.step` returns (all arrays indexed by AV, ``A = n_av``)."""
@@ -140,7 +116,8 @@ class MASCSSimulation:
     :mod:`~drs_torchrl.envs.rewards` and :mod:`~drs_torchrl.envs.driver` (SUMO calls for the AVs).
 
     Args:
-        scenario: one of :data:`SCENARIOS`.
+        scenario: a registered scenario (:func:`~drs_torchrl.envs.scenarios.scenario_names`; the MASCS set is
+            :data:`SCENARIOS`).
         n_av: number of AVs, 1..4.
         obs_mode: ``"fused"`` (union of all AVs' perception, V2V) or ``"local"`` (own perception, occlusion).
         max_nodes: nodes per view (padding); default: every participant the scenario can spawn.
@@ -177,6 +154,7 @@ class MASCSSimulation:
         >>> sim.close()
     """
 
+    #: SUMO step (s); each instance takes its scenario spec's ``step_length``
     step_length: float = 0.1
 
     @property
@@ -201,8 +179,7 @@ class MASCSSimulation:
         av_driver: str = "model",
         **scenario_overrides,
     ) -> None:
-        if scenario not in SCENARIOS:
-            raise ValueError(f"unknown scenario {scenario!r}; expected one of {SCENARIOS}")
+        self.spec = spec = get_scenario(scenario)
         if isinstance(n_av, bool) or not isinstance(n_av, (int, np.integer)) or not 1 <= n_av <= MAX_AVS:
             raise ValueError(f"n_av must be an integer in 1..{MAX_AVS}, got {n_av!r}")
         if obs_mode not in OBS_MODES:
@@ -215,8 +192,9 @@ class MASCSSimulation:
         bad = [c for c in constraints if c not in CONSTRAINTS]
         if bad:
             raise ValueError(f"unknown constraints {bad}; expected a subset of {CONSTRAINTS}")
-        self.scenario: Scenario = SCENARIO_CLASSES[scenario](**scenario_overrides)
-        self.net_file = pathlib.Path(net_file) if net_file is not None else self.scenario.net_file
+        self.scenario: Scenario = spec.scenario(**scenario_overrides)
+        self.step_length = spec.step_length
+        self.net_file = pathlib.Path(net_file) if net_file is not None else spec.net_file
         if not self.net_file.is_file():
             raise FileNotFoundError(
                 f"net file {self.net_file} does not exist; rebuild the nets with "
@@ -249,6 +227,7 @@ class MASCSSimulation:
         self.alive = np.zeros(self.n_av, dtype=bool)
         self.t = 0
         self._seed: int | None = None
+        self.scenario_api = ScenarioAPI(self)
 
     # ------------------------------------------------------------------ SUMO access used by the scenarios
     @property
@@ -257,60 +236,42 @@ class MASCSSimulation:
         return self.backend.api
 
     def add_vehicle(self, vid: str, route: str, vtype: str, lane: int, pos: float, speed: float) -> None:
-        """Insert a vehicle now; ``pos`` is its front bumper along the first edge of ``route`` (m)."""
-        self._added.append(vid)
-        self.api.vehicle.add(vid, route, typeID=vtype, depart="now", departLane=str(int(lane)), departPos=f"{pos:.3f}",
-                             departSpeed=f"{max(speed, 0.0):.3f}")
+        """Insert a vehicle now (see :meth:`ScenarioAPI.add_vehicle`)."""
+        self.scenario_api.add_vehicle(vid, route, vtype, lane, pos, speed)
 
     def add_person(self, pid: str, edges: list[str], pos: float, speed: float = 0.0, arrival_pos: float = -1) -> None:
-        """Insert a pedestrian with one walking stage along ``edges``; ``speed`` 0 holds it until released."""
-        P = self.api.person
-        P.add(pid, edges[0], pos, depart=-3, typeID="ped")  # depart now
-        P.appendWalkingStage(pid, edges, arrival_pos)
-        P.setSpeed(pid, max(speed, 0.0))
+        """Insert a pedestrian (see :meth:`ScenarioAPI.add_person`)."""
+        self.scenario_api.add_person(pid, edges, pos, speed, arrival_pos)
 
     def time_to_arrival(self, x_target: float, lanes=None) -> float:
-        """Smallest time (s) any live AV needs to bring its front bumper to ``x_target`` at its current speed.
-
-        ``lanes`` restricts to AVs in these driving lanes. AVs past the target or stopped give ``inf``.
-        """
-        s = self.avs.pose
-        m = self.alive.copy()
-        if lanes is not None:
-            m &= (self.av_lane_index(s[:, 1])[:, None] == np.asarray(lanes)[None, :]).any(1)
-        front = s[:, 0] + 0.5 * self.avs.length * np.cos(s[:, 2])
-        dist = x_target - front
-        ok = m & (dist > 0) & (s[:, 3] > 0.1)
-        if not ok.any():
-            return float("inf")
-        return float(np.min(dist[ok] / s[ok, 3]))
+        """Smallest time (s) any live AV needs to reach ``x_target`` (see :meth:`ScenarioAPI.time_to_arrival`)."""
+        return self.scenario_api.time_to_arrival(x_target, lanes)
 
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
         """Start a new episode (a random variant of the scenario drawn from ``seed``); returns the observation."""
         if seed is None:
-            seed = int(np.random.SeedSequence().generate_state(1)[0]) % _EVAL_BASE
+            seed = int(np.random.SeedSequence().generate_state(1)[0]) % EVAL_BASE
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
         self._seed = int(seed)
         rng = np.random.default_rng(self._seed)
-        sc = self.scenario
-        self.backend.start_or_load(sumo_args(self.net_file, sc.additional_files, self.step_length, self._seed,
+        sc, spec, ctx = self.scenario, self.spec, self.scenario_api
+        self.backend.start_or_load(sumo_args(self.net_file, spec.additional_files, self.step_length, self._seed,
                                              self.av_driver, self.backend.gui))
         self.t = 0
         self.alive = np.ones(self.n_av, dtype=bool)
         self.reader.reset()
         self.avs = AVState.empty(self.n_av)
-        self._added: list[str] = []
+        ctx.added.clear()
         self._variant = sc.sample(rng, self.n_av)
-        sc.populate(self, self._variant)
-        for i, av in enumerate(self.agents):
-            lane, pos, v = self._variant["av"][i]
-            self.add_vehicle(av, "r_main", "av", sc.first_drive_lane + lane, pos, v)
+        sc.populate(ctx, self._variant)
+        for av, p in zip(self.agents, self._variant.av):
+            ctx.place(av, p, vtype=spec.av_vtype)
         self.api.simulationStep()
         V = self.api.vehicle
         present = set(V.getIDList())
-        missing = [a for a in self._added if a not in present]
+        missing = [a for a in ctx.added if a not in present]
         if missing:
             raise RuntimeError(
                 f"SUMO did not insert {missing} at reset of {sc.name!r} (seed {seed}): the placement of the "
@@ -322,7 +283,7 @@ class MASCSSimulation:
             avs.length[i], avs.width[i] = V.getLength(av), V.getWidth(av)
             avs.pose[i] = (*centre_pose(V, av, avs.length[i]), V.getSpeed(av))
         avs.lane = self.av_lane_index(avs.pose[:, 1])
-        sc.after_insert(self, self._variant)
+        sc.after_insert(ctx, self._variant)
         self._read_world()
         return self._observe()
 
@@ -414,7 +375,7 @@ class MASCSSimulation:
             avs.update_lanes(self.av_lane_index, dt)
         for i in np.flatnonzero(off_road):
             self._remove_av(i)
-        sc.control(self, self._variant)
+        sc.control(self.scenario_api, self._variant)
         self.api.simulationStep()
         self.t += 1
         if sumo_driven:  # read the state SUMO's driver model gave the AVs

@@ -1,7 +1,9 @@
 """Rebuild every scenario network from its plain-XML sources with SUMO's own netconvert.
 
 Run ``python -m drs_torchrl.sumo_nets.build`` (optionally with scenario names). Each scenario folder holds
-``<name>.nod.xml``, ``<name>.edg.xml``, ``<name>.con.xml`` and the built ``<name>.net.xml``; the netconvert binary
+``<name>.nod.xml``, ``<name>.edg.xml``, ``<name>.con.xml`` and the built ``<name>.net.xml``; where they are and the
+extra netconvert options come from the scenario's :class:`~drs_torchrl.envs.scenarios.ScenarioSpec`
+(``net_sources``, ``net_file``, ``netconvert_options``), so any registered scenario can be built; the netconvert binary
 is the one shipped with the ``eclipse-sumo`` pip package (``sumo.SUMO_HOME/bin``), so the output does not depend on
 a system SUMO. Output is deterministic apart from netconvert's header comment.
 
@@ -18,19 +20,16 @@ import pathlib
 import subprocess
 import sys
 
+from drs_torchrl.envs.scenarios import SCENARIOS, get_scenario, scenario_names
 from drs_torchrl.sumo_nets import NETS_DIR, net_path
 
 __all__ = ["NETS_DIR", "SCENARIO_NETS", "netconvert_binary", "netconvert_command", "build_net", "net_path", "main"]
 
 # netconvert options common to every net: keep the source coordinates (no shift), no U-turn connections.
 _COMMON = ("--offset.disable-normalization", "true", "--no-turnarounds", "true", "--no-internal-links", "false")
-# scenario -> extra options (walking areas wherever pedestrians use sidewalks and crossings)
-SCENARIO_NETS: dict[str, tuple[str, ...]] = {
-    "lveb": (),
-    "opi": ("--walkingareas", "true"),
-    "rpc": (),
-    "ij": ("--walkingareas", "true"),
-}
+#: shipped scenario -> extra netconvert options (walking areas wherever pedestrians use sidewalks and crossings),
+#: from the scenario specs
+SCENARIO_NETS: dict[str, tuple[str, ...]] = {s: get_scenario(s).netconvert_options for s in SCENARIOS}
 
 
 def netconvert_binary() -> pathlib.Path:
@@ -45,17 +44,21 @@ def netconvert_binary() -> pathlib.Path:
 
 def netconvert_command(scenario: str, output: pathlib.Path | None = None) -> list[str]:
     """The full netconvert command line that builds ``scenario``'s net (to ``output``, default its net path)."""
-    if scenario not in SCENARIO_NETS:
-        raise ValueError(f"unknown scenario {scenario!r}; expected one of {sorted(SCENARIO_NETS)}")
-    d = NETS_DIR / scenario
-    out = output if output is not None else net_path(scenario)
+    if scenario not in scenario_names():
+        raise ValueError(f"unknown scenario {scenario!r}; expected one of {sorted(scenario_names())}")
+    spec = get_scenario(scenario)
+    if spec.net_sources is None:
+        raise ValueError(f"scenario {scenario!r} has no net sources (ScenarioSpec.net_sources)")
+    d = spec.net_sources
+    con = d / f"{scenario}.con.xml"
+    out = output if output is not None else spec.net_file
     return [
         str(netconvert_binary()),
         "--node-files", str(d / f"{scenario}.nod.xml"),
         "--edge-files", str(d / f"{scenario}.edg.xml"),
-        "--connection-files", str(d / f"{scenario}.con.xml"),
+        *(("--connection-files", str(con)) if con.is_file() else ()),
         *_COMMON,
-        *SCENARIO_NETS[scenario],
+        *spec.netconvert_options,
         "--output-file", str(out),
     ]
 

@@ -1,0 +1,86 @@
+"""The MASCS scenarios, one file each, and the one registry they are registered in.
+
+======================  =====================================================================================
+``registry.py``         :class:`ScenarioSpec` (frozen: net, lane width, road heading, horizon, evaluation-seed
+                        offset, step length, route / vtype names, defaults), :func:`register_scenario`,
+                        :func:`get_scenario` / :func:`scenario_spec`, :func:`scenario_names`, the seeds
+``base.py``             :class:`Scenario` (behaviour), :class:`Variant` (typed sample), :class:`ScenarioAPI`
+                        (what the hooks may do to the simulation), the shared placement helpers
+``lveb.py`` ...         one scenario each: its class, its variant dataclass and its registered ``SPEC``
+======================  =====================================================================================
+
+A fifth scenario is a ``Scenario`` subclass plus ``register_scenario(ScenarioSpec(...))``: from then on
+``MASCSSimulation(name)``, :func:`eval_seeds` and the net builder know it (see ``tests/test_scenario_registry.py``).
+:data:`SCENARIOS`, :data:`EVAL_SEEDS` and ``sumo_nets.build.SCENARIO_NETS`` are the four shipped MASCS scenarios;
+:data:`SCENARIO_CLASSES` is a live read-only view of every registered scenario's class.
+
+Examples:
+    >>> import numpy as np
+    >>> from drs_torchrl.envs.scenarios import LVEB, SCENARIO_CLASSES, scenario_spec
+    >>> sc = LVEB(brake_decel=(9.0, 9.0))
+    >>> v = sc.sample(np.random.default_rng(0), n_av=2)
+    >>> v["brake_decel"], len(v["av"]), SCENARIO_CLASSES["lveb"] is LVEB
+    (9.0, 2, True)
+    >>> scenario_spec("ij").road_heading, scenario_spec("ij").lane_width
+    (0.0, 3.2)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+from drs_torchrl.envs.scenarios.base import (
+    CAR_LEN, Placement, Scenario, ScenarioAPI, Variant, add_parked, formation, parked_row, rear_bvs, two_lane_traffic,
+)
+from drs_torchrl.envs.scenarios.registry import (
+    EVAL_BASE, EVAL_RANGE, ScenarioSpec, eval_seeds, get_scenario, register_scenario, scenario_names, scenario_spec,
+    shipped_net, train_seed, unregister_scenario,
+)
+from drs_torchrl.envs.scenarios.lveb import LVEB, LVEBVariant  # noqa: E402 - registration order = index order
+from drs_torchrl.envs.scenarios.opi import OPI, OPIVariant
+from drs_torchrl.envs.scenarios.rpc import RPC, RPCVariant
+from drs_torchrl.envs.scenarios.ij import IJ, IJVariant
+from drs_torchrl.sumo_nets import NETS_DIR
+
+__all__ = [
+    "Scenario", "LVEB", "OPI", "RPC", "IJ", "SCENARIO_CLASSES", "NETS_DIR", "PRESETS", "SCENARIOS", "EVAL_SEEDS",
+    "ScenarioSpec", "register_scenario", "unregister_scenario", "get_scenario", "scenario_spec", "scenario_names", "shipped_net",
+    "eval_seeds", "train_seed", "EVAL_BASE", "EVAL_RANGE", "ScenarioAPI", "Variant", "Placement", "LVEBVariant",
+    "OPIVariant", "RPCVariant", "IJVariant", "CAR_LEN", "formation", "rear_bvs", "two_lane_traffic", "parked_row",
+    "add_parked",
+]
+
+#: the four MASCS scenarios (the shipped ones, registered above)
+SCENARIOS: tuple[str, ...] = scenario_names()
+#: 200 evaluation seeds per MASCS scenario (disjoint from training seeds, which are < 1_000_000)
+EVAL_SEEDS: dict[str, tuple[int, ...]] = {s: eval_seeds(s) for s in SCENARIOS}
+
+
+class _Classes(Mapping):
+    """Read-only ``{name: Scenario subclass}`` of every registered scenario (live: later registrations appear)."""
+
+    def __getitem__(self, name: str) -> type[Scenario]:
+        try:
+            return get_scenario(name).scenario
+        except ValueError:
+            raise KeyError(name) from None
+
+    def __iter__(self):
+        return iter(scenario_names())
+
+    def __len__(self) -> int:
+        return len(scenario_names())
+
+    def __repr__(self) -> str:
+        return repr(dict(self))
+
+
+SCENARIO_CLASSES: Mapping[str, type[Scenario]] = _Classes()
+
+
+#: Named sets of scenario overrides, ``{preset: {scenario: {parameter: (lo, hi)}}}``: e.g.
+#: ``MASCSSimulation("lveb", **PRESETS["paper"]["lveb"])``. ``"paper"`` holds the ranges before the calibration of
+#: docs/scenarios.md (the earlier defaults, closer to the paper's authors' LVEB: lead at -10 m/s^2 right ahead).
+PRESETS: dict[str, dict[str, dict[str, object]]] = {
+    "paper": {"lveb": {"lead_gap": (10.0, 22.0)}, "opi": {}, "rpc": {}, "ij": {}},
+}

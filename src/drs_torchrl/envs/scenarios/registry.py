@@ -1,0 +1,183 @@
+"""The one scenario registry: a frozen :class:`ScenarioSpec` per scenario, registered with
+:func:`register_scenario` and read with :func:`get_scenario` / :func:`scenario_spec` (no SUMO process needed).
+
+Everything that used to be listed per scenario in several places (the scenario names, classes, nets, netconvert
+options, evaluation-seed offsets) is derived from these specs. The evaluation seeds of a scenario are
+``EVAL_BASE + spec.eval_offset + k`` (``k < 10_000``); training seeds (:func:`train_seed`) are below ``EVAL_BASE``.
+
+Examples:
+    >>> from drs_torchrl.envs.scenarios import get_scenario, scenario_names, scenario_spec
+    >>> spec = scenario_spec("opi")
+    >>> spec.lane_width, spec.road_heading, spec.horizon, spec.step_length, spec.av_route, spec.av_vtype
+    (3.2, 0.0, 300, 0.1, 'r_main', 'av')
+    >>> get_scenario("ij").eval_offset, scenario_names()[:4]
+    (30000, ('lveb', 'opi', 'rpc', 'ij'))
+    >>> eval_seeds("rpc", 2)
+    (1020000, 1020001)
+"""
+
+from __future__ import annotations
+
+import pathlib
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import TYPE_CHECKING, Any, Mapping
+
+from drs_torchrl.sumo_nets import NETS_DIR
+
+if TYPE_CHECKING:  # pragma: no cover
+    from drs_torchrl.envs.scenarios.base import Scenario
+
+__all__ = [
+    "ScenarioSpec", "register_scenario", "unregister_scenario", "get_scenario", "scenario_spec", "scenario_names", "shipped_net",
+    "eval_seeds", "train_seed", "EVAL_BASE", "EVAL_RANGE",
+]
+
+#: evaluation seeds start here; training seeds are below
+EVAL_BASE = 1_000_000
+#: evaluation seeds per scenario (``eval_offset`` values must be this far apart)
+EVAL_RANGE = 10_000
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """Everything about a scenario that is not its behaviour (that is the :class:`~.base.Scenario` subclass).
+
+    Attributes:
+        name: registry key (``MASCSSimulation(name)``).
+        scenario: the :class:`~.base.Scenario` subclass (sampling, insertion, triggers).
+        net_file: the built SUMO ``.net.xml``.
+        additional_files: SUMO additionals (vehicle/person types, routes) loaded with the net.
+        lane_width: width (m) of the AV road's lanes (what the net has; the DCZ annotator and recipes read it).
+        horizon: default episode length (simulation steps).
+        eval_offset: the evaluation seeds are ``EVAL_BASE + eval_offset + k``; a multiple of ``EVAL_RANGE``,
+            unique per scenario.
+        road_heading: direction of the AV road (rad, CCW from +x).
+        step_length: SUMO step length ``dt`` (s).
+        av_route: route the AVs (and the main-road BVs) are inserted on.
+        av_vtype, bv_vtype, parked_vtype, ped_vtype: SUMO type ids of AVs, background vehicles, parked cars and
+            pedestrians (defined in ``additional_files``).
+        defaults: the scenario's randomisation ranges ``(lo, hi)`` and fixed parameters (read-only).
+        net_sources: folder with ``<name>.nod.xml``, ``<name>.edg.xml`` (and optionally ``<name>.con.xml``) that
+            :func:`drs_torchrl.sumo_nets.build.build_net` builds ``net_file`` from; ``None``: no sources.
+        netconvert_options: extra netconvert options of this net.
+
+    Examples:
+        >>> import pathlib
+        >>> from drs_torchrl.envs.scenarios import LVEB, ScenarioSpec
+        >>> spec = ScenarioSpec(name="demo", scenario=LVEB, net_file=pathlib.Path("demo.net.xml"),
+        ...                     additional_files=(), lane_width=3.5, horizon=100, eval_offset=990_000)
+        >>> spec.av_route, spec.step_length, dict(spec.defaults)
+        ('r_main', 0.1, {})
+    """
+
+    name: str
+    scenario: type["Scenario"]
+    net_file: pathlib.Path
+    additional_files: tuple[pathlib.Path, ...]
+    lane_width: float
+    horizon: int
+    eval_offset: int
+    road_heading: float = 0.0
+    step_length: float = 0.1
+    av_route: str = "r_main"
+    av_vtype: str = "av"
+    bv_vtype: str = "bv"
+    parked_vtype: str = "parked"
+    ped_vtype: str = "ped"
+    defaults: Mapping[str, Any] = field(default_factory=dict)
+    net_sources: pathlib.Path | None = None
+    netconvert_options: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "net_file", pathlib.Path(self.net_file))
+        object.__setattr__(self, "additional_files", tuple(pathlib.Path(p) for p in self.additional_files))
+        object.__setattr__(self, "defaults", MappingProxyType(dict(self.defaults)))
+        if self.net_sources is not None:
+            object.__setattr__(self, "net_sources", pathlib.Path(self.net_sources))
+        if self.eval_offset % EVAL_RANGE or not 0 <= self.eval_offset < EVAL_BASE:
+            raise ValueError(f"eval_offset must be a multiple of {EVAL_RANGE} in [0, {EVAL_BASE}), got {self.eval_offset}")
+
+
+_REGISTRY: dict[str, ScenarioSpec] = {}
+
+
+def shipped_net(name: str, netconvert_options: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The net fields of a scenario shipped in :mod:`drs_torchrl.sumo_nets` (folder ``<name>/``)."""
+    d = NETS_DIR / name
+    return dict(net_file=d / f"{name}.net.xml", additional_files=(NETS_DIR / "vtypes.add.xml", d / f"{name}.add.xml"),
+                net_sources=d, netconvert_options=tuple(netconvert_options))
+
+
+def register_scenario(spec: ScenarioSpec, *, replace: bool = False) -> ScenarioSpec:
+    """Register ``spec`` (and bind it to its class: ``cls.spec``, and ``cls.name``, ``cls.horizon``,
+    ``cls.road_heading``, ``cls.defaults`` from the spec); returns it.
+
+    Raises:
+        ValueError: the name is taken by a different spec (unless ``replace``), or the evaluation seeds overlap
+            another scenario's.
+
+    Examples:
+        >>> from drs_torchrl.envs.scenarios import get_scenario, register_scenario
+        >>> register_scenario(get_scenario("lveb")) is get_scenario("lveb")  # re-registering the same spec is a no-op
+        True
+    """
+    old = _REGISTRY.get(spec.name)
+    if old is not None and old != spec and not replace:
+        raise ValueError(f"scenario {spec.name!r} is already registered (pass replace=True to replace it)")
+    clash = [s.name for s in _REGISTRY.values() if s.name != spec.name and s.eval_offset == spec.eval_offset]
+    if clash:
+        raise ValueError(f"eval_offset {spec.eval_offset} of {spec.name!r} is taken by {clash[0]!r}")
+    cls = spec.scenario
+    cls.spec, cls.name, cls.horizon, cls.road_heading, cls.defaults = (
+        spec, spec.name, spec.horizon, spec.road_heading, spec.defaults)
+    _REGISTRY[spec.name] = spec
+    return spec
+
+
+def unregister_scenario(name: str) -> None:
+    """Remove ``name`` from the registry (e.g. a scenario a test registered); unknown names are ignored."""
+    _REGISTRY.pop(name, None)
+
+
+def get_scenario(name: str) -> ScenarioSpec:
+    """The registered spec of ``name``.
+
+    Raises:
+        ValueError: ``name`` is not registered.
+
+    Examples:
+        >>> from drs_torchrl.envs.scenarios import get_scenario
+        >>> get_scenario("lveb").scenario.__name__, get_scenario("lveb").net_file.name
+        ('LVEB', 'lveb.net.xml')
+    """
+    spec = _REGISTRY.get(name) if isinstance(name, str) else None
+    if spec is None:
+        raise ValueError(f"unknown scenario {name!r}; expected one of {scenario_names()}")
+    return spec
+
+
+#: the name the DCZ annotator and recipes use: the spec (lane width, road heading, dt...) without starting SUMO
+scenario_spec = get_scenario
+
+
+def scenario_names() -> tuple[str, ...]:
+    """Names of every registered scenario, in registration order (the four MASCS scenarios first)."""
+    return tuple(_REGISTRY)
+
+
+def eval_seeds(scenario: str, n: int = 200) -> tuple[int, ...]:
+    """The fixed evaluation seeds of ``scenario``: ``EVAL_BASE + eval_offset + k`` for ``k < n``
+    (``1_000_000 + 10_000 * index + k`` for the four MASCS scenarios).
+
+    Training seeds (see :func:`train_seed`) are always below 1_000_000, so the two sets are disjoint.
+    """
+    offset = get_scenario(scenario).eval_offset
+    if not 0 < n <= EVAL_RANGE:
+        raise ValueError(f"n must be in 1..{EVAL_RANGE}, got {n}")
+    return tuple(EVAL_BASE + offset + k for k in range(n))
+
+
+def train_seed(seed: int) -> int:
+    """Map any integer to a training seed (``seed mod 1_000_000``), disjoint from :func:`eval_seeds`."""
+    return int(seed) % EVAL_BASE

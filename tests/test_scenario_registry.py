@@ -1,0 +1,158 @@
+"""The scenario registry is the one seam for new scenarios: a scenario defined and registered in this file alone
+(its own net built with netconvert in a tmp dir: a straight 2-lane road with a braking lead) runs through
+MASCSSimulation and the TorchRL face without touching src/."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import textwrap
+
+import numpy as np
+import pytest
+
+from drs_torchrl.contract import Kin
+from drs_torchrl.envs.core import EVAL_SEEDS, SCENARIOS, MASCSSimulation
+from drs_torchrl.envs.road import Road
+from drs_torchrl.envs.scenarios import (
+    CAR_LEN, SCENARIO_CLASSES, Placement, Scenario, ScenarioAPI, ScenarioSpec, Variant, eval_seeds, formation,
+    get_scenario, register_scenario, scenario_names, scenario_spec, unregister_scenario,
+)
+from drs_torchrl.sumo_nets import NETS_DIR
+from drs_torchrl.sumo_nets.build import SCENARIO_NETS, build_net
+
+NAME = "straight2"
+
+
+@dataclasses.dataclass(kw_only=True)
+class LeadVariant(Variant):
+    speed: float
+    brake_time: float
+    lead: Placement
+
+
+class BrakingLead(Scenario):
+    """Two AVs behind a lead on a straight 2-lane road; the lead brakes at 6 m/s^2 at ``brake_time``."""
+
+    hazard_steps = 60
+    v_des = 12.0
+    av_edges = ("AB",)
+    goal_x = 280.0
+
+    def max_participants(self, n_av):
+        return n_av + 1
+
+    def sample(self, rng, n_av):
+        speed = self.u(rng, "speed")
+        lanes, pos = formation(rng, n_av, 2, 60.0, 0, (12.0, 20.0), (-15.0, -5.0))
+        return LeadVariant(speed=speed, brake_time=self.u(rng, "brake_time"),
+                           av=[Placement(ln, x, speed) for ln, x in zip(lanes, pos)],
+                           lead=Placement(0, 60.0 + self.u(rng, "gap") + CAR_LEN, speed), state={"v": speed})
+
+    def populate(self, sim: ScenarioAPI, v):
+        sim.place("lead", v.lead)
+
+    def after_insert(self, sim: ScenarioAPI, v):
+        sim.api.vehicle.setLaneChangeMode("lead", 0)
+        sim.api.vehicle.setSpeed("lead", v.speed)
+
+    def control(self, sim: ScenarioAPI, v):
+        if sim.t * sim.step_length + 1e-9 < v.brake_time or "lead" not in sim.api.vehicle.getIDList():
+            return
+        v.state["v"] = max(v.state["v"] - 6.0 * sim.step_length, 0.0)
+        sim.api.vehicle.setSpeedMode("lead", 0)
+        sim.api.vehicle.setSpeed("lead", v.state["v"])
+
+
+@pytest.fixture(scope="module")
+def spec(tmp_path_factory):
+    d = tmp_path_factory.mktemp("straight2")
+    (d / f"{NAME}.nod.xml").write_text(textwrap.dedent("""\
+        <nodes>
+            <node id="A" x="0" y="0" type="priority"/>
+            <node id="B" x="300" y="0" type="priority"/>
+        </nodes>"""))
+    (d / f"{NAME}.edg.xml").write_text(textwrap.dedent("""\
+        <edges>
+            <edge id="AB" from="A" to="B" numLanes="2" speed="20" width="3.2"/>
+        </edges>"""))
+    (d / f"{NAME}.add.xml").write_text('<additional><route id="r_main" edges="AB"/></additional>')
+    s = ScenarioSpec(name=NAME, scenario=BrakingLead, net_file=d / f"{NAME}.net.xml",
+                     additional_files=(NETS_DIR / "vtypes.add.xml", d / f"{NAME}.add.xml"), lane_width=3.2,
+                     horizon=120, eval_offset=900_000, net_sources=d,
+                     defaults={"speed": (10.0, 12.0), "gap": (20.0, 30.0), "brake_time": (1.0, 2.0)})
+    register_scenario(s)
+    build_net(NAME)
+    yield s
+    unregister_scenario(NAME)
+
+
+def test_new_scenario_registers_and_builds(spec):
+    assert get_scenario(NAME) is spec and scenario_spec(NAME).lane_width == 3.2
+    assert NAME in scenario_names() and SCENARIO_CLASSES[NAME] is BrakingLead
+    assert BrakingLead.spec is spec and BrakingLead.horizon == 120 and BrakingLead.name == NAME
+    assert spec.net_file.is_file()
+    assert eval_seeds(NAME, 3) == (1_900_000, 1_900_001, 1_900_002)
+    # the shipped set stays the four MASCS scenarios
+    assert SCENARIOS == ("lveb", "opi", "rpc", "ij") and NAME not in EVAL_SEEDS and NAME not in SCENARIO_NETS
+    road = Road.from_net(spec.net_file, "AB")
+    assert road.lane_width == spec.lane_width and len(road.lane_y) == 2
+
+
+def test_new_scenario_runs_an_episode(spec):
+    sim = MASCSSimulation(NAME, n_av=2, obs_mode="local", decision_interval=2)
+    try:
+        obs = sim.reset(seed=eval_seeds(NAME, 1)[0])
+        assert sim.max_nodes == 3 and obs["node_mask"][:, :3].all()
+        ids, w = sim.world_kinematics()
+        assert ids == ["av_0", "av_1", "lead"]
+        assert w[2, Kin.X] - w[0, Kin.X] - CAR_LEN == pytest.approx(sim._variant.lead.pos - 60.0 - CAR_LEN, abs=0.05)
+        lead_v, rng = [], np.random.default_rng(0)
+        while sim.alive.any() and sim.t < 60:
+            res = sim.step(np.array([rng.choice(np.flatnonzero(m)) for m in obs["action_mask"]]))
+            obs = res.obs
+            assert np.isfinite(res.reward).all() and np.isfinite(res.safety_reward).all()
+            ids, w = sim.world_kinematics()
+            if "lead" in ids:
+                lead_v.append(w[ids.index("lead"), Kin.SPEED])
+        assert min(lead_v) < max(lead_v) - 3.0  # the lead really braked
+    finally:
+        sim.close()
+
+
+def test_new_scenario_through_the_torchrl_face(spec):
+    from torchrl.envs.utils import check_env_specs
+
+    from drs_torchrl.envs import MASCSEnv, MaskedRandomPolicy
+
+    env = MASCSEnv(NAME, n_av=2, horizon=20, seed=0)
+    try:
+        check_env_specs(env, seed=0)
+        td = env.rollout(10, MaskedRandomPolicy(seed=0))
+        assert td["agents", "action"].shape == (10, 2)
+    finally:
+        env.close()
+
+
+def test_registry_guards(spec):
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        spec.horizon = 5
+    with pytest.raises(ValueError, match="already registered"):
+        register_scenario(dataclasses.replace(spec, horizon=99))
+    with pytest.raises(ValueError, match="eval_offset 0 .* taken by 'lveb'"):
+        register_scenario(dataclasses.replace(spec, name="other", eval_offset=0))
+    with pytest.raises(ValueError, match="multiple of"):
+        dataclasses.replace(spec, eval_offset=123)
+    with pytest.raises(ValueError, match="unknown scenario 'nope'"):
+        get_scenario("nope")
+    assert "other" not in scenario_names()
+
+
+@pytest.mark.parametrize("name", ["lveb", "opi", "rpc", "ij"])
+def test_shipped_specs_match_their_nets(name):
+    s = scenario_spec(name)
+    road = Road.from_net(s.net_file, s.scenario.av_edges[0])
+    assert s.lane_width == road.lane_width
+    assert math.isclose(s.road_heading, 0.0) and s.step_length == 0.1
+    assert s.eval_offset == 10_000 * SCENARIOS.index(name) and EVAL_SEEDS[name][0] == 1_000_000 + s.eval_offset
+    assert s.scenario.horizon == s.horizon and dict(s.scenario.defaults) == dict(s.defaults)
