@@ -115,7 +115,7 @@ def bench_raw(scenario: str, n_av: int, seeds: list[int], plans, worlds) -> tupl
                     V.setSpeed(agents[i], float(v))
                 sim.alive[:] = alive
                 sim.t = k
-                sim.scenario.control(sim, variant)  # the scenario's trigger calls (lead braking, releases, cut-in)
+                sim.scenario.control(sim.scenario_api, variant)  # the trigger calls (lead braking, releases, cut-in)
                 api.simulationStep()
                 parked = sim._parked  # the core reads parked cars once and caches them
                 for vid in V.getIDList():

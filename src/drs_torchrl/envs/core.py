@@ -319,6 +319,8 @@ class MASCSSimulation:
         nearest in (acceleration, steering). Rewards of both kinds are summed over the sub-steps; collision,
         off-road and arrival flags are OR-ed (``collided_with`` keeps the first contact); speed and accelerations
         are means over the sub-steps each AV was alive; the episode ends at the first sub-step where it ends.
+        Only the state the decision ends in is observed: the sub-steps update the mask and the conflict of the
+        safety reward (:meth:`_decide`) but skip the graph views (:meth:`_graph`), which are built once at the end.
         """
         A, k = self.n_av, self.decision_interval
         task, safe = np.zeros(A, dtype=np.float32), np.zeros(A, dtype=np.float32)
@@ -332,7 +334,7 @@ class MASCSSimulation:
             if sub:
                 a = _nearest_legal(a, self._mask)
             alive0 = self.alive.copy()
-            res = self._advance(a)
+            res = self._advance(a, observe=False)
             task += res.reward
             safe += res.safety_reward
             alive_steps += alive0
@@ -348,10 +350,10 @@ class MASCSSimulation:
         info = {n: (info_sum[n] / np.maximum(alive_steps, 1)).astype(np.float32) for n in info_sum}
         info.update(flags, collided_with=coll_with, collided_ahead=coll_ahead)
         info = {n: info[n] for n in INFO_FIELDS}
-        return StepResult(res.obs, task, safe, res.terminated, res.truncated, info)
+        return StepResult(self._graph(self._last_nb), task, safe, res.terminated, res.truncated, info)
 
-    def _advance(self, act: np.ndarray) -> StepResult:
-        """One simulation step with already validated actions."""
+    def _advance(self, act: np.ndarray, observe: bool = True) -> StepResult:
+        """One simulation step with already validated actions (``observe=False``: no graph views in ``obs``)."""
         A, sc, avs, dt = self.n_av, self.scenario, self.avs, self.step_length
         live = np.flatnonzero(self.alive)
         sumo_driven = self.av_driver == "sumo"
@@ -408,7 +410,7 @@ class MASCSSimulation:
         if done.any():
             self._read_world()
             nb = None
-        obs = self._observe(nb)
+        obs = self._observe(nb) if observe else self._decide(nb)
         info = {
             "speed": np.where(was_alive, s[:, 3], 0.0).astype(np.float32),
             "lat_accel": np.where(was_alive, lat_acc, 0.0).astype(np.float32),
@@ -434,17 +436,28 @@ class MASCSSimulation:
     def _observe(self, nb=None) -> dict[str, np.ndarray]:
         """The observation of the current world (``nb``: its neighbour features when already computed); keeps the
         mask and the safety reward's conflict of this state for the next step."""
-        world, avs = self.world, self.avs
+        self._decide(nb)
+        return self._graph(self._last_nb)
+
+    def _decide(self, nb=None) -> None:
+        """Keeps the action mask and the safety reward's conflict of the current world for the next (sub-)step."""
+        world = self.world
         w, na, live = world.w, world.n_live, world.live
         if nb is None:
             nb = neighbour_features(w, self.lane_width)
+        self._last_nb = nb
+        self._decision = _Decision(self._action_mask(), conflicts(w, na, live, self.n_av, self.scenario.safety_kind,
+                                                                  nb.obstacle), world)
+
+    def _graph(self, nb) -> dict[str, np.ndarray]:
+        """The graph views and action mask of the current world (after :meth:`_decide` on it, ``nb`` its features)."""
+        world, avs = self.world, self.avs
+        w, na, live = world.w, world.n_live, world.live
         dist, adj, vis = perception(w, na, world.parked, self.obs_mode)
         lane_c = self.road.lane_centre(avs.lane[live])
         base = node_features(w, world.lane, na, nb.features, (w[:na, Kin.Y] - lane_c) / self.lane_width)
         obs = graph_views(w, base, dist, adj, vis, live, self.n_av, self.max_nodes, lane_c)
-        mask = self._action_mask()
-        self._decision = _Decision(mask, conflicts(w, na, live, self.n_av, self.scenario.safety_kind, nb.obstacle), world)
-        obs["action_mask"] = mask.copy()
+        obs["action_mask"] = self._decision.mask.copy()
         return obs
 
     def _action_mask(self) -> np.ndarray:
