@@ -1,29 +1,21 @@
 """The simulation core shared by the PettingZoo and TorchRL faces: SUMO + AV bicycle model + graph observations.
 
-:class:`MASCSSimulation` runs one scenario of the multi-agent safety-critical scenario set (MASCS) in SUMO. AVs are
-moved by the bicycle model of :mod:`drs_torchrl.envs.actions` (``moveToXY`` + ``setSpeed`` with SUMO's own safety
-checks off); SUMO drives background vehicles (BVs) and pedestrians; scenario triggers (lead braking, pedestrian
-release, cut-in) come from :mod:`drs_torchrl.envs.scenarios`. Collisions are detected with our own oriented-box test
-(:func:`drs_torchrl.geometry.boxes_overlap`), all AV-participant pairs at once.
+:class:`MASCSSimulation` runs one registered scenario (:mod:`drs_torchrl.envs.scenarios`; the MASCS set is
+:data:`SCENARIOS`) in SUMO. AVs are moved by the bicycle model of :mod:`drs_torchrl.envs.actions` (``moveToXY`` +
+``setSpeed`` with SUMO's own safety checks off); SUMO drives background vehicles (BVs) and pedestrians; the
+scenario's triggers (lead braking, pedestrian release, cut-in) fire every step. The class only coordinates the rooms
+of the core, each of one concern:
 
-Observations are ego-centric per AV (node 0 = the viewing AV, then the other AVs, BVs, pedestrians, then padding):
-
-* ``nodes`` f32 ``[A, N, 24]``, every entry in ``[-1, 1]``: ``(x - x_ego)/100, (y - y_ego)/100`` (clipped),
-  ``heading/pi`` (wrapped to ``[-pi, pi)``), ``speed/20`` (clipped), lane one-hot (3: the
-  participant's driving lane counted from the right, lanes beyond the third map to the third; zeros off the driving
-  lanes), type one-hot (AV, BV, pedestrian), then for vehicles ``(gap/50, clip((v_j - v)/20))`` to the nearest participant
-  in each of front, rear, left-front, left-rear, right-front, right-rear within 50 m (defaults 1 and 0);
-  pedestrians keep zeros there; then (beyond the paper's 22, see :class:`~drs_torchrl.contract.NodeFeat`) the
-  longitudinal acceleration / 10 m/s^2 (clipped; vehicles: brake lights / V2V) and, for AVs, the lateral offset of
-  the box centre from the centre of the nearest driving lane / lane width.
-* ``adjacency`` f32 ``[A, N, N]``: 1 between participants at most ``SENSING_RANGE`` apart, and between all AVs (V2V);
-  symmetric, **no self loops** (add them in the GCN).
-* ``node_mask`` bool ``[A, N]``; ``kinematics`` f32 ``[A, N, KIN_FEATURES]`` (columns of :class:`~drs_torchrl.contract.Kin`,
-  SI units, world frame); ``action_mask`` bool ``[A, 23]``.
-
-Sensing: an AV perceives participants within ``SENSING_RANGE`` whose line of sight (centre to centre) is not blocked
-by a parked vehicle's box. ``obs_mode="local"``: the own perception only; ``"fused"``: the union over all live AVs
-(V2V), all live AVs always included.
+==================  ==========================================================================================
+``road.py``         drivable area: ``on_road``, ``off_road_distance``, the AV road's lane index / centres
+``world.py``        the AV state, the world read from SUMO each step, oriented-box collisions
+``observation.py``  neighbour features, sensing / line of sight, graph views (their layout), reward conflicts
+``masks.py``        one function per action constraint (``CONSTRAINT_FNS``) combined by ``action_mask``
+``rewards.py``      the one reward definition (task and safety reward terms)
+``driver.py``       the SUMO calls for the AVs (command line, modes, ``moveToXY``, SUMO-driven reading)
+``stepping.py``     ``StepResult`` and the action repeat of ``decision_interval``
+``scenarios/``      the scenario registry, the scenario classes and the ``ScenarioAPI`` their hooks get
+==================  ==========================================================================================
 
 Examples:
     >>> import numpy as np
@@ -38,31 +30,31 @@ Examples:
     >>> sim.close()
 """
 
-
 from __future__ import annotations
 
 import pathlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from drs_torchrl.contract import INFO_FIELDS, N_ACTIONS, Kin, NodeKind
+from drs_torchrl.contract import INFO_FIELDS, N_ACTIONS, Kin
 from drs_torchrl.envs import rewards as R
 from drs_torchrl.envs._util import wrap
 from drs_torchrl.envs.actions import ACTION_TABLE, bicycle_step
 from drs_torchrl.envs.backends import BACKENDS, SumoBackend
 from drs_torchrl.envs.driver import configure_av, move_avs, read_sumo_driven, remove_vehicle, sumo_args
-from drs_torchrl.envs.masks import (  # noqa: F401 - re-exported (the constraint constants lived here)
+from drs_torchrl.envs.masks import (  # noqa: F401 - the constraint constants are re-exported (they lived here)
     LANE_CHANGE_COOLDOWN, LATERAL_HORIZON, LATERAL_MARGIN, MAX_HEADING_DEV, RECOVERY_STEPS, ROAD_LOOKAHEAD, MaskState,
     action_mask, side_occupancy,
 )
-from drs_torchrl.envs.masks import nearest_legal as _nearest_legal
+from drs_torchrl.envs.masks import nearest_legal as _nearest_legal  # noqa: F401 - re-exported
 from drs_torchrl.envs.observation import SENSING_RANGE, conflicts, graph_views, neighbour_features, node_features, perception
 from drs_torchrl.envs.road import Road
 from drs_torchrl.envs.scenarios import (  # noqa: F401 - SCENARIOS and the seeds are re-exported
     EVAL_BASE, EVAL_SEEDS, SCENARIOS, Scenario, ScenarioAPI, eval_seeds, get_scenario, train_seed,
 )
-from drs_torchrl.envs.validation import as_action_array
+from drs_torchrl.envs.stepping import StepResult, repeat_action
+from drs_torchrl.envs.validation import as_action_array, check_choice, check_count
 from drs_torchrl.envs.world import AVState, World, WorldReader, centre_pose, detect_collisions
 
 __all__ = [
@@ -85,22 +77,12 @@ CONSTRAINTS = ("a", "b", "c", "d", "f")
 CRASH_PENALTIES = ("severity", "flat")
 #: the paper's constraint set (a)-(d) (plus (e) in the DCZ annotator)
 PAPER_CONSTRAINTS = ("a", "b", "c", "d")
-@dataclass
-class StepResult:
-    """What :meth:`MASCSSimulation.step` returns (all arrays indexed by AV, ``A = n_av``)."""
-
-    obs: dict[str, np.ndarray]
-    reward: np.ndarray
-    safety_reward: np.ndarray
-    terminated: np.ndarray
-    truncated: np.ndarray
-    info: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 @dataclass
 class _Decision:
-    """What the env keeps from the state an action is chosen in: its mask, the safety reward's conflict (the TTC
-    search of the braking reward runs lazily in the step, only when an AV brakes) and that state's world."""
+    """What the env keeps of the state an action is chosen in: its mask, the safety reward's conflict (the TTC search
+    of the braking reward runs lazily in the step, only when an AV brakes) and that state's world."""
 
     mask: np.ndarray
     conflict: dict[str, np.ndarray]
@@ -180,15 +162,11 @@ class MASCSSimulation:
         **scenario_overrides,
     ) -> None:
         self.spec = spec = get_scenario(scenario)
-        if isinstance(n_av, bool) or not isinstance(n_av, (int, np.integer)) or not 1 <= n_av <= MAX_AVS:
+        if check_count(n_av, 1, MAX_AVS) is None:
             raise ValueError(f"n_av must be an integer in 1..{MAX_AVS}, got {n_av!r}")
-        if obs_mode not in OBS_MODES:
-            raise ValueError(f"unknown obs_mode {obs_mode!r}; expected one of {OBS_MODES}")
-        if backend not in BACKENDS:
-            raise ValueError(f"unknown backend {backend!r}; expected one of {BACKENDS}")
-        if av_driver not in AV_DRIVERS:
-            raise ValueError(f"unknown av_driver {av_driver!r}; expected one of {AV_DRIVERS}")
-        self.av_driver = av_driver
+        self.obs_mode = check_choice("obs_mode", obs_mode, OBS_MODES)
+        check_choice("backend", backend, BACKENDS)
+        self.av_driver = check_choice("av_driver", av_driver, AV_DRIVERS)
         bad = [c for c in constraints if c not in CONSTRAINTS]
         if bad:
             raise ValueError(f"unknown constraints {bad}; expected a subset of {CONSTRAINTS}")
@@ -202,57 +180,44 @@ class MASCSSimulation:
             )
         self.n_av = int(n_av)
         self.agents: tuple[str, ...] = tuple(f"av_{i}" for i in range(self.n_av))
-        self.obs_mode = obs_mode
         self.constraints = tuple(constraints)
         self.max_nodes = int(max_nodes) if max_nodes is not None else self.scenario.max_participants(self.n_av)
         if self.max_nodes < self.n_av:
             raise ValueError(f"max_nodes={self.max_nodes} must be at least n_av={self.n_av}")
-        self.horizon = int(horizon) if horizon is not None else self.scenario.horizon
+        self.horizon = int(horizon) if horizon is not None else spec.horizon
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
-        if isinstance(decision_interval, bool) or not isinstance(decision_interval, (int, np.integer)) or decision_interval < 1:
+        if check_count(decision_interval, 1) is None:
             raise ValueError(f"decision_interval must be an integer >= 1 (simulation steps per action), got {decision_interval!r}")
         self.decision_interval = int(decision_interval)
-        if crash_penalty not in CRASH_PENALTIES:
-            raise ValueError(f"unknown crash_penalty {crash_penalty!r}; expected one of {CRASH_PENALTIES}")
-        self.crash_penalty = crash_penalty
+        self.crash_penalty = check_choice("crash_penalty", crash_penalty, CRASH_PENALTIES)
         self.backend = SumoBackend(backend, gui=gui, owner=f"MASCSSimulation({scenario!r}, n_av={n_av}) id={id(self):#x}")
         self.road = Road.from_net(self.net_file, self.scenario.av_edges[0])
         self.lane_y, self.lane_width = self.road.lane_y, self.road.lane_width
-        self.on_road, self.off_road_distance = self.road.on_road, self.road.off_road_distance
-        self.av_lane_index = self.road.lane_index
+        self.on_road, self.off_road_distance, self.av_lane_index = (
+            self.road.on_road, self.road.off_road_distance, self.road.lane_index)
         self.reader = WorldReader(self.step_length, self.scenario.first_drive_lane)
-        self.avs = AVState.empty(self.n_av)
-        self.world = World.empty()
+        self.avs, self.world = AVState.empty(self.n_av), World.empty()
         self.alive = np.zeros(self.n_av, dtype=bool)
         self.t = 0
         self._seed: int | None = None
+        #: the narrow face of this simulation the scenario's hooks get
         self.scenario_api = ScenarioAPI(self)
+        # the scenario-facing calls, kept on the simulation for existing callers
+        self.add_vehicle, self.add_person, self.time_to_arrival = (
+            self.scenario_api.add_vehicle, self.scenario_api.add_person, self.scenario_api.time_to_arrival)
 
-    # ------------------------------------------------------------------ SUMO access used by the scenarios
     @property
     def api(self):
         """The TraCI API of the live simulation (libsumo module or traci connection)."""
         return self.backend.api
-
-    def add_vehicle(self, vid: str, route: str, vtype: str, lane: int, pos: float, speed: float) -> None:
-        """Insert a vehicle now (see :meth:`ScenarioAPI.add_vehicle`)."""
-        self.scenario_api.add_vehicle(vid, route, vtype, lane, pos, speed)
-
-    def add_person(self, pid: str, edges: list[str], pos: float, speed: float = 0.0, arrival_pos: float = -1) -> None:
-        """Insert a pedestrian (see :meth:`ScenarioAPI.add_person`)."""
-        self.scenario_api.add_person(pid, edges, pos, speed, arrival_pos)
-
-    def time_to_arrival(self, x_target: float, lanes=None) -> float:
-        """Smallest time (s) any live AV needs to reach ``x_target`` (see :meth:`ScenarioAPI.time_to_arrival`)."""
-        return self.scenario_api.time_to_arrival(x_target, lanes)
 
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
         """Start a new episode (a random variant of the scenario drawn from ``seed``); returns the observation."""
         if seed is None:
             seed = int(np.random.SeedSequence().generate_state(1)[0]) % EVAL_BASE
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        if check_count(seed, 0) is None:
             raise ValueError(f"seed must be a non-negative integer or None, got {seed!r}")
         self._seed = int(seed)
         rng = np.random.default_rng(self._seed)
@@ -262,7 +227,7 @@ class MASCSSimulation:
         self.t = 0
         self.alive = np.ones(self.n_av, dtype=bool)
         self.reader.reset()
-        self.avs = AVState.empty(self.n_av)
+        self.avs = avs = AVState.empty(self.n_av)
         ctx.added.clear()
         self._variant = sc.sample(rng, self.n_av)
         sc.populate(ctx, self._variant)
@@ -277,7 +242,6 @@ class MASCSSimulation:
                 f"SUMO did not insert {missing} at reset of {sc.name!r} (seed {seed}): the placement of the "
                 "variant overlaps; check the scenario's position ranges"
             )
-        avs = self.avs
         for i, av in enumerate(self.agents):
             configure_av(self.api, av, self.av_driver, sc.v_max, sc.v_des)
             avs.length[i], avs.width[i] = V.getLength(av), V.getWidth(av)
@@ -289,7 +253,7 @@ class MASCSSimulation:
 
     def step(self, actions) -> StepResult:
         """Apply one action per AV (int64 ``[A]``), advance SUMO by one decision step (``decision_interval``
-        simulation steps, see :meth:`_advance_repeated`) and return the result."""
+        simulation steps, see :func:`~drs_torchrl.envs.stepping.repeat_action`) and return the result."""
         if not self.backend.live or self._seed is None:
             raise RuntimeError("call reset() before step()")
         if self.t >= self.horizon or not self.alive.any():
@@ -309,46 +273,8 @@ class MASCSSimulation:
                 )
         if self.decision_interval == 1:
             return self._advance(act)
-        return self._advance_repeated(act)
-
-    def _advance_repeated(self, act: np.ndarray) -> StepResult:
-        """Hold each AV's action for ``decision_interval`` simulation steps (action repeat).
-
-        Every sub-step re-checks the mask of the state it starts from: an action that became illegal (e.g.
-        accelerating at ``v_max``, constraint (f) after a neighbour moved alongside) is replaced by the legal action
-        nearest in (acceleration, steering). Rewards of both kinds are summed over the sub-steps; collision,
-        off-road and arrival flags are OR-ed (``collided_with`` keeps the first contact); speed and accelerations
-        are means over the sub-steps each AV was alive; the episode ends at the first sub-step where it ends.
-        """
-        A, k = self.n_av, self.decision_interval
-        task, safe = np.zeros(A, dtype=np.float32), np.zeros(A, dtype=np.float32)
-        info_sum = {n: np.zeros(A) for n in ("speed", "lat_accel", "lon_accel")}
-        flags = {n: np.zeros(A, dtype=bool) for n in ("collided", "off_road", "arrived")}
-        coll_with = np.zeros(A, dtype=np.int64)
-        coll_ahead = np.zeros(A, dtype=bool)
-        alive_steps = np.zeros(A)
-        a = act.copy()
-        for sub in range(k):
-            if sub:
-                a = _nearest_legal(a, self._mask)
-            alive0 = self.alive.copy()
-            res = self._advance(a)
-            task += res.reward
-            safe += res.safety_reward
-            alive_steps += alive0
-            for n in info_sum:
-                info_sum[n] += np.where(alive0, res.info[n], 0.0)
-            for n in flags:
-                flags[n] |= res.info[n]
-            first = coll_with == 0
-            coll_ahead = np.where(first, res.info["collided_ahead"], coll_ahead)
-            coll_with = np.where(first, res.info["collided_with"], coll_with)
-            if not self.alive.any() or self.t >= self.horizon:
-                break
-        info = {n: (info_sum[n] / np.maximum(alive_steps, 1)).astype(np.float32) for n in info_sum}
-        info.update(flags, collided_with=coll_with, collided_ahead=coll_ahead)
-        info = {n: info[n] for n in INFO_FIELDS}
-        return StepResult(res.obs, task, safe, res.terminated, res.truncated, info)
+        return repeat_action(self._advance, act, self.decision_interval, lambda: self._mask, lambda: self.alive,
+                             lambda: not self.alive.any() or self.t >= self.horizon)
 
     def _advance(self, act: np.ndarray) -> StepResult:
         """One simulation step with already validated actions."""
@@ -393,11 +319,9 @@ class MASCSSimulation:
         front_gap[world.live] = nb.front_gap[: world.n_live]
         task = R.task_reward(col.collided | off_road, s[:, 3], sc.v_des, front_gap, lon_acc, lat_acc,
                              impact_speed=col.impact_speed if self.crash_penalty == "severity" else None)
-        pre = self._decision
-        c = pre.conflict
+        c, pre = self._decision.conflict, self._decision.world
         if sc.safety_kind == "brake" and (acc[live] < 0).any():
-            w0 = pre.world
-            c = conflicts(w0.w, w0.n_live, w0.live, A, sc.safety_kind, ttc=True)
+            c = conflicts(pre.w, pre.n_live, pre.live, A, sc.safety_kind, ttc=True)
         safe = R.safety_reward(task, sc.safety_kind, gap=c["gap"], ttc=c["ttc"], closing_speed=c["closing"],
                                obstacle_lat=c["lat"], steer=steer, accel=acc)
         task = np.where(was_alive, task, 0.0).astype(np.float32)
@@ -457,7 +381,7 @@ class MASCSSimulation:
         """Constraint (f)'s side occupancy ``[L, 2]`` (see :func:`~drs_torchrl.envs.masks.side_occupancy`)."""
         return side_occupancy(self.world, len(live), self.scenario.road_heading, self.lane_width)
 
-    # compatibility views of the state (tests and benchmarks read them)
+    # views of the state under their earlier names (tests, benchmarks and docs scripts read them)
     _av = property(lambda self: self.avs.pose)
     _av_len = property(lambda self: self.avs.length)
     _av_wid = property(lambda self: self.avs.width)
@@ -466,20 +390,9 @@ class MASCSSimulation:
 
     # ------------------------------------------------------------------ misc
     def participants(self) -> dict:
-        """Current world state for rendering: ``{"net_file": Path, "t": int, "participants": {id: {...}}}``.
-
-        Each participant has ``kind`` (a :class:`NodeKind` name), ``x, y`` (box centre, m), ``heading`` (rad, CCW from
-        +x), ``length``, ``width`` (m), ``speed`` (m/s) and ``parked`` (bool).
-        """
-        out = {}
-        for k, pid in enumerate(self.world.ids):
-            r = self.world.w[k]
-            out[pid] = {
-                "kind": NodeKind(int(r[Kin.KIND])).name, "x": float(r[Kin.X]), "y": float(r[Kin.Y]),
-                "heading": float(r[Kin.HEADING]), "length": float(r[Kin.LENGTH]), "width": float(r[Kin.WIDTH]),
-                "speed": float(r[Kin.SPEED]), "parked": bool(self.world.parked[k]),
-            }
-        return {"net_file": self.net_file, "t": self.t, "participants": out}
+        """Current world state for rendering: ``{"net_file": Path, "t": int, "participants": {id: {...}}}``
+        (see :meth:`~drs_torchrl.envs.world.World.records`)."""
+        return {"net_file": self.net_file, "t": self.t, "participants": self.world.records()}
 
     def world_kinematics(self) -> tuple[list[str], np.ndarray]:
         """Ground-truth ids and kinematics ``[M, KIN_FEATURES]`` of every participant (AVs, BVs, pedestrians)."""

@@ -7,7 +7,26 @@
 * :func:`graph_views`: the ego-centric graph views ``nodes``, ``adjacency``, ``node_mask``, ``kinematics``.
 * :func:`conflicts`: the per-AV conflict the safety reward of the next transition is computed from.
 
-All functions return values (no state); the layout of the views is described in :mod:`drs_torchrl.envs.core`.
+All functions return values (no state).
+
+Observations are ego-centric per AV (node 0 = the viewing AV, then the other AVs, BVs, pedestrians, then padding):
+
+* ``nodes`` f32 ``[A, N, 24]``, every entry in ``[-1, 1]``: ``(x - x_ego)/100, (y - y_ego)/100`` (clipped),
+  ``heading/pi`` (wrapped to ``[-pi, pi)``), ``speed/20`` (clipped), lane one-hot (3: the
+  participant's driving lane counted from the right, lanes beyond the third map to the third; zeros off the driving
+  lanes), type one-hot (AV, BV, pedestrian), then for vehicles ``(gap/50, clip((v_j - v)/20))`` to the nearest participant
+  in each of front, rear, left-front, left-rear, right-front, right-rear within 50 m (defaults 1 and 0);
+  pedestrians keep zeros there; then (beyond the paper's 22, see :class:`~drs_torchrl.contract.NodeFeat`) the
+  longitudinal acceleration / 10 m/s^2 (clipped; vehicles: brake lights / V2V) and, for AVs, the lateral offset of
+  the box centre from the centre of the nearest driving lane / lane width.
+* ``adjacency`` f32 ``[A, N, N]``: 1 between participants at most ``SENSING_RANGE`` apart, and between all AVs (V2V);
+  symmetric, **no self loops** (add them in the GCN).
+* ``node_mask`` bool ``[A, N]``; ``kinematics`` f32 ``[A, N, KIN_FEATURES]`` (columns of :class:`~drs_torchrl.contract.Kin`,
+  SI units, world frame); ``action_mask`` bool ``[A, 23]``.
+
+Sensing: an AV perceives participants within ``SENSING_RANGE`` whose line of sight (centre to centre) is not blocked
+by a parked vehicle's box. ``obs_mode="local"``: the own perception only; ``"fused"``: the union over all live AVs
+(V2V), all live AVs always included.
 
 Examples:
     >>> import numpy as np

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["as_action_array", "check_horizon"]
+__all__ = ["as_action_array", "check_horizon", "check_choice", "check_count"]
 
 
 def as_action_array(actions: Any, agents: Sequence[str]) -> np.ndarray:
@@ -69,3 +69,30 @@ def check_horizon(horizon: Any) -> int | None:
         f"horizon must be a whole number of env steps >= 1 (0.1 s each), got horizon={horizon!r}; e.g. horizon=300 "
         "(30 s), or None for the scenario's default."
     )
+
+
+def check_choice(name: str, value: Any, choices: Sequence) -> Any:
+    """``value`` if it is one of ``choices``, else ``ValueError("unknown <name> ...; expected one of ...")``.
+
+    Examples:
+        >>> from drs_torchrl.envs.validation import check_choice
+        >>> check_choice("obs_mode", "local", ("fused", "local"))
+        'local'
+    """
+    if value not in choices:
+        raise ValueError(f"unknown {name} {value!r}; expected one of {tuple(choices)}")
+    return value
+
+
+def check_count(value: Any, lo: int, hi: int | None = None) -> int | None:
+    """``value`` as an int if it is an integer (not a bool) in ``lo..hi`` (no upper bound for ``hi=None``), else
+    ``None`` (the caller raises its own message).
+
+    Examples:
+        >>> from drs_torchrl.envs.validation import check_count
+        >>> check_count(3, 1, 4), check_count(True, 1, 4), check_count(5, 1)
+        (3, None, 5)
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo or (hi is not None and value > hi):
+        return None
+    return int(value)

@@ -99,6 +99,19 @@ class World:
         return cls(np.zeros((0, KIN_FEATURES)), [], np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), 0, 0, 0,
                    np.zeros(0, dtype=bool))
 
+    def records(self) -> dict[str, dict]:
+        """``{id: {...}}`` per participant (for rendering): ``kind`` (a :class:`NodeKind` name), ``x, y`` (box centre,
+        m), ``heading`` (rad, CCW from +x), ``length``, ``width`` (m), ``speed`` (m/s) and ``parked`` (bool)."""
+        out = {}
+        for k, pid in enumerate(self.ids):
+            r = self.w[k]
+            out[pid] = {
+                "kind": NodeKind(int(r[Kin.KIND])).name, "x": float(r[Kin.X]), "y": float(r[Kin.Y]),
+                "heading": float(r[Kin.HEADING]), "length": float(r[Kin.LENGTH]), "width": float(r[Kin.WIDTH]),
+                "speed": float(r[Kin.SPEED]), "parked": bool(self.parked[k]),
+            }
+        return out
+
 
 @dataclass
 class WorldReader:
