@@ -313,19 +313,8 @@ class MASCSSimulation:
         world = self._read_world()
         col = detect_collisions(world, A)
         arrived = self.alive & ~col.collided & (s[:, 0] >= sc.goal_x)
-        # rewards: following distance after the step, conflict of the state where the action was chosen
         nb = neighbour_features(world.w, self.lane_width)
-        front_gap = np.full(A, np.inf)
-        front_gap[world.live] = nb.front_gap[: world.n_live]
-        task = R.task_reward(col.collided | off_road, s[:, 3], sc.v_des, front_gap, lon_acc, lat_acc,
-                             impact_speed=col.impact_speed if self.crash_penalty == "severity" else None)
-        c, pre = self._decision.conflict, self._decision.world
-        if sc.safety_kind == "brake" and (acc[live] < 0).any():
-            c = conflicts(pre.w, pre.n_live, pre.live, A, sc.safety_kind, ttc=True)
-        safe = R.safety_reward(task, sc.safety_kind, gap=c["gap"], ttc=c["ttc"], closing_speed=c["closing"],
-                               obstacle_lat=c["lat"], steer=steer, accel=acc)
-        task = np.where(was_alive, task, 0.0).astype(np.float32)
-        safe = np.where(was_alive, safe, 0.0).astype(np.float32)
+        task, safe = self._rewards(world, nb, col, off_road, lon_acc, lat_acc, acc, steer, live, was_alive)
         done = col.collided | arrived
         for i in np.flatnonzero(done):
             self._remove_av(i)
@@ -345,6 +334,21 @@ class MASCSSimulation:
         }
         assert tuple(info) == INFO_FIELDS
         return StepResult(obs, task, safe, ~self.alive, self.alive & (self.t >= self.horizon), info)
+
+    def _rewards(self, world, nb, col, off_road, lon_acc, lat_acc, acc, steer, live, was_alive):
+        """Task and safety reward ``[A]`` of a step (:mod:`~drs_torchrl.envs.rewards`): the following distance after
+        the step, the conflict of the state where the action was chosen; 0 for AVs finished before the step."""
+        A, sc = self.n_av, self.scenario
+        front_gap = np.full(A, np.inf)
+        front_gap[world.live] = nb.front_gap[: world.n_live]
+        task = R.task_reward(col.collided | off_road, self.avs.pose[:, 3], sc.v_des, front_gap, lon_acc, lat_acc,
+                             impact_speed=col.impact_speed if self.crash_penalty == "severity" else None)
+        c, pre = self._decision.conflict, self._decision.world
+        if sc.safety_kind == "brake" and (acc[live] < 0).any():
+            c = conflicts(pre.w, pre.n_live, pre.live, A, sc.safety_kind, ttc=True)
+        safe = R.safety_reward(task, sc.safety_kind, gap=c["gap"], ttc=c["ttc"], closing_speed=c["closing"],
+                               obstacle_lat=c["lat"], steer=steer, accel=acc)
+        return np.where(was_alive, task, 0.0).astype(np.float32), np.where(was_alive, safe, 0.0).astype(np.float32)
 
     def _remove_av(self, i: int) -> None:
         self.alive[i] = False

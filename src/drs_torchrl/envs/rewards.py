@@ -40,14 +40,12 @@ from __future__ import annotations
 
 import numpy as np
 
-def _clip(a, lo, hi):
-    """``np.clip`` without its Python-level dispatch (a few microseconds per call on small arrays)."""
-    return np.minimum(np.maximum(a, lo), hi)
+from drs_torchrl.envs._util import clip as _clip
 
 
 __all__ = [
     "C0", "W_VEL", "W_DIST", "W_COMF", "D_MAX", "R_DIST_MAX", "A_LON_REF_ACC", "A_LON_REF_BRAKE", "A_LAT_REF",
-    "SEVERITY_FLOOR", "V_IMPACT", "collision_severity", "W_AVOID", "W_BRAKE", "LAMBDA", "DELTA0", "A0", "EPS", "TTC_HORIZON", "task_reward", "avoid_reward", "brake_reward",
+    "SEVERITY_FLOOR", "V_IMPACT", "collision_severity", "W_AVOID", "W_BRAKE", "LAMBDA", "DELTA0", "A0", "EPS", "TTC_HORIZON", "task_terms", "task_reward", "avoid_reward", "brake_reward",
     "safety_reward",
 ]
 
@@ -89,11 +87,14 @@ def collision_severity(impact_speed) -> np.ndarray:
     return SEVERITY_FLOOR + (1.0 - SEVERITY_FLOOR) * np.minimum(v / V_IMPACT, 1.0)
 
 
-def task_reward(collided, speed, v_des, front_gap, lon_accel, lat_accel, impact_speed=None) -> np.ndarray:
-    """Task reward ``[A]`` (see the module doc). ``front_gap`` is the bumper gap to the participant ahead (m).
+def task_terms(speed, v_des, front_gap, lon_accel, lat_accel) -> dict[str, np.ndarray]:
+    """The named terms of the task reward without a collision, unweighted ``[A]``: ``"velocity"`` (``r_vel``),
+    ``"distance"`` (``r_dist``) and ``"comfort"`` (``r_comf``), see the module doc.
 
-    ``impact_speed`` (m/s per AV, ``inf`` for a flat penalty, e.g. off-road): when given, a collision costs
-    ``C0 * collision_severity(impact_speed)`` instead of the paper's flat ``C0``.
+    Examples:
+        >>> t = task_terms(np.array([5.0]), 10.0, np.array([10.0]), np.array([0.0]), np.array([0.0]))
+        >>> {k: round(float(v[0]), 3) for k, v in t.items()}
+        {'velocity': 0.5, 'distance': -0.08, 'comfort': -0.0}
     """
     v = np.asarray(speed, dtype=np.float64)
     r_vel = _clip(1.0 - np.abs(v - v_des) / v_des, -1.0, 1.0)
@@ -102,7 +103,19 @@ def task_reward(collided, speed, v_des, front_gap, lon_accel, lat_accel, impact_
     a_lon = np.asarray(lon_accel, dtype=np.float64)
     lon_ref = np.where(a_lon >= 0, A_LON_REF_ACC, A_LON_REF_BRAKE)
     r_comf = -np.minimum(0.5 * ((a_lon / lon_ref) ** 2 + (np.asarray(lat_accel) / A_LAT_REF) ** 2), 1.0)
-    r = W_VEL * r_vel + W_DIST * r_dist + W_COMF * r_comf
+    return {"velocity": r_vel, "distance": r_dist, "comfort": r_comf}
+
+
+def task_reward(collided, speed, v_des, front_gap, lon_accel, lat_accel, impact_speed=None) -> np.ndarray:
+    """Task reward ``[A]`` (see the module doc): ``-C0`` (scaled) on a collision, else
+    ``W_VEL * velocity + W_DIST * distance + W_COMF * comfort`` of :func:`task_terms`. ``front_gap`` is the bumper
+    gap to the participant ahead (m).
+
+    ``impact_speed`` (m/s per AV, ``inf`` for a flat penalty, e.g. off-road): when given, a collision costs
+    ``C0 * collision_severity(impact_speed)`` instead of the paper's flat ``C0``.
+    """
+    t = task_terms(speed, v_des, front_gap, lon_accel, lat_accel)
+    r = W_VEL * t["velocity"] + W_DIST * t["distance"] + W_COMF * t["comfort"]
     penalty = C0 if impact_speed is None else C0 * collision_severity(impact_speed)
     return np.where(np.asarray(collided, dtype=bool), -penalty, r).astype(np.float32)
 

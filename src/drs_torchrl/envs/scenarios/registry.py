@@ -136,7 +136,13 @@ def register_scenario(spec: ScenarioSpec, *, replace: bool = False) -> ScenarioS
 
 
 def unregister_scenario(name: str) -> None:
-    """Remove ``name`` from the registry (e.g. a scenario a test registered); unknown names are ignored."""
+    """Remove ``name`` from the registry (e.g. a scenario a test registered); unknown names are ignored.
+
+    Examples:
+        >>> from drs_torchrl.envs.scenarios import scenario_names, unregister_scenario
+        >>> unregister_scenario("not-registered"); len(scenario_names()) >= 4
+        True
+    """
     _REGISTRY.pop(name, None)
 
 
@@ -162,7 +168,13 @@ scenario_spec = get_scenario
 
 
 def scenario_names() -> tuple[str, ...]:
-    """Names of every registered scenario, in registration order (the four MASCS scenarios first)."""
+    """Names of every registered scenario, in registration order (the four MASCS scenarios first).
+
+    Examples:
+        >>> from drs_torchrl.envs.scenarios import scenario_names
+        >>> scenario_names()[:4]
+        ('lveb', 'opi', 'rpc', 'ij')
+    """
     return tuple(_REGISTRY)
 
 
@@ -171,6 +183,11 @@ def eval_seeds(scenario: str, n: int = 200) -> tuple[int, ...]:
     (``1_000_000 + 10_000 * index + k`` for the four MASCS scenarios).
 
     Training seeds (see :func:`train_seed`) are always below 1_000_000, so the two sets are disjoint.
+
+    Examples:
+        >>> from drs_torchrl.envs.scenarios import eval_seeds
+        >>> eval_seeds("opi", 3)
+        (1010000, 1010001, 1010002)
     """
     offset = get_scenario(scenario).eval_offset
     if not 0 < n <= EVAL_RANGE:
@@ -179,5 +196,11 @@ def eval_seeds(scenario: str, n: int = 200) -> tuple[int, ...]:
 
 
 def train_seed(seed: int) -> int:
-    """Map any integer to a training seed (``seed mod 1_000_000``), disjoint from :func:`eval_seeds`."""
+    """Map any integer to a training seed (``seed mod 1_000_000``), disjoint from :func:`eval_seeds`.
+
+    Examples:
+        >>> from drs_torchrl.envs.scenarios import train_seed
+        >>> train_seed(1_000_007)
+        7
+    """
     return int(seed) % EVAL_BASE
