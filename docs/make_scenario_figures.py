@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> None:
     for name in args.scenarios:
         seed = eval_seeds(name, 1)[0]
         path, summary, sc = play_and_save(name, seed, args.max_steps, IMG / f"scenario_{name}.png")
-        description = " ".join(inspect.getdoc(type(sc)).split())  # the scenario definition's own docstring
+        description = " ".join(inspect.getdoc(type(sc)).split("Examples:")[0].split())  # the definition's own docstring
         block = (
             f"{description}\n\n"
             f"![{name}](img/scenario_{name}.png)\n\n"

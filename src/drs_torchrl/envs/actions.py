@@ -34,10 +34,7 @@ from __future__ import annotations
 import numpy as np
 
 from drs_torchrl.contract import N_ACCEL_LEVELS, N_ACTIONS, N_STEER_LEVELS
-
-def _clip(a, lo, hi):
-    """``np.clip`` without its Python-level dispatch (a few microseconds per call on small arrays)."""
-    return np.minimum(np.maximum(a, lo), hi)
+from drs_torchrl.envs._util import clip as _clip
 
 
 __all__ = ["A_MAX", "DELTA_MAX", "WHEELBASE", "ACTION_TABLE", "ACCEL_ACTIONS", "STEER_ACTIONS", "HOLD", "bicycle_step", "make_action_table"]
