@@ -54,7 +54,7 @@ from drs_torchrl.envs.scenarios import (  # noqa: F401 - SCENARIOS and the seeds
     EVAL_BASE, EVAL_SEEDS, SCENARIOS, Scenario, ScenarioAPI, eval_seeds, get_scenario, train_seed,
 )
 from drs_torchrl.envs.stepping import StepResult, repeat_action
-from drs_torchrl.envs.validation import as_action_array, check_choice, check_count
+from drs_torchrl.envs.validation import as_action_array, check_choice, check_count, check_legal_actions
 from drs_torchrl.envs.world import AVState, World, WorldReader, centre_pose, detect_collisions
 
 __all__ = [
@@ -212,6 +212,11 @@ class MASCSSimulation:
         """The TraCI API of the live simulation (libsumo module or traci connection)."""
         return self.backend.api
 
+    @property
+    def variant(self):
+        """The scenario variant of the current episode (a :class:`~drs_torchrl.envs.scenarios.Variant`)."""
+        return self._variant
+
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
         """Start a new episode (a random variant of the scenario drawn from ``seed``); returns the observation."""
@@ -262,15 +267,8 @@ class MASCSSimulation:
         if act.shape != (self.n_av,):
             raise ValueError(f"actions must have shape ({self.n_av},), got {act.shape}")
         act = as_action_array(act, self.agents)  # refuses bools, fractions and NaN instead of casting them
-        for i in np.flatnonzero(self.alive) if self.av_driver != "sumo" else ():  # SUMO's driver: actions ignored
-            a = int(act[i])
-            if not 0 <= a < N_ACTIONS:
-                raise ValueError(f"action {a} of {self.agents[i]} is outside 0..{N_ACTIONS - 1}")
-            if not self._mask[i, a]:
-                raise ValueError(
-                    f"action {a} of {self.agents[i]} is masked (illegal) in this state; legal actions: "
-                    f"{np.flatnonzero(self._mask[i]).tolist()}"
-                )
+        if self.av_driver != "sumo":  # SUMO's driver model: the actions are ignored
+            check_legal_actions(act, self._mask, np.flatnonzero(self.alive), self.agents, N_ACTIONS)
         if self.decision_interval == 1:
             return self._advance(act)
         return repeat_action(self._advance, act, self.decision_interval, lambda: self._mask, lambda: self.alive,

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["as_action_array", "check_horizon", "check_choice", "check_count"]
+__all__ = ["as_action_array", "check_legal_actions", "check_horizon", "check_choice", "check_count"]
 
 
 def as_action_array(actions: Any, agents: Sequence[str]) -> np.ndarray:
@@ -50,6 +50,29 @@ def as_action_array(actions: Any, agents: Sequence[str]) -> np.ndarray:
                              "(ints 0..N-1); pass an integer array (e.g. the policy's (\"agents\", \"action\")), not "
                              "probabilities or rounded values.")
     return flt.astype(np.int64)
+
+
+def check_legal_actions(act: np.ndarray, mask: np.ndarray, rows, agents: Sequence[str], n_actions: int) -> None:
+    """Raise a ``ValueError`` naming the agent when ``act[i]`` of a row ``i`` in ``rows`` is outside
+    ``0..n_actions-1`` or masked out by ``mask[i]``.
+
+    Examples:
+        >>> import numpy as np
+        >>> from drs_torchrl.envs.validation import check_legal_actions
+        >>> check_legal_actions(np.array([1]), np.array([[True, False]]), [0], ["av_0"], 2)
+        Traceback (most recent call last):
+        ...
+        ValueError: action 1 of av_0 is masked (illegal) in this state; legal actions: [0]
+    """
+    for i in rows:
+        a = int(act[i])
+        if not 0 <= a < n_actions:
+            raise ValueError(f"action {a} of {agents[i]} is outside 0..{n_actions - 1}")
+        if not mask[i, a]:
+            raise ValueError(
+                f"action {a} of {agents[i]} is masked (illegal) in this state; legal actions: "
+                f"{np.flatnonzero(mask[i]).tolist()}"
+            )
 
 
 def check_horizon(horizon: Any) -> int | None:
