@@ -80,6 +80,16 @@ class MaskState:
         pose: ``[L, 4]`` box centre x, y, heading, speed. length, width, lc_timer: ``[L]``.
         world: the ground-truth world (constraint (f)); road: the drivable area (constraint (a)).
         v_max, road_heading, step_length: the scenario's speed cap (m/s), road direction (rad) and step (s).
+
+    Examples:
+        >>> import numpy as np
+        >>> from drs_torchrl.envs.road import Road
+        >>> from drs_torchrl.envs.world import World
+        >>> road = Road(np.array([[50.0, 0.0, 0.0, 200.0, 6.4]]), lane_y=np.array([-1.6, 1.6]), lane_width=3.2)
+        >>> ms = MaskState(np.array([[20.0, -1.6, 0.0, 10.0]]), np.array([4.5]), np.array([1.8]), np.array([1e9]),
+        ...                World.empty(), road, v_max=20.0, road_heading=0.0, step_length=0.1)
+        >>> ms.xn.shape, round(float(ms.xn[0, 0]), 3)  # one step at 10 m/s moves the box 1 m
+        ((1, 23), 21.0)
     """
 
     pose: np.ndarray

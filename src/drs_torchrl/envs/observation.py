@@ -72,6 +72,12 @@ class Neighbours(NamedTuple):
             right-front, right-rear (defaults 1 and 0).
         front_gap: ``[M]`` bumper gap (m) to the participant in front (``inf`` without one).
         obstacle: the leading obstacle of the avoidance reward, ``{"gap", "closing", "lat"}`` each ``[M]``.
+
+    Examples:
+        >>> import numpy as np
+        >>> nb = neighbour_features(np.zeros((0, 11)), lane_width=3.2)  # nobody on the road
+        >>> nb.features.shape, nb.front_gap.shape
+        ((0, 12), (0,))
     """
 
     features: np.ndarray

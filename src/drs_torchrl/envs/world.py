@@ -49,6 +49,14 @@ class AVState:
         accel, yaw_rate: longitudinal acceleration (m/s^2) and yaw rate (rad/s) of the last step.
         lane: driving lane of the AV road (0 = rightmost).
         lc_timer: time (s) since the last lane change (constraint (d)).
+
+    Examples:
+        >>> import numpy as np
+        >>> avs = AVState.empty(2)
+        >>> avs.pose[:, 1] = (-4.8, -1.6)
+        >>> avs.update_lanes(lambda y: np.abs(y[:, None] - np.array([-4.8, -1.6])).argmin(1), 0.1)
+        >>> avs.lane.tolist(), avs.lc_timer.tolist()  # av_1 changed lane (from 0): its timer restarts
+        ([0, 1], [1000000000.1, 0.0])
     """
 
     pose: np.ndarray
@@ -83,6 +91,10 @@ class World:
         live: indices of the live AVs (rows ``0..n_live-1`` of ``w``).
         n_live, n_bv, n_ped: row counts.
         parked: bool ``[M]``, parked vehicles (line-of-sight occluders).
+
+    Examples:
+        >>> World.empty().w.shape, World.empty().records()
+        ((0, 11), {})
     """
 
     w: np.ndarray
@@ -123,6 +135,15 @@ class WorldReader:
 
     Attributes:
         parked: ids of the parked vehicles (read once, they do not move; occlude the line of sight).
+
+    Examples:
+        >>> from drs_torchrl.envs.core import MASCSSimulation
+        >>> sim = MASCSSimulation("opi", n_av=2)
+        >>> _ = sim.reset(seed=0)
+        >>> world = sim.reader.read(sim.api, sim.agents, sim.alive, sim.avs, sim.on_road)
+        >>> world.ids[:2], world.n_live, int(world.parked.sum()) == len(sim.reader.parked)
+        (['av_0', 'av_1'], 2, True)
+        >>> sim.close()
     """
 
     step_length: float
@@ -207,7 +228,7 @@ class Collisions:
     """Collisions of one step, per AV ``[A]``: whether it collided, the :class:`NodeKind` of the first participant it
     touched (0 = none), whether that one was ahead (longitudinal offset above the lateral one) and the impact speed
     (norm of the relative velocity; 0 for live AVs without contact, ``inf`` for AVs not in the world, e.g. removed
-    off-road, so that off-road costs the flat ``C0``)."""
+    off-road, so that off-road costs the flat ``C0``). See the module example."""
 
     collided: np.ndarray
     collided_with: np.ndarray

@@ -42,7 +42,12 @@ CAR_LEN = 4.5
 class Placement(NamedTuple):
     """Where a vehicle is inserted: ``lane`` (driving lane counted from the right, SUMO lane index minus the
     scenario's ``first_drive_lane``), ``pos`` (front bumper along the route's first edge, m), ``speed`` (m/s) and
-    ``route`` (``None``: the spec's ``av_route``)."""
+    ``route`` (``None``: the spec's ``av_route``).
+
+    Examples:
+        >>> Placement(1, 120.0, 10.0), Placement(0, 50.0, 8.0, "r_west").route
+        (Placement(lane=1, pos=120.0, speed=10.0, route=None), 'r_west')
+    """
 
     lane: int
     pos: float

@@ -103,7 +103,14 @@ _REGISTRY: dict[str, ScenarioSpec] = {}
 
 
 def shipped_net(name: str, netconvert_options: tuple[str, ...] = ()) -> dict[str, Any]:
-    """The net fields of a scenario shipped in :mod:`drs_torchrl.sumo_nets` (folder ``<name>/``)."""
+    """The net fields of a scenario shipped in :mod:`drs_torchrl.sumo_nets` (folder ``<name>/``).
+
+    Examples:
+        >>> from drs_torchrl.envs.scenarios import shipped_net
+        >>> f = shipped_net("opi", ("--walkingareas", "true"))
+        >>> f["net_file"].name, [p.name for p in f["additional_files"]], f["netconvert_options"]
+        ('opi.net.xml', ['vtypes.add.xml', 'opi.add.xml'], ('--walkingareas', 'true'))
+    """
     d = NETS_DIR / name
     return dict(net_file=d / f"{name}.net.xml", additional_files=(NETS_DIR / "vtypes.add.xml", d / f"{name}.add.xml"),
                 net_sources=d, netconvert_options=tuple(netconvert_options))
