@@ -7,8 +7,10 @@ per iteration (``seed_iteration`` + one batch), the collection and the update se
 it measures the env's own steps/s in this process (the same transformed env, masked random actions, no collector,
 no policy), so the figures can be read as ratios on a noisy machine. SUMO steps/s = frames/s x decision_interval.
 
-The first batch of every collector (process start, warm-up) is not timed. Wall-clock times (the workers run in
-other processes), so other load on the machine shows: compare rows of one run.
+The first batch of every collector (process start, warm-up) is not timed. Frames/s are wall-clock (the workers run
+in other processes), so other load on the machine shows in them; the ``CPU ms/f`` columns are this process's CPU time
+per frame (``time.process_time``: with 1 worker all of collection, with 2 the main process's share), which other
+load disturbs far less: compare those across code versions.
 
 Usage::
 
@@ -118,8 +120,9 @@ class Pipeline:
         self.collector.shutdown()
 
 
-def env_steps_per_s(cfg, algorithm: str, frames: int) -> float:
-    """Steps/s of the run's transformed env alone in this process (masked random actions, no collector)."""
+def env_steps_per_s(cfg, algorithm: str, frames: int) -> tuple[float, float]:
+    """Steps/s (wall) and CPU ms/step of the run's transformed env alone in this process (masked random actions, no
+    collector, no policy)."""
     from drs_torchrl.envs import MaskedRandomPolicy
     from drs_torchrl.training import make_env_factory
 
@@ -128,9 +131,9 @@ def env_steps_per_s(cfg, algorithm: str, frames: int) -> float:
         env.set_seed(int(cfg.seed))
         policy = MaskedRandomPolicy(seed=0)
         env.rollout(20, policy, break_when_any_done=False)  # warm-up
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         env.rollout(frames, policy, break_when_any_done=False)
-        return frames / (time.perf_counter() - t0)
+        return frames / (time.perf_counter() - t0), 1e3 * (time.process_time() - c0) / frames
     finally:
         env.close()
 
@@ -140,18 +143,20 @@ def run_row(algorithm: str, n_av: int, workers: int, iters: int, overrides: list
     torch.manual_seed(int(cfg.seed))
     torch.set_num_threads(int(cfg.torch_threads))
     pipe = Pipeline(cfg, algorithm)
-    t_col = t_upd = 0.0
+    t_col = t_upd = c_col = c_upd = 0.0
     prof = cProfile.Profile() if profile else None
     try:
         pipe.update(pipe.collect(0))  # warm-up (worker start, first compile of everything): not timed
         for it in range(1, iters + 1):
             if prof is not None:
                 prof.enable()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             batch = pipe.collect(it)
-            t1 = time.perf_counter()
+            t1, c1 = time.perf_counter(), time.process_time()
             pipe.update(batch)
-            t2 = time.perf_counter()
+            t2, c2 = time.perf_counter(), time.process_time()
+            c_col += c1 - c0
+            c_upd += c2 - c1
             if prof is not None:
                 prof.disable()
             t_col += t1 - t0
@@ -159,10 +164,11 @@ def run_row(algorithm: str, n_av: int, workers: int, iters: int, overrides: list
     finally:
         pipe.close()
     frames = iters * pipe.fpb
-    env_sps = env_steps_per_s(cfg, algorithm, min(pipe.fpb, 300))
+    env_sps, env_cpu = env_steps_per_s(cfg, algorithm, min(pipe.fpb, 300))
     di = int(cfg.env.decision_interval or 1)
     row = dict(algorithm=algorithm, n_av=n_av, workers=workers, collect=frames / t_col, update=frames / t_upd,
-               total=frames / (t_col + t_upd), env=env_sps, di=di)
+               total=frames / (t_col + t_upd), env=env_sps, di=di, cpu_col=1e3 * c_col / frames,
+               cpu_upd=1e3 * c_upd / frames, cpu_env=env_cpu)
     if prof is not None:
         out = io.StringIO()
         pstats.Stats(prof, stream=out).sort_stats("cumulative").print_stats(40)
@@ -183,7 +189,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
     args = parser.parse_args(argv)
     rows = []
     print(f"{'algo':<8}{'AVs':>4}{'workers':>8}{'collect f/s':>12}{'update f/s':>11}{'total f/s':>10}"
-          f"{'env steps/s':>12}{'collect/env':>12}{'total/env':>10}{'SUMO steps/s':>13}", flush=True)
+          f"{'env steps/s':>12}{'collect/env':>12}{'total/env':>10}{'SUMO steps/s':>13}"
+          f"{'CPU ms/f: collect':>18}{'update':>7}{'env':>6}", flush=True)
     for algorithm in args.algos:
         for n_av in args.n_av:
             for workers in args.workers:
@@ -191,7 +198,8 @@ def main(argv: list[str] | None = None) -> list[dict]:
                 rows.append(r)
                 print(f"{algorithm:<8}{n_av:>4}{workers:>8}{r['collect']:>12.1f}{r['update']:>11.1f}{r['total']:>10.1f}"
                       f"{r['env']:>12.1f}{r['collect'] / r['env']:>12.2f}{r['total'] / r['env']:>10.2f}"
-                      f"{r['total'] * r['di']:>13.0f}", flush=True)
+                      f"{r['total'] * r['di']:>13.0f}{r['cpu_col']:>18.2f}{r['cpu_upd']:>7.2f}{r['cpu_env']:>6.2f}",
+                      flush=True)
                 if "profile" in r:
                     print(r["profile"], flush=True)
     return rows
