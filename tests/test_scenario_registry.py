@@ -141,6 +141,8 @@ def test_registry_guards(spec):
         register_scenario(dataclasses.replace(spec, horizon=99))
     with pytest.raises(ValueError, match="eval_offset 0 .* taken by 'lveb'"):
         register_scenario(dataclasses.replace(spec, name="other", eval_offset=0))
+    with pytest.raises(ValueError, match="BrakingLead is already registered as 'straight2'"):
+        register_scenario(dataclasses.replace(spec, name="other", eval_offset=910_000))
     with pytest.raises(ValueError, match="multiple of"):
         dataclasses.replace(spec, eval_offset=123)
     with pytest.raises(ValueError, match="unknown scenario 'nope'"):

@@ -121,8 +121,8 @@ def register_scenario(spec: ScenarioSpec, *, replace: bool = False) -> ScenarioS
     ``cls.road_heading``, ``cls.defaults`` from the spec); returns it.
 
     Raises:
-        ValueError: the name is taken by a different spec (unless ``replace``), or the evaluation seeds overlap
-            another scenario's.
+        ValueError: the name is taken by a different spec (unless ``replace``), the evaluation seeds overlap
+            another scenario's, or the class is already bound to another registered scenario.
 
     Examples:
         >>> from drs_torchrl.envs.scenarios import get_scenario, register_scenario
@@ -136,6 +136,9 @@ def register_scenario(spec: ScenarioSpec, *, replace: bool = False) -> ScenarioS
     if clash:
         raise ValueError(f"eval_offset {spec.eval_offset} of {spec.name!r} is taken by {clash[0]!r}")
     cls = spec.scenario
+    bound = cls.__dict__.get("spec")
+    if bound is not None and bound.name != spec.name and bound.name in _REGISTRY:
+        raise ValueError(f"{cls.__name__} is already registered as {bound.name!r}; subclass it for a second scenario")
     cls.spec, cls.name, cls.horizon, cls.road_heading, cls.defaults = (
         spec, spec.name, spec.horizon, spec.road_heading, spec.defaults)
     _REGISTRY[spec.name] = spec
