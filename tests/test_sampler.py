@@ -294,3 +294,41 @@ def test_multi_dim_and_list_storages():
     td = _batch(6, seed=14)
     rb.extend(td)
     torch.testing.assert_close(sampler.priorities(torch.arange(6)).double(), _expected_reduced(td, "max", 1e-3))
+
+
+@pytest.mark.parametrize("without_replacement", [False, True])
+def test_floor_and_is_weights_are_the_papers(without_replacement):
+    """The paper: risk(s) in [w_0, 1], p_i = risk_i / sum_j risk_j, IS weights (N p_i)^-beta / max_j (N p_j)^-beta.
+
+    Measured on draws: with replacement, item frequencies follow p_i and each draw carries its IS weight; without
+    replacement (one weighted permutation per epoch), the item drawn first in an epoch is i with probability p_i
+    (Efraimidis-Spirakis) and the IS weights are 1 (every item is used once per epoch, so nothing to correct).
+    """
+    n, floor, beta = 12, 0.05, 0.6
+    risk = torch.linspace(0.0, 1.0, n)  # two items under the floor w_0
+    risk[3] = 0.0
+    td = TensorDict({"agents": {"risk": torch.stack([risk, risk / 2], -1).unsqueeze(-1),  # max over agents = risk
+                                "mask": torch.ones(n, 2, dtype=torch.bool)}}, [n])
+    rb = make_risk_replay_buffer(n, batch_size=n if without_replacement else 4096, floor=floor, beta=beta,
+                                 without_replacement=without_replacement, generator=torch.Generator().manual_seed(0))
+    rb.extend(td)
+    p = risk.double().clamp_min(floor)
+    p = p / p.sum()  # the paper's p_i on floored risks
+    torch.testing.assert_close(rb.sampler.priorities(torch.arange(n)).double() / rb.sampler.priorities(torch.arange(n)).double().sum(), p)
+    if without_replacement:
+        draws = 20_000
+        first = torch.tensor([int(next(iter(rb))["index"][0]) for _ in range(draws)])
+        weights = torch.cat([b["priority_weight"] for b in rb])
+        torch.testing.assert_close(weights, torch.ones(n))
+    else:
+        draws = 5
+        batches = [rb.sample() for _ in range(draws)]
+        first = torch.cat([b["index"] for b in batches])
+        w = (n * p) ** (-beta)
+        for b in batches:
+            torch.testing.assert_close(b["priority_weight"].double(), w[b["index"]] / w.max(), rtol=1e-5, atol=1e-6)
+    counts = torch.bincount(first, minlength=n).numpy()
+    assert counts[0] > 0 and counts[3] > 0  # items under the floor stay reachable, with probability w_0 / sum
+    assert stats.chisquare(counts, p.numpy() * counts.sum()).pvalue > 1e-3
+    wrong = risk.double().clamp_min(1e-3) / risk.double().clamp_min(1e-3).sum()  # a floor of 1e-3 is rejected
+    assert stats.chisquare(counts, wrong.numpy() * counts.sum()).pvalue < 1e-3

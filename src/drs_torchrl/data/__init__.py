@@ -1,5 +1,10 @@
 """Replay for drs_torchrl: risk-aware prioritised sampling (off-policy buffers and on-policy minibatches)."""
 
-from drs_torchrl.data.samplers import RiskPrioritizedSampler, RiskRolloutMinibatcher, make_risk_replay_buffer
+from drs_torchrl.data.samplers import (
+    RiskPermutationSampler,
+    RiskPrioritizedSampler,
+    RiskRolloutMinibatcher,
+    make_risk_replay_buffer,
+)
 
-__all__ = ["RiskPrioritizedSampler", "RiskRolloutMinibatcher", "make_risk_replay_buffer"]
+__all__ = ["RiskPermutationSampler", "RiskPrioritizedSampler", "RiskRolloutMinibatcher", "make_risk_replay_buffer"]
