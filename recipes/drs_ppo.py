@@ -13,44 +13,27 @@ Logs to offline W&B, checkpoints every `checkpoint.interval` iterations, evaluat
 
 from __future__ import annotations
 
-import time
-
 import hydra
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 
 @hydra.main(config_path="config", config_name="drs_ppo", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    from tqdm.auto import tqdm
-
     from drs_torchrl.data import RiskRolloutMinibatcher
-    from drs_torchrl.evaluation import env_step_length
-    from drs_torchrl.objectives import DualPPOLoss, ParameterNormProjection
+    from drs_torchrl.objectives import ParameterNormProjection
     from drs_torchrl.training import (
-        Checkpointer, TrainingStats, build_policy, end_iteration, final_evaluation, make_env_factory,
-        make_run_collector, optimise_epochs, scale_rewards_, seed_iteration, start_run, step_discount,
+        Run, TrainingStats, cfg_kwargs, decision_dt, make_env_factory, optimise_epochs, scale_rewards_,
     )
 
-    algorithm = cfg.algorithm
-    run_dir, run_logger, start_iter, frames = start_run(cfg, algorithm)
+    run = Run.start(cfg, recipe="drs_ppo")  # validate, seed, run folder, logger, resume point
 
     # Environment with risk and alpha (one SUMO per worker), the hybrid actor and both critics
-    env_factory = make_env_factory(cfg, algorithm, training=True)
-    probe = env_factory()
-    dt = env_step_length(probe)  # the decision step (s)
-    probe.close()
-    actor, modules = build_policy(algorithm, cfg)
-    gamma = step_discount(dt, gamma=cfg.loss.gamma, gamma_per_second=cfg.loss.gamma_per_second)
+    env_factory = make_env_factory(cfg, cfg.algorithm, training=True)
+    actor, modules = run.algorithm.build_policy(cfg)
 
-    # Learner: DualPPOLoss, Adam, and the norm projection of task (C) and safety (rho * C) parameters
-    loss = DualPPOLoss(
-        actor, modules["critic"], modules.get("safety_critic"), ratio_mode=cfg.loss.ratio_mode,
-        clip_epsilon=cfg.loss.clip_epsilon, entropy_coeff=cfg.loss.entropy_coeff, critic_coeff=cfg.loss.critic_coeff,
-        loss_critic_type=cfg.loss.loss_critic_type, normalize_advantage=cfg.loss.normalize_advantage,
-        gamma=gamma, lmbda=cfg.loss.lmbda,
-    )
-    loss.make_value_estimator(gamma=gamma, lmbda=cfg.loss.lmbda)  # both GAEs, built before any resume
+    # Learner: DualPPOLoss (cfg.loss, both GAEs), Adam, and the norm projection of task (C) and safety (rho * C)
+    loss = run.algorithm.build_loss(cfg, actor, modules)
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
     projection = None
     if cfg.projection.enabled and cfg.projection.max_norm is not None:  # a fixed C (the paper's preset: 12)
@@ -60,25 +43,13 @@ def main(cfg: DictConfig) -> None:
         projection = ParameterNormProjection.from_initial_norms(modules["task_actor"], modules["safety_actor"],
                                                                 ratio=cfg.projection.safety_ratio,
                                                                 headroom=cfg.projection.headroom)
-    minibatcher = RiskRolloutMinibatcher(int(cfg.optim.minibatch_size), kappa=cfg.sampler.kappa,
-                                         beta=cfg.sampler.beta, floor=cfg.sampler.floor,
-                                         without_replacement=cfg.sampler.without_replacement)
+    minibatcher = RiskRolloutMinibatcher(int(cfg.optim.minibatch_size), **cfg_kwargs(cfg.sampler))
 
-    stats = TrainingStats(dt, high_risk=cfg.alpha.tau_risk)
+    stats = TrainingStats(decision_dt(cfg), high_risk=cfg.alpha.tau_risk)
     components = {**{f"model.{k}": m for k, m in modules.items()}, "loss": loss, "optim": optim, "stats": stats}
-    checkpointer = Checkpointer(run_dir, algorithm, components, OmegaConf.to_container(cfg, resolve=True),
-                                cfg.checkpoint.interval)
-    fpb = int(cfg.collector.frames_per_batch)
-    collector, n_iters = make_run_collector(cfg, env_factory, actor, checkpointer, start_iter)
+    collector = run.make_collector(env_factory, actor, components)  # resumes cfg.resume into the components
 
-    pbar = tqdm(total=n_iters * fpb, initial=frames, unit="frames", disable=not cfg.progress, desc=algorithm)
-    data_iter = iter(collector)
-    for it in range(start_iter, n_iters):
-        t0 = time.perf_counter()
-        seed_iteration(collector, cfg.seed, it)
-        batch = next(data_iter)
-        t_collect = time.perf_counter() - t0
-        frames += batch.numel()
+    for it, batch in run.batches():  # seeded from (seed, iteration)
         log = stats.update(batch)  # raw rewards: logged returns stay in the paper's units
 
         scale_rewards_(batch, cfg.loss.reward_scale)
@@ -92,15 +63,8 @@ def main(cfg: DictConfig) -> None:
         collector.update_policy_weights_()
 
         log.update(losses)
-        end_iteration(log, iteration=it + 1, frames=frames, batch_frames=batch.numel(), t0=t0, t_collect=t_collect,
-                      modules=modules, run_logger=run_logger, checkpointer=checkpointer, pbar=pbar,
-                      show={"alpha": "train/alpha"})
-    pbar.close()
-    collector.shutdown()
-    last = checkpointer.save(n_iters, frames, name="last.pt")
-    print(f"checkpoint: {last}", flush=True)
-    final_evaluation(cfg, algorithm, actor, run_dir, run_logger, step=frames)
-    run_logger.close()
+        run.end_iteration(log, show={"alpha": "train/alpha"})  # log, checkpoint, progress bar
+    run.finish(actor)  # last.pt, final evaluation, close
 
 
 if __name__ == "__main__":

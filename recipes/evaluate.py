@@ -3,27 +3,30 @@
     python recipes/evaluate.py 'checkpoints=[outputs/drs_ppo_lveb_s0_*/checkpoints/last.pt]'
     python recipes/evaluate.py 'checkpoints=[multirun/*/s*/checkpoints/last.pt]' episodes=200
     python recipes/evaluate.py 'checkpoints=[...]' 'reference=[scripted,sumo]'   # + reference-driver rows
+    python recipes/evaluate.py 'reference=[scripted,sumo,keep]' 'scenarios=[lveb,opi,rpc,ij]' stem=reference
+    python recipes/evaluate.py 'reference=[sumo]' scenario=opi episodes=50 +env_kwargs.horizon=100
     python recipes/evaluate.py 'from_runs=[<eval dirs>/*/runs.json]'   # aggregate evaluations made earlier
 
 Each checkpoint is rebuilt from the config stored in it (same env, transforms and network sizes), run on the first
 `episodes` fixed evaluation seeds of its scenario with deterministic actions, and scored with
 drs_torchrl.evaluation (CR, AS, TT, ALA, ALO, Reward). Checkpoints of one (scenario, algorithm) are aggregated over
 their training seeds: mean and 95 % Student-t interval. ``reference=[scripted, sumo, keep]`` adds the reference
-drivers (drs_torchrl.evaluation.evaluate_reference) as rows on the same evaluation seeds of every scenario evaluated
-(or of ``scenario`` when no checkpoint is given). Writes <stem>.md/.json/.csv and runs.json in the output dir
-and prints the table.
+drivers (drs_torchrl.evaluation.evaluate_reference: ``scripted`` = the look-ahead rule LookAheadDriver, ``sumo`` =
+SUMO's own driver model moves the AVs, ``keep`` = every AV keeps its speed) as rows on the same evaluation seeds of
+every scenario evaluated (or of ``scenarios`` / ``scenario`` when no checkpoint is given; ``n_av`` AVs,
+``env_kwargs`` forwarded to make_env). Each driver is one row (one "seed": the drivers are deterministic). Writes
+<stem>.md/.json/.csv and runs.json in the output dir and prints the table.
 """
 
 from __future__ import annotations
 
 import glob
 import json
+import time
 
 import hydra
 import torch
-from omegaconf import DictConfig
-
-NAMES = {"drs_ppo": "DRS-PPO", "cppo": "CPPO", "ppo_lag": "PPO-Lag", "cdqn": "CDQN", "cd3qn": "CD3QN"}
+from omegaconf import DictConfig, OmegaConf
 
 
 def expand(patterns) -> list[str]:
@@ -50,17 +53,21 @@ def main(cfg: DictConfig) -> None:
         summary_markdown,
         write_results,
     )
-    from drs_torchrl.training import evaluate_checkpoint, hydra_run_dir
+    from drs_torchrl.training import ALGORITHMS, evaluate_checkpoint, hydra_run_dir
+
+    def label(algorithm: str) -> str:
+        return ALGORITHMS[algorithm].label if algorithm in ALGORITHMS else algorithm
 
     torch.set_num_threads(int(cfg.torch_threads))
     out_dir = hydra_run_dir()
     runs, grouped = [], {}
     reference = list(cfg.get("reference") or [])
+    env_kwargs = OmegaConf.to_container(cfg.env_kwargs, resolve=True)
     for runs_file in expand(cfg.get("from_runs") or []) if cfg.get("from_runs") else []:
         # aggregate evaluations already made (their runs.json), e.g. one evaluation per seed as each run finished
         for r in json.loads(open(runs_file).read()):
             runs.append(r)
-            name = NAMES.get(r["algorithm"], r["algorithm"]) if "algorithm" in r else REFERENCE_NAMES[r["reference"]]
+            name = label(r["algorithm"]) if "algorithm" in r else REFERENCE_NAMES[r["reference"]]
             grouped.setdefault(r["scenario"], {}).setdefault(name, []).append(r["summary"])
     for path in (expand(cfg.checkpoints) if cfg.checkpoints or not (reference or cfg.get("from_runs")) else []):
         res, ckpt = evaluate_checkpoint(path, episodes=int(cfg.episodes), scenario=cfg.scenario,
@@ -68,16 +75,21 @@ def main(cfg: DictConfig) -> None:
                                         overrides=dict(cfg.overrides))
         c = ckpt["config"] or {}
         scenario = cfg.scenario or c.get("env", {}).get("scenario", "?")
-        algo = NAMES.get(ckpt["algorithm"], ckpt["algorithm"])
+        algo = label(ckpt["algorithm"])
         print(summary_markdown(res.summary, title=f"{algo} seed {c.get('seed')} ({path})"), flush=True)
         runs.append({"checkpoint": path, "algorithm": ckpt["algorithm"], "scenario": scenario, "seed": c.get("seed"),
                      "frames": ckpt["frames"], "episodes": len(res.seeds), "summary": res.summary})
         grouped.setdefault(scenario, {}).setdefault(algo, []).append(res.summary)
-    for scenario in list(grouped) or ([cfg.scenario] if cfg.scenario else []):
+    for scenario in list(grouped) or list(cfg.scenarios) or ([cfg.scenario] if cfg.scenario else []):
         for d in reference:  # deterministic drivers: one row each, same seeds and metrics
-            res = evaluate_reference(str(d), scenario, episodes=int(cfg.episodes), progress=bool(cfg.progress))
-            print(summary_markdown(res.summary, title=f"{REFERENCE_NAMES[d]} ({scenario})"), flush=True)
-            runs.append({"reference": str(d), "scenario": scenario, "episodes": len(res.seeds), "summary": res.summary})
+            t = time.perf_counter()
+            res = evaluate_reference(str(d), scenario, episodes=int(cfg.episodes), n_av=int(cfg.n_av),
+                                     progress=bool(cfg.progress), env_kwargs=env_kwargs)
+            wall = time.perf_counter() - t
+            print(summary_markdown(res.summary, title=f"{REFERENCE_NAMES[d]} on {scenario} ({len(res.seeds)} "
+                                                      f"episodes, {wall:.0f} s)"), flush=True)
+            runs.append({"reference": str(d), "scenario": scenario, "episodes": len(res.seeds), "wall_s": wall,
+                         "summary": res.summary})
             grouped.setdefault(scenario, {})[REFERENCE_NAMES[d]] = [res.summary]
     results = {s: {a: aggregate_seeds(v, confidence=float(cfg.confidence)) for a, v in by_a.items()}
                for s, by_a in grouped.items()}

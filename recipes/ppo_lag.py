@@ -9,63 +9,33 @@ Lagrangian advantage over uniform minibatches. See docs/recipes.md.
 
 from __future__ import annotations
 
-import time
-
 import hydra
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 
 @hydra.main(config_path="config", config_name="ppo_lag", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
-    from tqdm.auto import tqdm
 
     from drs_torchrl.contract import Keys
-    from drs_torchrl.evaluation import env_step_length
-    from drs_torchrl.objectives.ppo_lagrangian import PPOLagrangianLoss
-    from drs_torchrl.training import (
-        Checkpointer, TrainingStats, build_policy, end_iteration, final_evaluation, make_env_factory,
-        make_run_collector, optimise_epochs, scale_rewards_, seed_iteration, start_run, step_discount,
-    )
+    from drs_torchrl.training import Run, TrainingStats, decision_dt, make_env_factory, optimise_epochs, scale_rewards_
 
-    algorithm = cfg.algorithm
-    run_dir, run_logger, start_iter, frames = start_run(cfg, algorithm)
+    run = Run.start(cfg, recipe="ppo_lag")  # validate, seed, run folder, logger, resume point
 
-    env_factory = make_env_factory(cfg, algorithm, training=True)
-    probe = env_factory()
-    dt = env_step_length(probe)  # the decision step (s)
-    probe.close()
-    actor, modules = build_policy(algorithm, cfg)
-    gamma = step_discount(dt, gamma=cfg.loss.gamma, gamma_per_second=cfg.loss.gamma_per_second)
+    env_factory = make_env_factory(cfg, cfg.algorithm, training=True)
+    actor, modules = run.algorithm.build_policy(cfg)  # task actor, critic, cost critic
 
-    lc = cfg.loss
-    loss = PPOLagrangianLoss(
-        actor, modules["critic"], modules["cost_critic"], cost_limit=lc.cost_limit, lagrange_init=lc.lagrange_init,
-        lagrange_lr=lc.lagrange_lr, lagrange_max=lc.lagrange_max, ttc_threshold=lc.ttc_threshold,
-        ttc_cost_weight=lc.ttc_cost_weight, gamma=gamma, lmbda=lc.lmbda, clip_epsilon=lc.clip_epsilon,
-        entropy_coeff=lc.entropy_coeff, critic_coeff=lc.critic_coeff, cost_critic_coeff=lc.cost_critic_coeff,
-        loss_critic_type=lc.loss_critic_type, normalize_advantage=lc.normalize_advantage,
-    )
+    loss = run.algorithm.build_loss(cfg, actor, modules)  # PPOLagrangianLoss(**cfg.loss)
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
-    fpb = int(cfg.collector.frames_per_batch)
-    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(fpb), sampler=SamplerWithoutReplacement(),
-                                    batch_size=int(cfg.optim.minibatch_size))
+    buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(int(cfg.collector.frames_per_batch)),
+                                    sampler=SamplerWithoutReplacement(), batch_size=int(cfg.optim.minibatch_size))
 
-    stats = TrainingStats(dt)
+    stats = TrainingStats(decision_dt(cfg))
     components = {**{f"model.{k}": m for k, m in modules.items()}, "loss": loss, "optim": optim, "stats": stats}
-    checkpointer = Checkpointer(run_dir, algorithm, components, OmegaConf.to_container(cfg, resolve=True),
-                                cfg.checkpoint.interval)
-    collector, n_iters = make_run_collector(cfg, env_factory, actor, checkpointer, start_iter)
+    collector = run.make_collector(env_factory, actor, components)  # resumes cfg.resume into the components
 
-    pbar = tqdm(total=n_iters * fpb, initial=frames, unit="frames", disable=not cfg.progress, desc=algorithm)
-    data_iter = iter(collector)
-    for it in range(start_iter, n_iters):
-        t0 = time.perf_counter()
-        seed_iteration(collector, cfg.seed, it)
-        batch = next(data_iter)
-        t_collect = time.perf_counter() - t0
-        frames += batch.numel()
+    for it, batch in run.batches():  # seeded from (seed, iteration)
         log = stats.update(batch)  # raw rewards: logged returns stay in the paper's units
 
         scale_rewards_(batch, cfg.loss.reward_scale, keys=[("next", *Keys.reward)])  # the cost stays raw
@@ -80,15 +50,8 @@ def main(cfg: DictConfig) -> None:
         collector.update_policy_weights_()
 
         log.update(losses)
-        end_iteration(log, iteration=it + 1, frames=frames, batch_frames=batch.numel(), t0=t0, t_collect=t_collect,
-                      modules=modules, run_logger=run_logger, checkpointer=checkpointer, pbar=pbar,
-                      show={"lam": "train/lagrange_multiplier"})
-    pbar.close()
-    collector.shutdown()
-    last = checkpointer.save(n_iters, frames, name="last.pt")
-    print(f"checkpoint: {last}", flush=True)
-    final_evaluation(cfg, algorithm, actor, run_dir, run_logger, step=frames)
-    run_logger.close()
+        run.end_iteration(log, show={"lam": "train/lagrange_multiplier"})  # log, checkpoint, progress bar
+    run.finish(actor)  # last.pt, final evaluation, close
 
 
 if __name__ == "__main__":

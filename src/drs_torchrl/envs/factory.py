@@ -1,10 +1,12 @@
-"""``make_env``: the one way recipes build a MASCS environment, and a picklable factory for worker processes."""
+"""``make_env``: the one way recipes build a MASCS environment, and :class:`EnvFactory`, its picklable factory for
+worker processes (with :class:`DeterministicEpisodes`, the reproducible resets of training collectors)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import torch
 from torchrl.envs import ActionMask, Compose, EnvBase, Transform, TransformedEnv
 
@@ -12,12 +14,15 @@ from drs_torchrl.contract import Keys
 from drs_torchrl.envs import core as _core
 from drs_torchrl.envs.torchrl_env import MASCSEnv
 
-__all__ = ["make_env", "EnvFactory", "validate_env_args", "OBS_MODES", "N_AV_RANGE"]
+__all__ = ["make_env", "EnvFactory", "DeterministicEpisodes", "iteration_seed", "validate_env_args", "OBS_MODES",
+           "N_AV_RANGE"]
 
 OBS_MODES = _core.OBS_MODES
 BACKENDS = _core.BACKENDS
 #: Supported numbers of AVs (inclusive), from the core.
 N_AV_RANGE = (1, _core.MAX_AVS)
+#: Training episode seeds stay below the evaluation seeds of ``drs_torchrl.envs.core`` (>= 1_000_000).
+_TRAIN_SEED_MOD = 1_000_000
 
 
 def validate_env_args(scenario: str, n_av: int, obs_mode: str = "fused", backend: str = "libsumo") -> None:
@@ -54,6 +59,7 @@ def make_env(
     backend: str = "libsumo",
     device: torch.device | str = "cpu",
     transforms: Sequence[Transform] | Transform = (),
+    deterministic_episodes: bool = False,
     **kwargs: Any,
 ) -> EnvBase:
     """Build the native TorchRL environment of a MASCS scenario.
@@ -69,10 +75,13 @@ def make_env(
             :class:`~torchrl.envs.ActionMask` is appended last, so the transformed env's action spec carries the
             final mask (after any transform that edits ``("agents", "action_mask")``, e.g. the DCZ constraint (e))
             and ``env.rand_action()`` / ``check_env_specs`` draw only legal actions.
+        deterministic_episodes: wrap the env in :class:`DeterministicEpisodes` (every reset seeded from the last
+            ``set_seed``; what training collectors use) instead of a plain ``TransformedEnv``.
         **kwargs: ``max_nodes``, ``horizon``, ``gui`` and scenario overrides, forwarded to the core.
 
     Returns:
-        :class:`MASCSEnv`, or a :class:`~torchrl.envs.TransformedEnv` around it when ``transforms`` is not empty.
+        :class:`MASCSEnv`, or a :class:`~torchrl.envs.TransformedEnv` (:class:`DeterministicEpisodes`) around it
+        when ``transforms`` is not empty (``deterministic_episodes`` is set), ending with the ``ActionMask``.
 
     Examples:
         >>> from torchrl.envs import StepCounter
@@ -88,32 +97,89 @@ def make_env(
     if isinstance(transforms, Transform):
         transforms = [transforms]
     transforms = list(transforms)
-    if not transforms:
+    if not transforms and not deterministic_episodes:
         return env  # the native env keeps its own action spec's mask up to date
     transforms.append(ActionMask(action_key=Keys.action, mask_key=Keys.action_mask))
-    return TransformedEnv(env, Compose(*transforms))
+    return (DeterministicEpisodes if deterministic_episodes else TransformedEnv)(env, Compose(*transforms))
+
+
+def iteration_seed(seed: int, iteration: int) -> int:
+    """A 31-bit seed derived from ``(seed, iteration)`` (independent streams for every iteration).
+
+    Examples:
+        >>> from drs_torchrl.envs.factory import iteration_seed
+        >>> iteration_seed(0, 1) == iteration_seed(0, 1) != iteration_seed(0, 2)
+        True
+    """
+    if int(seed) < 0 or int(iteration) < 0:
+        raise ValueError(f"seed and iteration must be non-negative integers, got seed={seed!r}, iteration={iteration!r}; "
+                         "e.g. seed=0.")
+    return int(np.random.SeedSequence([int(seed), int(iteration)]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+class DeterministicEpisodes(TransformedEnv):
+    """A :class:`~torchrl.envs.TransformedEnv` whose every reset is seeded from the last ``set_seed`` value.
+
+    The MASCS core draws a fresh OS-entropy seed for a reset without a seed (so auto-resets inside a collector batch
+    would differ run to run). Here, after ``set_seed(s)``, the ``k``-th reset gets the episode seed
+    ``iteration_seed(s, k) mod 1_000_000`` (a training seed, disjoint from the evaluation seeds); an explicit
+    ``reset(seed=...)`` (evaluation) is passed through untouched. Before any ``set_seed`` the env behaves as the
+    plain one. Build it with ``make_env(..., deterministic_episodes=True)`` or
+    ``EnvFactory(..., deterministic_episodes=True)`` (which also append the ``ActionMask``).
+
+    Examples:
+        >>> from drs_torchrl.envs import make_env
+        >>> env = make_env("lveb", n_av=2, horizon=5, deterministic_episodes=True)
+        >>> _ = env.set_seed(3)
+        >>> a = env.reset()["agents", "observation", "kinematics"]
+        >>> b = env.reset()["agents", "observation", "kinematics"]  # the 2nd episode of stream 3
+        >>> _ = env.set_seed(3)
+        >>> bool((env.reset()["agents", "observation", "kinematics"] == a).all()), bool((a == b).all())
+        (True, False)
+        >>> env.close()
+    """
+
+    _stream: int | None = None
+    _count: int = 0
+
+    def set_seed(self, seed: int | None = None, static_seed: bool = False) -> int | None:
+        self._stream, self._count = (None if seed is None else int(seed)), 0
+        return super().set_seed(seed, static_seed=static_seed)
+
+    def _reset(self, tensordict=None, **kwargs):
+        if kwargs.get("seed") is None and self._stream is not None:
+            kwargs["seed"] = iteration_seed(self._stream, self._count) % _TRAIN_SEED_MOD
+            self._count += 1
+        return super()._reset(tensordict, **kwargs)
 
 
 class EnvFactory:
     """Picklable zero-argument env constructor for :class:`~torchrl.envs.ParallelEnv` and multi-process collectors.
 
-    Each call builds a fresh env in the calling process (one SUMO per worker). Transforms are passed as factories
-    (zero-argument callables) so that every env gets its own transform instances. ``seed`` is the same for every env
-    the factory builds: seed a batch with ``ParallelEnv.set_seed(s)`` (or the collector's ``set_seed``), which gives
-    each worker its own seed.
+    Each call builds a fresh env in the calling process (one SUMO per worker) with :func:`make_env`, so the
+    ``ActionMask`` is appended whenever the env is transformed. Transforms are passed as factories (zero-argument
+    callables) so that every env gets its own transform instances. ``seed`` is the same for every env the factory
+    builds: seed a batch with ``ParallelEnv.set_seed(s)`` (or the collector's ``set_seed``), which gives each worker
+    its own seed. The training recipes use ``deterministic_episodes=True`` (see :class:`DeterministicEpisodes`).
 
     Args:
-        scenario, n_av, seed, **kwargs: as :func:`make_env`.
+        scenario, n_av, seed, deterministic_episodes, **kwargs: as :func:`make_env`.
         transform_factories: zero-argument callables returning a transform each (e.g. classes or
             ``functools.partial`` objects; lambdas do not pickle under spawn).
 
     Examples:
         >>> import pickle
+        >>> from torchrl.envs import StepCounter
         >>> from drs_torchrl.envs import EnvFactory
         >>> factory = EnvFactory("lveb", n_av=2, horizon=8)
         >>> env = pickle.loads(pickle.dumps(factory))()
         >>> env.n_av
         2
+        >>> env.close()
+        >>> factory = EnvFactory("lveb", 2, horizon=5, transform_factories=[StepCounter], deterministic_episodes=True)
+        >>> env = pickle.loads(pickle.dumps(factory))()
+        >>> type(env).__name__, [type(t).__name__ for t in env.transform], env.base_env.n_av
+        ('DeterministicEpisodes', ['StepCounter', 'ActionMask'], 2)
         >>> env.close()
     """
 
@@ -124,6 +190,7 @@ class EnvFactory:
         seed: int | None = None,
         *,
         transform_factories: Sequence[Any] = (),
+        deterministic_episodes: bool = False,
         **kwargs: Any,
     ) -> None:
         validate_env_args(scenario, n_av, kwargs.get("obs_mode", "fused"), kwargs.get("backend", "libsumo"))
@@ -131,13 +198,30 @@ class EnvFactory:
         self.n_av = n_av
         self.seed = seed
         self.transform_factories = tuple(transform_factories)
+        self.deterministic_episodes = bool(deterministic_episodes)
         # not named ``kwargs``: torchrl's CloudpickleWrapper copies the factory's __dict__ onto itself
         self.env_kwargs = dict(kwargs)
 
     def __call__(self) -> EnvBase:
         transforms = [factory() for factory in self.transform_factories]
-        return make_env(self.scenario, self.n_av, self.seed, transforms=transforms, **self.env_kwargs)
+        return make_env(self.scenario, self.n_av, self.seed, transforms=transforms,
+                        deterministic_episodes=self.deterministic_episodes, **self.env_kwargs)
 
     def __repr__(self) -> str:
         extra = "".join(f", {k}={v!r}" for k, v in self.env_kwargs.items())
+        if self.deterministic_episodes:
+            extra += ", deterministic_episodes=True"
         return f"{type(self).__name__}({self.scenario!r}, n_av={self.n_av}, seed={self.seed}{extra})"
+
+
+class SeededEnvFactory(EnvFactory):
+    """The former ``drs_torchrl.training.SeededEnvFactory``: ``EnvFactory(..., deterministic_episodes=True)``.
+
+    Examples:
+        >>> from drs_torchrl.envs.factory import SeededEnvFactory
+        >>> SeededEnvFactory("lveb", 2, horizon=5).deterministic_episodes
+        True
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, deterministic_episodes=True, **kwargs)

@@ -1,9 +1,11 @@
-"""Training room: logger factory, checkpoints, collector factory and per-iteration statistics for the recipes.
+"""Training room: the algorithm registry, ``Run`` (a recipe's bookkeeping), builders, checkpoints, the collector
+factory and per-iteration statistics for the recipes.
 
 Above ``evaluation`` (it scores training episodes with the one metrics module) and below ``recipes``.
 """
 
-from drs_torchrl.training.builders import ALGORITHMS, build_policy, cfg_get, make_env_factory
+from drs_torchrl.training.algorithms import ALGORITHMS, AlgorithmSpec, build_policy, get_algorithm, register_algorithm
+from drs_torchrl.training.builders import action_spec, cfg_get, cfg_kwargs, decision_dt, make_env_factory
 from drs_torchrl.training.checkpoint import (
     CHECKPOINT_FORMAT,
     CheckpointError,
@@ -14,7 +16,8 @@ from drs_torchrl.training.checkpoint import (
 )
 from drs_torchrl.training.collector import DeterministicEpisodes, SeededEnvFactory, iteration_seed, make_collector, seed_iteration
 from drs_torchrl.training.logger import BACKENDS, RunLogger, make_logger, run_name
-from drs_torchrl.training.recipe import Checkpointer, ReplayContents, evaluate_checkpoint, final_evaluation, end_iteration, hydra_run_dir, make_run_collector, seed_everything, start_run
+from drs_torchrl.training.recipe import Checkpointer, ReplayContents, evaluate_checkpoint, final_evaluation, hydra_run_dir, seed_everything
+from drs_torchrl.training.run import Run
 from drs_torchrl.training.targets import scale_rewards_, step_discount
 from drs_torchrl.training.guard import NonFiniteError, StepGuard, nonfinite_tensors
 from drs_torchrl.training.reliability import (
@@ -38,17 +41,21 @@ __all__ = [
     "nonfinite_tensors",
     "validate_run_config",
     "ALGORITHMS",
+    "AlgorithmSpec",
     "Checkpointer",
+    "Run",
+    "action_spec",
     "build_policy",
     "cfg_get",
-    "end_iteration",
+    "cfg_kwargs",
+    "decision_dt",
     "evaluate_checkpoint",
-    "make_run_collector",
     "final_evaluation",
+    "get_algorithm",
     "hydra_run_dir",
     "make_env_factory",
+    "register_algorithm",
     "seed_everything",
-    "start_run",
     "BACKENDS",
     "CHECKPOINT_FORMAT",
     "CheckpointError",

@@ -1,15 +1,17 @@
-"""Builders shared by the recipes and by checkpoint evaluation: environments and policies from a run config.
+"""Builders shared by the recipes and by checkpoint evaluation: config access, the decision step, the env factory.
 
-One function per concern, so a recipe and ``recipes/evaluate.py`` rebuild exactly the same environment and the
-same networks from the config stored in a checkpoint:
+One function per concern, so a recipe and ``recipes/evaluate.py`` rebuild exactly the same environment from the
+config stored in a checkpoint (the networks and losses of each algorithm are in
+:mod:`drs_torchrl.training.algorithms`):
 
+* :func:`cfg_get` / :func:`cfg_kwargs` - read a config (dict or OmegaConf) the same way everywhere; a config section
+  that mirrors a constructor's keyword arguments reaches the constructor as ``Cls(**cfg_kwargs(cfg.section))``;
+* :func:`decision_dt` and :func:`action_spec` - what a recipe needs from the env before training, without starting
+  SUMO;
 * :func:`make_env_factory` - a picklable :class:`~drs_torchrl.envs.EnvFactory` with the transforms of the run:
   every algorithm gets the same env *and* the :class:`~drs_torchrl.transforms.DCZRiskAnnotator` (same observation,
-  same action masks, risk logged for every algorithm); DRS-PPO adds the
-  :class:`~drs_torchrl.transforms.AlphaScheduler`.
-* :func:`build_policy` - the networks of an algorithm (``drs_ppo``, ``cppo``, ``ppo_lag``, ``cdqn``, ``cd3qn``):
-  returns ``(actor, modules)`` where ``actor`` is the policy evaluated (deterministically) and ``modules`` the named
-  ``nn.Module`` objects stored in checkpoints under ``"model.<name>"``.
+  same action masks, risk logged for every algorithm); an algorithm whose spec says ``uses_alpha`` (DRS-PPO) adds
+  the :class:`~drs_torchrl.transforms.AlphaScheduler`.
 """
 
 from __future__ import annotations
@@ -18,18 +20,17 @@ import functools
 from collections.abc import Mapping
 from typing import Any
 
-from torch import nn
-
-__all__ = ["ALGORITHMS", "USES_ALPHA", "make_env_factory", "build_policy", "cfg_get"]
-
-#: Algorithms of the recipes (checkpoint ``algorithm`` field).
-ALGORITHMS = ("drs_ppo", "cppo", "ppo_lag", "cdqn", "cd3qn")
-#: Algorithms whose env also carries the AlphaScheduler.
-USES_ALPHA = ("drs_ppo",)
+__all__ = ["action_spec", "cfg_get", "cfg_kwargs", "decision_dt", "make_env_factory"]
 
 
 def cfg_get(cfg: Any, dotted: str, default: Any = None) -> Any:
-    """``cfg.a.b`` for dicts and OmegaConf configs, ``default`` when a part is missing or None."""
+    """``cfg.a.b`` for dicts and OmegaConf configs, ``default`` when a part is missing or None.
+
+    Examples:
+        >>> from drs_torchrl.training import cfg_get
+        >>> cfg_get({"env": {"n_av": 3}}, "env.n_av"), cfg_get({"env": {}}, "env.horizon", 300)
+        (3, 300)
+    """
     node = cfg
     for part in dotted.split("."):
         if node is None:
@@ -49,26 +50,93 @@ def _plain(x: Any) -> Any:
     return x
 
 
+def cfg_kwargs(node: Any, *exclude: str, **override: Any) -> dict[str, Any]:
+    """The keyword arguments a config section holds for a constructor: ``Cls(**cfg_kwargs(cfg.section))``.
+
+    The one way config reaches constructors: a yaml section named after what it configures holds exactly that
+    constructor's keyword arguments, except the recipe-level keys named in ``exclude`` (e.g. ``loss.reward_scale``,
+    used by the recipe, not by the loss); ``override`` replaces or adds values computed by the recipe (e.g. the
+    discount derived from the decision step). An unknown key in the yaml therefore fails loudly in the constructor.
+
+    Examples:
+        >>> from drs_torchrl.training import cfg_kwargs
+        >>> cfg_kwargs({"lmbda": 0.95, "gamma": 0.9, "reward_scale": 0.01}, "reward_scale", gamma=0.8)
+        {'lmbda': 0.95, 'gamma': 0.8}
+        >>> cfg_kwargs(None)
+        {}
+    """
+    plain = dict(_plain(node) or {})
+    return {**{k: v for k, v in plain.items() if k not in exclude}, **override}
+
+
+def decision_dt(cfg: Any) -> float:
+    """The decision step (s) of a run's env, from its config alone: SUMO's step times ``env.decision_interval``.
+
+    This is the value the env reports (``MASCSSimulation.dt``, read by
+    :func:`~drs_torchrl.evaluation.env_step_length`) without building an env or starting SUMO. The single place a
+    recipe gets ``dt`` from (discounts per second, training statistics); it can later read a scenario registry
+    instead, with no recipe changing.
+
+    Examples:
+        >>> from drs_torchrl.training import decision_dt
+        >>> decision_dt({"env": {"decision_interval": 5}}), decision_dt({})
+        (0.5, 0.1)
+    """
+    from drs_torchrl.envs.core import MASCSSimulation
+
+    return MASCSSimulation.step_length * int(cfg_get(cfg, "env.decision_interval", 1))  # the core's default: 1
+
+
+def action_spec(cfg: Any) -> Any:
+    """The ``full_action_spec`` of a run's env (one categorical action per AV), without starting SUMO.
+
+    Equal to ``make_env_factory(cfg, ...)().full_action_spec`` (tested); the value-based policies need it for
+    e-greedy exploration.
+
+    Examples:
+        >>> from drs_torchrl.training import action_spec
+        >>> action_spec({"env": {"n_av": 3}})["agents", "action"].shape
+        torch.Size([3])
+    """
+    import torch
+    from torchrl.data import Categorical, Composite
+
+    from drs_torchrl.contract import AGENT_GROUP, N_ACTIONS
+
+    n_av = int(cfg_get(cfg, "env.n_av", 2))
+    leaf = Categorical(n=N_ACTIONS, shape=(n_av,), dtype=torch.int64)
+    return Composite({AGENT_GROUP: Composite({"action": leaf}, shape=(n_av,))}, shape=())
+
+
 def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None, training: bool = False):
     """The picklable env factory of a run (``cfg.env``, ``cfg.risk``, ``cfg.alpha``).
 
-    The env it builds is a :class:`~drs_torchrl.training.DeterministicEpisodes` (every reset seeded from the
-    collector's per-iteration seed), so training data is reproducible.
+    The env it builds is a :class:`~drs_torchrl.envs.factory.DeterministicEpisodes` (every reset seeded from the
+    collector's per-iteration seed, so training data is reproducible) ending with TorchRL's ``ActionMask``.
 
     Args:
         cfg: run config with ``env.{scenario, n_av, obs_mode, backend, horizon, max_nodes, kwargs}``, ``risk`` (the
             DCZRiskAnnotator's keyword arguments) and, for DRS-PPO, ``alpha`` (AlphaScheduler keyword arguments).
-        algorithm: the run's algorithm (decides whether alpha is scheduled).
+        algorithm: the run's algorithm (its spec's ``uses_alpha`` decides whether alpha is scheduled).
         seed: seed of the first reset (collectors reseed per iteration anyway).
         training: the collection env of a run: ``env.train_horizon`` (when set) caps the horizon, so training
             episodes can stop once every hazard is over while evaluation plays the full ``env.horizon``.
+
+    Examples:
+        >>> import pickle
+        >>> from drs_torchrl.training import make_env_factory
+        >>> factory = make_env_factory({"env": {"n_av": 2, "horizon": 10}}, "drs_ppo")
+        >>> env = pickle.loads(pickle.dumps(factory))()
+        >>> [type(t).__name__ for t in env.transform]
+        ['DCZRiskAnnotator', 'AlphaScheduler', 'ActionMask']
+        >>> env.close()
     """
-    from drs_torchrl.training.collector import SeededEnvFactory
+    from drs_torchrl.envs import EnvFactory
+    from drs_torchrl.envs.validation import check_horizon
+    from drs_torchrl.training.algorithms import get_algorithm
     from drs_torchrl.transforms import AlphaScheduler, DCZRiskAnnotator
 
     env_kw = {"obs_mode": cfg_get(cfg, "env.obs_mode", "fused"), "backend": cfg_get(cfg, "env.backend", "libsumo")}
-    from drs_torchrl.envs.validation import check_horizon
-
     horizon = cfg_get(cfg, "env.horizon")
     if horizon is not None:
         horizon = check_horizon(horizon)  # 1.5 is refused, not truncated to 1
@@ -84,62 +152,15 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None, train
         env_kw["crash_penalty"] = str(crash_penalty)
     if (constraints := cfg_get(cfg, "env.constraints")) is not None:
         env_kw["constraints"] = tuple(str(c) for c in _plain(constraints))
-    env_kw.update(_plain(cfg_get(cfg, "env.kwargs", {})) or {})
-    transforms = [functools.partial(DCZRiskAnnotator, **(_plain(cfg_get(cfg, "risk", {})) or {}))]
-    if algorithm in USES_ALPHA:
-        transforms.append(functools.partial(AlphaScheduler, **(_plain(cfg_get(cfg, "alpha", {})) or {})))
-    return SeededEnvFactory(
+    env_kw.update(cfg_kwargs(cfg_get(cfg, "env.kwargs")))
+    transforms = [functools.partial(DCZRiskAnnotator, **cfg_kwargs(cfg_get(cfg, "risk")))]
+    if get_algorithm(algorithm).uses_alpha:
+        transforms.append(functools.partial(AlphaScheduler, **cfg_kwargs(cfg_get(cfg, "alpha"))))
+    return EnvFactory(
         str(cfg_get(cfg, "env.scenario", "lveb")),
         int(cfg_get(cfg, "env.n_av", 2)),
         seed,
         transform_factories=transforms,
+        deterministic_episodes=True,
         **env_kw,
     )
-
-
-def build_policy(algorithm: str, cfg: Any, action_spec: Any = None) -> tuple[nn.Module, dict[str, nn.Module]]:
-    """The networks of ``algorithm`` sized by ``cfg.model`` (``gcn_hidden``, ``mlp_hidden``, ``safety_ratio``).
-
-    Returns:
-        ``(actor, modules)``: the policy module (stochastic for PPO-family, greedy ``QValueActor`` for DQN) and the
-        named modules that make up the algorithm's learnable state (actor nets, critics).
-
-    Raises:
-        ValueError: unknown algorithm.
-    """
-    gcn = tuple(int(x) for x in cfg_get(cfg, "model.gcn_hidden", (64, 128)))
-    mlp = tuple(int(x) for x in cfg_get(cfg, "model.mlp_hidden", (128,)))
-    if algorithm in ("cdqn", "cd3qn"):
-        from drs_torchrl.modules.qnets import make_qvalue_actor
-
-        actor = make_qvalue_actor(action_spec, dueling=algorithm == "cd3qn", gcn_hidden=gcn, mlp_hidden=mlp)
-        return actor, {"qnet": actor}
-    from drs_torchrl.modules import (
-        TaskActorNet,
-        ValueNet,
-        build_safety_actor_net,
-        make_critics,
-        make_drs_actor,
-        make_task_actor,
-        make_value_module,
-    )
-
-    task_net = TaskActorNet(gcn_hidden=gcn, mlp_hidden=mlp)
-    if algorithm == "drs_ppo":
-        safety_net = build_safety_actor_net(task_net, float(cfg_get(cfg, "model.safety_ratio", 0.27)))
-        actor = make_drs_actor(task_net, safety_net)
-        critic, safety_critic = make_critics(bool(cfg_get(cfg, "model.shared_critic", True)), gcn_hidden=gcn, mlp_hidden=mlp)
-        modules = {"task_actor": task_net, "safety_actor": safety_net, "critic": critic}
-        if safety_critic is not None:
-            modules["safety_critic"] = safety_critic
-        return actor, modules
-    if algorithm in ("cppo", "ppo_lag"):
-        actor = make_task_actor(task_net)
-        critic = make_value_module(ValueNet(gcn_hidden=gcn, mlp_hidden=mlp))
-        modules = {"task_actor": task_net, "critic": critic}
-        if algorithm == "ppo_lag":
-            from drs_torchrl.objectives.ppo_lagrangian import make_cost_critic
-
-            modules["cost_critic"] = make_cost_critic(net=ValueNet(gcn_hidden=gcn, mlp_hidden=mlp))
-        return actor, modules
-    raise ValueError(f"unknown algorithm {algorithm!r}; choose one of {ALGORITHMS}.")

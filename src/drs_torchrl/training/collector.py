@@ -19,99 +19,13 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
 from torchrl.collectors import Collector, MultiSyncCollector
-from torchrl.envs import Compose, EnvBase, TransformedEnv
+from torchrl.envs import EnvBase
 
-from drs_torchrl.envs import make_env, validate_env_args
+# moved to envs/factory.py (one env factory: EnvFactory(..., deterministic_episodes=True)); re-exported here
+from drs_torchrl.envs.factory import DeterministicEpisodes, SeededEnvFactory, iteration_seed
 
 __all__ = ["DeterministicEpisodes", "SeededEnvFactory", "iteration_seed", "make_collector", "seed_iteration"]
-
-#: Training episode seeds stay below the evaluation seeds of ``drs_torchrl.envs.core`` (>= 1_000_000).
-_TRAIN_SEED_MOD = 1_000_000
-
-
-def iteration_seed(seed: int, iteration: int) -> int:
-    """A 31-bit seed derived from ``(seed, iteration)`` (independent streams for every iteration).
-
-    Examples:
-        >>> from drs_torchrl.training import iteration_seed
-        >>> iteration_seed(0, 1) == iteration_seed(0, 1) != iteration_seed(0, 2)
-        True
-    """
-    if int(seed) < 0 or int(iteration) < 0:
-        raise ValueError(f"seed and iteration must be non-negative integers, got seed={seed!r}, iteration={iteration!r}; "
-                         "e.g. seed=0.")
-    return int(np.random.SeedSequence([int(seed), int(iteration)]).generate_state(1)[0] & 0x7FFFFFFF)
-
-
-class DeterministicEpisodes(TransformedEnv):
-    """A :class:`~torchrl.envs.TransformedEnv` whose every reset is seeded from the last ``set_seed`` value.
-
-    The MASCS core draws a fresh OS-entropy seed for a reset without a seed (so auto-resets inside a collector batch
-    would differ run to run). Here, after ``set_seed(s)``, the ``k``-th reset gets the episode seed
-    ``iteration_seed(s, k) mod 1_000_000`` (a training seed, disjoint from the evaluation seeds); an explicit
-    ``reset(seed=...)`` (evaluation) is passed through untouched. Before any ``set_seed`` the env behaves as the
-    plain one.
-
-    Examples:
-        >>> from drs_torchrl.envs import make_env
-        >>> from drs_torchrl.training import DeterministicEpisodes
-        >>> env = DeterministicEpisodes(make_env("lveb", n_av=2, horizon=5))
-        >>> _ = env.set_seed(3)
-        >>> a = env.reset()["agents", "observation", "kinematics"]
-        >>> b = env.reset()["agents", "observation", "kinematics"]  # the 2nd episode of stream 3
-        >>> _ = env.set_seed(3)
-        >>> bool((env.reset()["agents", "observation", "kinematics"] == a).all()), bool((a == b).all())
-        (True, False)
-        >>> env.close()
-    """
-
-    _stream: int | None = None
-    _count: int = 0
-
-    def set_seed(self, seed: int | None = None, static_seed: bool = False) -> int | None:
-        self._stream, self._count = (None if seed is None else int(seed)), 0
-        return super().set_seed(seed, static_seed=static_seed)
-
-    def _reset(self, tensordict=None, **kwargs):
-        if kwargs.get("seed") is None and self._stream is not None:
-            kwargs["seed"] = iteration_seed(self._stream, self._count) % _TRAIN_SEED_MOD
-            self._count += 1
-        return super()._reset(tensordict, **kwargs)
-
-
-class SeededEnvFactory:
-    """Picklable zero-argument constructor of a :class:`DeterministicEpisodes` MASCS env (one per worker).
-
-    Args:
-        scenario, n_av, seed, **env_kwargs: as :func:`drs_torchrl.envs.make_env`.
-        transform_factories: zero-argument callables (classes, ``functools.partial``) returning one transform each,
-            so every env gets its own transform instances.
-
-    Examples:
-        >>> import pickle
-        >>> from drs_torchrl.training import SeededEnvFactory
-        >>> env = pickle.loads(pickle.dumps(SeededEnvFactory("lveb", 2, horizon=5)))()
-        >>> type(env).__name__, env.base_env.n_av
-        ('DeterministicEpisodes', 2)
-        >>> env.close()
-    """
-
-    def __init__(self, scenario: str = "lveb", n_av: int = 2, seed: int | None = None, *,
-                 transform_factories: tuple = (), **env_kwargs: Any) -> None:
-        validate_env_args(scenario, n_av, env_kwargs.get("obs_mode", "fused"), env_kwargs.get("backend", "libsumo"))
-        self.scenario, self.n_av, self.seed = scenario, n_av, seed
-        self.transform_factories = tuple(transform_factories)
-        self.env_kwargs = dict(env_kwargs)
-
-    def __call__(self) -> EnvBase:
-        base = make_env(self.scenario, self.n_av, self.seed, **self.env_kwargs)
-        return DeterministicEpisodes(base, Compose(*[factory() for factory in self.transform_factories]))
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}({self.scenario!r}, n_av={self.n_av}, env_kwargs={self.env_kwargs})"
-
 
 def make_collector(
     env_factory: Callable[[], EnvBase],

@@ -1,12 +1,11 @@
 """Small pieces every training recipe shares: seeding, the run folder, periodic checkpoints, the final evaluation,
-and checkpoint evaluation (``recipes/evaluate.py``).
+and checkpoint evaluation (``recipes/evaluate.py``). :class:`~drs_torchrl.training.Run` puts them together.
 """
 
 from __future__ import annotations
 
 import json
 import random
-import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -15,16 +14,11 @@ import numpy as np
 import torch
 
 from drs_torchrl.evaluation import EvaluationResult, evaluate_policy, summary_markdown
-from drs_torchrl.training.builders import build_policy, cfg_get, make_env_factory
+from drs_torchrl.training.algorithms import build_policy
+from drs_torchrl.training.builders import cfg_get, make_env_factory
 from drs_torchrl.training.checkpoint import load_checkpoint, save_checkpoint
-from drs_torchrl.training.collector import make_collector
-from drs_torchrl.training.reliability import INTERRUPT, check_resume, continue_history, validate_run_config
-from drs_torchrl.training.stats import parameter_norms
 
-__all__ = [
-    "seed_everything", "hydra_run_dir", "Checkpointer", "final_evaluation", "evaluate_checkpoint", "start_run",
-    "ReplayContents", "make_run_collector", "end_iteration",
-]
+__all__ = ["seed_everything", "hydra_run_dir", "Checkpointer", "final_evaluation", "evaluate_checkpoint", "ReplayContents"]
 
 
 def seed_everything(seed: int) -> None:
@@ -53,6 +47,18 @@ class Checkpointer:
         components: ``{name: obj with state_dict}`` saved every time.
         config: the run config (stored, plain).
         interval: iterations between checkpoints (0 or less: only the final one).
+
+    Examples:
+        >>> import tempfile, torch
+        >>> from drs_torchrl.training import Checkpointer
+        >>> net = torch.nn.Linear(2, 1)
+        >>> ckpt = Checkpointer(tempfile.mkdtemp(), "cppo", {"model.critic": net}, {"seed": 0}, interval=2)
+        >>> ckpt.maybe_save(1, 100), ckpt.maybe_save(2, 200).name
+        (None, 'ckpt_000002.pt')
+        >>> with torch.no_grad():
+        ...     _ = net.weight.zero_()
+        >>> ckpt.resume(ckpt.last)["frames"], bool(net.weight.abs().sum() > 0)
+        (200, True)
     """
 
     def __init__(self, run_dir: str | Path, algorithm: str, components: Mapping[str, Any], config: Any, interval: int) -> None:
@@ -147,44 +153,6 @@ def evaluate_checkpoint(path: str | Path, *, episodes: int = 200, scenario: str 
     return res, ckpt
 
 
-def start_run(cfg: Any, algorithm: str) -> tuple[Path, Any, int, int]:
-    """Seeds, then opens the run: ``(run_dir, run_logger, start_iteration, frames)``.
-
-    The config is validated first (:func:`~drs_torchrl.training.reliability.validate_run_config`). With
-    ``cfg.resume`` set, the checkpoint's algorithm and config are checked
-    (:func:`~drs_torchrl.training.reliability.check_resume`: incompatible keys and a finished run are refused) and
-    the start iteration / frame count come from it (its weights and RNG states are loaded later by
-    :meth:`Checkpointer.resume`, after the collector exists); the run's ``history.jsonl`` starts with the
-    checkpoint run's rows up to the checkpoint's frame count, so it holds the whole run. SIGINT/SIGTERM handlers are
-    installed (:data:`~drs_torchrl.training.reliability.INTERRUPT`): :func:`end_iteration` then checkpoints and
-    exits with the resume command.
-    """
-    from omegaconf import OmegaConf
-
-    from drs_torchrl.training.logger import RunLogger, make_logger
-
-    validate_run_config(cfg)
-    torch.set_num_threads(int(cfg_get(cfg, "torch_threads", 1)))
-    seed_everything(int(cfg.seed))
-    run_dir = hydra_run_dir()
-    start, frames = 0, 0
-    if cfg_get(cfg, "resume"):
-        head = load_checkpoint(cfg.resume, algorithm=algorithm)
-        n_iters = int(cfg.collector.total_frames) // int(cfg.collector.frames_per_batch)
-        check_resume(cfg, head, cfg.resume, n_iters)
-        start, frames = int(head["iteration"]), int(head["frames"])
-    logger = make_logger(
-        str(cfg_get(cfg, "logger.backend", "wandb")), algorithm=algorithm, scenario=str(cfg.env.scenario),
-        seed=int(cfg.seed), log_dir=run_dir, project=str(cfg_get(cfg, "logger.project", "drs_torchrl")),
-        config=OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg),
-    )
-    run_logger = RunLogger(run_dir, logger, append=bool(start))
-    if start:
-        continue_history(run_logger.history_path, cfg.resume, frames)
-    INTERRUPT.install()
-    return run_dir, run_logger, start, frames
-
-
 class ReplayContents:
     """Checkpoint adapter for a replay buffer: stores its items (in storage order) as plain tensors.
 
@@ -210,53 +178,3 @@ class ReplayContents:
         self.buffer.empty()
         if state["n"]:
             self.buffer.extend(TensorDict.from_dict(state["items"], batch_size=[state["n"]]))
-
-
-def make_run_collector(cfg: Any, env_factory: Any, policy: Any, checkpointer: Checkpointer,
-                       start_iter: int) -> tuple[Any, int]:
-    """The collector of a training recipe, and its number of iterations; resumes ``cfg.resume`` if set.
-
-    The collector gets ``(n_iters - start_iter) * frames_per_batch`` frames (``collector.*`` of the config). The
-    checkpoint is loaded *after* the collector is built (building it draws random numbers, and the restored RNG
-    states must win), then the policy weights are pushed to the workers.
-
-    Returns:
-        ``(collector, n_iters)`` with ``n_iters = total_frames // frames_per_batch``.
-    """
-    fpb = int(cfg.collector.frames_per_batch)
-    n_iters = int(cfg.collector.total_frames) // fpb
-    collector = make_collector(env_factory, policy, frames_per_batch=fpb, total_frames=max(n_iters - start_iter, 1) * fpb,
-                               num_workers=int(cfg.collector.num_workers),
-                               reset_at_each_iter=bool(cfg.collector.reset_at_each_iter))
-    if cfg.resume:
-        checkpointer.resume(cfg.resume)
-        collector.update_policy_weights_()
-    INTERRUPT.collector = collector  # shut down on SIGINT/SIGTERM (end_iteration)
-    return collector, n_iters
-
-
-def end_iteration(log: dict[str, float], *, iteration: int, frames: int, batch_frames: int, t0: float,
-                  t_collect: float, modules: Mapping[str, torch.nn.Module], run_logger: Any,
-                  checkpointer: Checkpointer, pbar: Any, show: Mapping[str, str] | None = None) -> None:
-    """The bookkeeping that closes every training iteration of the recipes.
-
-    Adds the parameter norms, ``frames``, ``iteration`` and the frame rates (``time/fps`` of the whole iteration since
-    ``t0``, ``time/collect_fps`` of the collection that took ``t_collect`` seconds) to ``log``, logs it at step
-    ``frames``, writes a checkpoint when ``iteration`` hits the interval, and advances the progress bar, whose
-    postfix shows the task return, the collision rate and ``show`` (postfix name -> log key).
-
-    After a SIGINT/SIGTERM (see :func:`start_run`) it writes a checkpoint of this iteration (if the interval did not
-    just write one), prints the resume command and exits with status 128 + the signal number.
-    """
-    dt_iter = time.perf_counter() - t0
-    log.update(parameter_norms(modules))
-    log.update({"frames": frames, "iteration": iteration, "time/fps": batch_frames / dt_iter,
-                "time/collect_fps": batch_frames / max(t_collect, 1e-9)})
-    run_logger.log(log, step=frames)
-    saved = checkpointer.maybe_save(iteration, frames)
-    pbar.update(batch_frames)
-    pbar.set_postfix(ret=f"{log['train/task_return']:.2f}", cr=f"{log['train/collision_rate']:.0f}%",
-                     **{name: f"{log[key]:.2f}" for name, key in (show or {}).items()})
-    if INTERRUPT.requested:
-        pbar.close()
-        INTERRUPT.stop(saved or checkpointer.save(iteration, frames), run_logger)

@@ -1,0 +1,212 @@
+"""``Run``: the bookkeeping around a recipe's training loop (start, end of every iteration, finish).
+
+A recipe builds its env factory, networks, loss and optimiser, then hands the bookkeeping to :class:`Run`::
+
+    run = Run.start(cfg, recipe="drs_ppo")       # validate, seed, run dir, logger, resume point
+    ...                                           # env factory, policy, loss, optimiser (the recipe's own)
+    collector = run.make_collector(env_factory, actor, components)   # checkpointed state; resumes cfg.resume
+    for it, batch in run.batches():               # seeded per iteration, timed
+        ...                                       # the algorithm's update
+        run.end_iteration(log)                    # log, checkpoint, progress bar, graceful interrupt
+    run.finish(actor)                             # last.pt, final evaluation, close
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from drs_torchrl.training.algorithms import AlgorithmSpec, get_algorithm
+from drs_torchrl.training.builders import cfg_get
+from drs_torchrl.training.checkpoint import load_checkpoint
+from drs_torchrl.training.collector import make_collector, seed_iteration
+from drs_torchrl.training.recipe import Checkpointer, final_evaluation, hydra_run_dir, seed_everything
+from drs_torchrl.training.reliability import INTERRUPT, check_resume, continue_history, validate_run_config
+from drs_torchrl.training.stats import parameter_norms
+
+__all__ = ["Run"]
+
+
+def _plain(cfg: Any) -> dict[str, Any]:
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
+
+
+class Run:
+    """One training run of a recipe: what happens before, between and after its iterations.
+
+    * :meth:`start` validates the config (:func:`~drs_torchrl.training.validate_run_config`), seeds, opens the run
+      folder and the logger, and with ``cfg.resume`` checks the checkpoint
+      (:func:`~drs_torchrl.training.check_resume`) and continues its iteration / frame count and history; it
+      installs the SIGINT/SIGTERM handlers (:data:`~drs_torchrl.training.INTERRUPT`).
+    * :meth:`make_collector` builds the collector and the :class:`~drs_torchrl.training.Checkpointer` of the
+      components, then loads ``cfg.resume`` into them (after the collector: building it draws random numbers, and
+      the restored RNG states must win).
+    * :meth:`batches` yields ``(iteration, batch)``, seeding every batch from ``(cfg.seed, iteration)``.
+    * :meth:`end_iteration` logs (adding parameter norms, frames and frame rates), checkpoints at the interval,
+      advances the progress bar, and after a signal checkpoints and exits with the resume command.
+    * :meth:`finish` writes ``last.pt``, runs the final evaluation (``cfg.eval``) and closes the logger.
+
+    Attributes:
+        cfg: the run config.
+        algorithm (AlgorithmSpec): the spec of ``cfg.algorithm``.
+        dir (Path): the run folder.
+        logger (RunLogger): the run's logger.
+        iteration (int): completed iterations (the start iteration until the first batch).
+        frames (int): frames collected (including a resumed run's).
+        n_iters (int): ``collector.total_frames // collector.frames_per_batch``.
+
+    Examples:
+        >>> import tempfile
+        >>> from drs_torchrl.training import Run, make_env_factory
+        >>> cfg = {"algorithm": "cppo", "seed": 0, "env": {"n_av": 2, "horizon": 10}, "progress": False,
+        ...        "collector": {"frames_per_batch": 10, "total_frames": 20, "num_workers": 1,
+        ...                      "reset_at_each_iter": True},
+        ...        "logger": {"backend": "none"}, "checkpoint": {"interval": 1}, "eval": {"episodes": 0}}
+        >>> run = Run.start(cfg, recipe="ppo", run_dir=tempfile.mkdtemp())
+        >>> actor, modules = run.algorithm.build_policy(cfg)
+        >>> collector = run.make_collector(make_env_factory(cfg, "cppo"), actor, {"model.critic": modules["critic"]})
+        >>> for it, batch in run.batches():
+        ...     run.end_iteration({"train/task_return": 0.0, "train/collision_rate": 0.0})
+        >>> run.iteration, run.frames, sorted(p.name for p in (run.dir / "checkpoints").iterdir())
+        (2, 20, ['ckpt_000001.pt', 'ckpt_000002.pt'])
+        >>> run.finish(actor).name
+        'last.pt'
+    """
+
+    def __init__(self, cfg: Any, algorithm: AlgorithmSpec, run_dir: Path, logger: Any, start_iter: int,
+                 frames: int) -> None:
+        self.cfg, self.algorithm, self.dir, self.logger = cfg, algorithm, Path(run_dir), logger
+        self.iteration, self.frames = int(start_iter), int(frames)
+        self.n_iters = int(cfg_get(cfg, "collector.total_frames")) // int(cfg_get(cfg, "collector.frames_per_batch"))
+        self.collector: Any = None
+        self.checkpointer: Checkpointer | None = None
+        self._pbar: Any = None
+        self._t0 = self._t_collect = 0.0
+        self._batch_frames = 0
+
+    @classmethod
+    def start(cls, cfg: Any, recipe: str | None = None, run_dir: str | Path | None = None) -> Run:
+        """Validates ``cfg``, seeds, opens the run folder (``run_dir``, else Hydra's) and the logger.
+
+        Args:
+            cfg: the run config (``cfg.algorithm`` names a registered algorithm).
+            recipe: the calling recipe's config name; an algorithm trained by another recipe is refused.
+            run_dir: the run folder; default: the Hydra job's output folder (else ``.``).
+
+        Raises:
+            ValueError: an invalid config, an unknown algorithm or one of another recipe.
+        """
+        from drs_torchrl.training.logger import RunLogger, make_logger
+
+        algorithm = get_algorithm(cfg_get(cfg, "algorithm"))
+        if recipe is not None and algorithm.config_name != recipe:
+            from drs_torchrl.training.algorithms import ALGORITHMS
+
+            ours = [name for name, spec in ALGORITHMS.items() if spec.config_name == recipe]
+            raise ValueError(f"recipes/{recipe}.py trains algorithm={' or algorithm='.join(ours)}, got "
+                             f"algorithm={algorithm.name!r} (trained by recipes/{algorithm.config_name}.py).")
+        validate_run_config(cfg)
+        torch.set_num_threads(int(cfg_get(cfg, "torch_threads", 1)))
+        seed_everything(int(cfg_get(cfg, "seed")))
+        run_dir = hydra_run_dir() if run_dir is None else Path(run_dir)
+        start, frames = 0, 0
+        if resume := cfg_get(cfg, "resume"):
+            head = load_checkpoint(resume, algorithm=algorithm.name)
+            n_iters = int(cfg_get(cfg, "collector.total_frames")) // int(cfg_get(cfg, "collector.frames_per_batch"))
+            check_resume(cfg, head, resume, n_iters)
+            start, frames = int(head["iteration"]), int(head["frames"])
+        logger = make_logger(
+            str(cfg_get(cfg, "logger.backend", "wandb")), algorithm=algorithm.name,
+            scenario=str(cfg_get(cfg, "env.scenario", "lveb")), seed=int(cfg_get(cfg, "seed")), log_dir=run_dir,
+            project=str(cfg_get(cfg, "logger.project", "drs_torchrl")), config=_plain(cfg),
+        )
+        run_logger = RunLogger(run_dir, logger, append=bool(start))
+        if start:
+            continue_history(run_logger.history_path, resume, frames)
+        INTERRUPT.install()
+        return cls(cfg, algorithm, run_dir, run_logger, start, frames)
+
+    def make_collector(self, env_factory: Any, policy: Any, components: Mapping[str, Any]) -> Any:
+        """The run's collector, for the iterations left; ``components`` are checkpointed and resumed.
+
+        Args:
+            env_factory: picklable zero-argument env constructor (:func:`~drs_torchrl.training.make_env_factory`).
+            policy: the collection policy (the exploration policy for DQN).
+            components: ``{name: obj with state_dict}`` saved in every checkpoint (models as ``"model.<name>"``).
+        """
+        cfg, fpb = self.cfg, int(cfg_get(self.cfg, "collector.frames_per_batch"))
+        self.checkpointer = Checkpointer(self.dir, self.algorithm.name, components, _plain(cfg),
+                                         int(cfg_get(cfg, "checkpoint.interval", 0)))
+        self.collector = make_collector(env_factory, policy, frames_per_batch=fpb,
+                                        total_frames=max(self.n_iters - self.iteration, 1) * fpb,
+                                        num_workers=int(cfg_get(cfg, "collector.num_workers", 1)),
+                                        reset_at_each_iter=bool(cfg_get(cfg, "collector.reset_at_each_iter", True)))
+        if resume := cfg_get(cfg, "resume"):
+            self.checkpointer.resume(resume)
+            self.collector.update_policy_weights_()
+        INTERRUPT.collector = self.collector  # shut down on SIGINT/SIGTERM (end_iteration)
+        return self.collector
+
+    def batches(self) -> Iterator[tuple[int, Any]]:
+        """Yields ``(iteration, batch)`` for the iterations left, each batch seeded from ``(cfg.seed, iteration)``.
+
+        ``iteration`` counts from 0; :attr:`frames` already includes the batch.
+        """
+        from tqdm.auto import tqdm
+
+        fpb = int(cfg_get(self.cfg, "collector.frames_per_batch"))
+        self._pbar = tqdm(total=self.n_iters * fpb, initial=self.frames, unit="frames",
+                          disable=not cfg_get(self.cfg, "progress", True), desc=self.algorithm.name)
+        data = iter(self.collector)
+        for it in range(self.iteration, self.n_iters):
+            self._t0 = time.perf_counter()
+            seed_iteration(self.collector, int(cfg_get(self.cfg, "seed")), it)
+            batch = next(data)
+            self._t_collect = time.perf_counter() - self._t0
+            self._batch_frames = batch.numel()
+            self.frames += self._batch_frames
+            yield it, batch
+        self._pbar.close()
+
+    def end_iteration(self, log: dict[str, float], show: Mapping[str, str] | None = None) -> None:
+        """Closes the current iteration: logs ``log`` at step :attr:`frames`, checkpoints, advances the bar.
+
+        Adds the parameter norms of the checkpointed models, ``frames``, ``iteration`` and the frame rates
+        (``time/fps`` of the whole iteration, ``time/collect_fps`` of its collection) to ``log``. The bar's postfix
+        shows the task return, the collision rate and ``show`` (postfix name -> log key). After a SIGINT/SIGTERM it
+        writes a checkpoint of this iteration (if the interval did not just write one), prints the resume command
+        and exits with status 128 + the signal number.
+        """
+        self.iteration += 1
+        dt_iter = time.perf_counter() - self._t0
+        models = {k[len("model."):]: m for k, m in self.checkpointer.components.items() if k.startswith("model.")}
+        log.update(parameter_norms(models))
+        log.update({"frames": self.frames, "iteration": self.iteration, "time/fps": self._batch_frames / dt_iter,
+                    "time/collect_fps": self._batch_frames / max(self._t_collect, 1e-9)})
+        self.logger.log(log, step=self.frames)
+        saved = self.checkpointer.maybe_save(self.iteration, self.frames)
+        self._pbar.update(self._batch_frames)
+        self._pbar.set_postfix(ret=f"{log['train/task_return']:.2f}", cr=f"{log['train/collision_rate']:.0f}%",
+                               **{name: f"{log[key]:.2f}" for name, key in (show or {}).items()})
+        if INTERRUPT.requested:
+            self._pbar.close()
+            INTERRUPT.stop(saved or self.checkpointer.save(self.iteration, self.frames), self.logger)
+
+    def finish(self, actor: Any) -> Path:
+        """Shuts the collector down, writes ``last.pt``, evaluates ``actor`` (``cfg.eval``), closes the logger.
+
+        Returns:
+            The path of ``last.pt``.
+        """
+        self.collector.shutdown()
+        last = self.checkpointer.save(self.n_iters, self.frames, name="last.pt")
+        print(f"checkpoint: {last}", flush=True)
+        final_evaluation(self.cfg, self.algorithm.name, actor, self.dir, self.logger, step=self.frames)
+        self.logger.close()
+        return last
