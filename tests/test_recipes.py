@@ -100,6 +100,20 @@ def test_evaluate_reads_checkpoints(trained):
     assert (out / "results.md").read_text().startswith("| Scenario | Metric | DRS-PPO | CPPO |")
 
 
+def test_evaluate_reference_rows_alone_on_several_scenarios(tmp_path):
+    """The former recipes/reference.py: reference drivers only, several scenarios, n_av and env_kwargs."""
+    out = tmp_path / "ref"
+    proc = run("evaluate.py", out, "reference=[keep,scripted]", "scenarios=[lveb,opi]", "episodes=1", "n_av=1",
+               "+env_kwargs.horizon=10", "stem=reference", "progress=false")
+    assert "| LVEB | CR |" in proc.stdout and "| OPI | CR |" in proc.stdout
+    res = json.loads((out / "reference.json").read_text())
+    assert set(res) == {"lveb", "opi"} and set(res["opi"]) == {"Keep speed", "Scripted look-ahead"}
+    runs_json = json.loads((out / "runs.json").read_text())
+    assert [(r["reference"], r["scenario"]) for r in runs_json] == [
+        ("keep", "lveb"), ("scripted", "lveb"), ("keep", "opi"), ("scripted", "opi")]
+    assert all(r["summary"]["steps"] <= 10 and r["wall_s"] >= 0 for r in runs_json)
+
+
 def test_other_algorithm_and_corrupt_checkpoints_are_refused(trained, tmp_path):
     _, runs = trained
     cppo_ckpt = runs["cppo"][0] / "checkpoints" / "last.pt"

@@ -103,9 +103,9 @@ def action_spec(cfg: Any) -> Any:
 
     from drs_torchrl.contract import AGENT_GROUP, N_ACTIONS
 
-    n_av = int(cfg_get(cfg, "env.n_av", 2))
-    leaf = Categorical(n=N_ACTIONS, shape=(n_av,), dtype=torch.int64)
-    return Composite({AGENT_GROUP: Composite({"action": leaf}, shape=(n_av,))}, shape=())
+    n_av, device = int(cfg_get(cfg, "env.n_av", 2)), "cpu"  # make_env_factory's envs are on the CPU
+    leaf = Categorical(n=N_ACTIONS, shape=(n_av,), dtype=torch.int64, device=device)
+    return Composite({AGENT_GROUP: Composite({"action": leaf}, shape=(n_av,), device=device)}, shape=(), device=device)
 
 
 def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None, training: bool = False):

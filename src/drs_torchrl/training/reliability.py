@@ -9,7 +9,7 @@
 * :func:`continue_history` makes a resumed run's ``history.jsonl`` hold the whole run (the rows of the checkpoint's
   run up to its frame count, then the new ones), whichever run folder the resume writes to.
 * :data:`INTERRUPT` (a :class:`GracefulInterrupt`) turns SIGINT/SIGTERM into a checkpoint at the end of the current
-  iteration and a printed resume command (see :func:`~drs_torchrl.training.end_iteration`); a second signal stops
+  iteration and a printed resume command (see :meth:`~drs_torchrl.training.Run.end_iteration`); a second signal stops
   at once.
 """
 
@@ -229,5 +229,5 @@ class GracefulInterrupt:
         raise SystemExit(128 + signum)
 
 
-#: The process-wide handler the recipes use (installed by :func:`~drs_torchrl.training.start_run`).
+#: The process-wide handler the recipes use (installed by :meth:`~drs_torchrl.training.Run.start`).
 INTERRUPT = GracefulInterrupt()

@@ -20,8 +20,8 @@ from typing import Any
 
 import torch
 
-from drs_torchrl.training.algorithms import AlgorithmSpec, get_algorithm
-from drs_torchrl.training.builders import cfg_get
+from drs_torchrl.training.algorithms import ALGORITHMS, AlgorithmSpec, get_algorithm
+from drs_torchrl.training.builders import _plain, cfg_get
 from drs_torchrl.training.checkpoint import load_checkpoint
 from drs_torchrl.training.collector import make_collector, seed_iteration
 from drs_torchrl.training.recipe import Checkpointer, final_evaluation, hydra_run_dir, seed_everything
@@ -31,10 +31,8 @@ from drs_torchrl.training.stats import parameter_norms
 __all__ = ["Run"]
 
 
-def _plain(cfg: Any) -> dict[str, Any]:
-    from omegaconf import OmegaConf
-
-    return OmegaConf.to_container(cfg, resolve=True) if OmegaConf.is_config(cfg) else dict(cfg)
+def _n_iters(cfg: Any) -> int:
+    return int(cfg_get(cfg, "collector.total_frames")) // int(cfg_get(cfg, "collector.frames_per_batch"))
 
 
 class Run:
@@ -75,15 +73,15 @@ class Run:
         ...     run.end_iteration({"train/task_return": 0.0, "train/collision_rate": 0.0})
         >>> run.iteration, run.frames, sorted(p.name for p in (run.dir / "checkpoints").iterdir())
         (2, 20, ['ckpt_000001.pt', 'ckpt_000002.pt'])
-        >>> run.finish(actor).name
-        'last.pt'
+        >>> last = run.finish(actor)  # doctest: +ELLIPSIS
+        checkpoint: .../checkpoints/last.pt
     """
 
     def __init__(self, cfg: Any, algorithm: AlgorithmSpec, run_dir: Path, logger: Any, start_iter: int,
                  frames: int) -> None:
         self.cfg, self.algorithm, self.dir, self.logger = cfg, algorithm, Path(run_dir), logger
         self.iteration, self.frames = int(start_iter), int(frames)
-        self.n_iters = int(cfg_get(cfg, "collector.total_frames")) // int(cfg_get(cfg, "collector.frames_per_batch"))
+        self.n_iters = _n_iters(cfg)
         self.collector: Any = None
         self.checkpointer: Checkpointer | None = None
         self._pbar: Any = None
@@ -106,8 +104,6 @@ class Run:
 
         algorithm = get_algorithm(cfg_get(cfg, "algorithm"))
         if recipe is not None and algorithm.config_name != recipe:
-            from drs_torchrl.training.algorithms import ALGORITHMS
-
             ours = [name for name, spec in ALGORITHMS.items() if spec.config_name == recipe]
             raise ValueError(f"recipes/{recipe}.py trains algorithm={' or algorithm='.join(ours)}, got "
                              f"algorithm={algorithm.name!r} (trained by recipes/{algorithm.config_name}.py).")
@@ -118,8 +114,7 @@ class Run:
         start, frames = 0, 0
         if resume := cfg_get(cfg, "resume"):
             head = load_checkpoint(resume, algorithm=algorithm.name)
-            n_iters = int(cfg_get(cfg, "collector.total_frames")) // int(cfg_get(cfg, "collector.frames_per_batch"))
-            check_resume(cfg, head, resume, n_iters)
+            check_resume(cfg, head, resume, _n_iters(cfg))
             start, frames = int(head["iteration"]), int(head["frames"])
         logger = make_logger(
             str(cfg_get(cfg, "logger.backend", "wandb")), algorithm=algorithm.name,
