@@ -21,7 +21,7 @@ from typing import Any
 import torch
 
 from drs_torchrl.training.algorithms import ALGORITHMS, AlgorithmSpec, get_algorithm
-from drs_torchrl.training.builders import _plain, cfg_get
+from drs_torchrl.training.builders import _plain, cfg_get, cfg_kwargs
 from drs_torchrl.training.checkpoint import load_checkpoint
 from drs_torchrl.training.collector import make_collector, seed_iteration
 from drs_torchrl.training.recipe import Checkpointer, final_evaluation, hydra_run_dir, seed_everything
@@ -42,7 +42,8 @@ class Run:
       folder and the logger, and with ``cfg.resume`` checks the checkpoint
       (:func:`~drs_torchrl.training.check_resume`) and continues its iteration / frame count and history; it
       installs the SIGINT/SIGTERM handlers (:data:`~drs_torchrl.training.INTERRUPT`).
-    * :meth:`make_collector` builds the collector and the :class:`~drs_torchrl.training.Checkpointer` of the
+    * :meth:`make_collector` builds the collector (``cfg.collector`` goes to
+      :func:`~drs_torchrl.training.make_collector`) and the :class:`~drs_torchrl.training.Checkpointer` of the
       components, then loads ``cfg.resume`` into them (after the collector: building it draws random numbers, and
       the restored RNG states must win).
     * :meth:`batches` yields ``(iteration, batch)``, seeding every batch from ``(cfg.seed, iteration)``.
@@ -138,10 +139,10 @@ class Run:
         cfg, fpb = self.cfg, int(cfg_get(self.cfg, "collector.frames_per_batch"))
         self.checkpointer = Checkpointer(self.dir, self.algorithm.name, components, _plain(cfg),
                                          int(cfg_get(cfg, "checkpoint.interval", 0)))
+        # the rest of cfg.collector (num_workers, reset_at_each_iter, ...) is make_collector's keyword arguments
         self.collector = make_collector(env_factory, policy, frames_per_batch=fpb,
                                         total_frames=max(self.n_iters - self.iteration, 1) * fpb,
-                                        num_workers=int(cfg_get(cfg, "collector.num_workers", 1)),
-                                        reset_at_each_iter=bool(cfg_get(cfg, "collector.reset_at_each_iter", True)))
+                                        **cfg_kwargs(cfg_get(cfg, "collector"), "frames_per_batch", "total_frames"))
         if resume := cfg_get(cfg, "resume"):
             self.checkpointer.resume(resume)
             self.collector.update_policy_weights_()
