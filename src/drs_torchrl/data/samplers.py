@@ -314,7 +314,7 @@ class RiskPrioritizedSampler(_RiskPriorities, PrioritizedSampler):
         item = self._item_risk(index, priority, storage, self.dtype, self.device)
         if item is not None:
             super().update_priority(*item, storage=storage)
-        self._awaiting_risk = False
+            self._awaiting_risk = False
 
     def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
         self._check_ready(storage)
@@ -454,7 +454,7 @@ class RiskPermutationSampler(_RiskPriorities, Sampler):
         item = self._item_risk(index, priority, storage, self._risk.dtype)
         if item is not None:
             self._risk[item[0]] = item[1]
-        self._awaiting_risk, self._perm = False, None
+            self._awaiting_risk, self._perm = False, None
 
     def sample(self, storage: Storage, batch_size: int) -> tuple[torch.Tensor, dict]:
         n = self._check_ready(storage)
