@@ -74,11 +74,11 @@ def spec(tmp_path_factory):
         </nodes>"""))
     (d / f"{NAME}.edg.xml").write_text(textwrap.dedent("""\
         <edges>
-            <edge id="AB" from="A" to="B" numLanes="2" speed="20" width="3.2"/>
+            <edge id="AB" from="A" to="B" numLanes="2" speed="20" width="3.5"/>
         </edges>"""))
     (d / f"{NAME}.add.xml").write_text('<additional><route id="r_main" edges="AB"/></additional>')
     s = ScenarioSpec(name=NAME, scenario=BrakingLead, net_file=d / f"{NAME}.net.xml",
-                     additional_files=(NETS_DIR / "vtypes.add.xml", d / f"{NAME}.add.xml"), lane_width=3.2,
+                     additional_files=(NETS_DIR / "vtypes.add.xml", d / f"{NAME}.add.xml"), lane_width=3.5,
                      horizon=120, eval_offset=900_000, net_sources=d,
                      defaults={"speed": (10.0, 12.0), "gap": (20.0, 30.0), "brake_time": (1.0, 2.0)})
     register_scenario(s)
@@ -88,7 +88,7 @@ def spec(tmp_path_factory):
 
 
 def test_new_scenario_registers_and_builds(spec):
-    assert get_scenario(NAME) is spec and scenario_spec(NAME).lane_width == 3.2
+    assert get_scenario(NAME) is spec and scenario_spec(NAME).lane_width == 3.5
     assert NAME in scenario_names() and SCENARIO_CLASSES[NAME] is BrakingLead
     assert BrakingLead.spec is spec and BrakingLead.horizon == 120 and BrakingLead.name == NAME
     assert spec.net_file.is_file()
@@ -130,6 +130,29 @@ def test_new_scenario_through_the_torchrl_face(spec):
         check_env_specs(env, seed=0)
         td = env.rollout(10, MaskedRandomPolicy(seed=0))
         assert td["agents", "action"].shape == (10, 2)
+    finally:
+        env.close()
+
+
+def test_run_builders_read_the_road_from_the_registry(spec):
+    """The recipes' env factory gives the DCZ annotator the scenario's 3.5 m lanes (not the shipped 3.2 m) and the
+    decision step comes from the spec's step length, without starting SUMO."""
+    from drs_torchrl.training import decision_dt, make_env_factory
+
+    assert decision_dt({"env": {"scenario": NAME, "decision_interval": 3}}) == pytest.approx(3 * spec.step_length)
+    env = make_env_factory({"env": {"scenario": NAME, "n_av": 2, "horizon": 10}}, "drs_ppo")()
+    try:
+        ann = env.transform[0]
+        assert type(ann).__name__ == "DCZRiskAnnotator"
+        assert ann.lane_width == 3.5 and ann.road_heading == spec.road_heading
+        td = env.rollout(5, break_when_any_done=False)
+        assert td["next", "agents", "risk"].isfinite().all()
+    finally:
+        env.close()
+    # an explicit cfg.risk value still wins
+    env = make_env_factory({"env": {"scenario": NAME, "n_av": 2, "horizon": 10}, "risk": {"lane_width": 3.0}}, "cppo")()
+    try:
+        assert env.transform[0].lane_width == 3.0
     finally:
         env.close()
 

@@ -12,6 +12,7 @@ from torchrl.envs import ActionMask, Compose, EnvBase, Transform, TransformedEnv
 
 from drs_torchrl.contract import Keys
 from drs_torchrl.envs import core as _core
+from drs_torchrl.envs.scenarios import scenario_names
 from drs_torchrl.envs.torchrl_env import MASCSEnv
 
 __all__ = ["make_env", "EnvFactory", "DeterministicEpisodes", "iteration_seed", "validate_env_args", "OBS_MODES",
@@ -37,8 +38,10 @@ def validate_env_args(scenario: str, n_av: int, obs_mode: str = "fused", backend
         ...     print(str(err)[:34])
         unknown scenario 'highway'; choose
     """
-    if not isinstance(scenario, str) or scenario not in _core.SCENARIOS:
-        raise ValueError(f"unknown scenario {scenario!r}; choose one of {_core.SCENARIOS}.")
+    names = scenario_names()
+    if not isinstance(scenario, str) or scenario not in names:
+        raise ValueError(f"unknown scenario {scenario!r}; choose one of {names} or register it with "
+                         "drs_torchrl.envs.scenarios.register_scenario.")
     if isinstance(n_av, bool) or not isinstance(n_av, int):
         raise TypeError(f"n_av must be an int, got {n_av!r} ({type(n_av).__name__}).")
     lo, hi = N_AV_RANGE

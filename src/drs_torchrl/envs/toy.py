@@ -92,7 +92,7 @@ class BrakeOrCrashEnv(EnvBase):
         True
         >>> td = env.rollout(200, MaskedRandomPolicy(seed=0), break_when_any_done=False)
         >>> td["agents", "observation", "nodes"].shape, td["agents", "action_mask"].shape
-        (torch.Size([4, 200, 2, 4, 22]), torch.Size([4, 200, 2, 23]))
+        (torch.Size([4, 200, 2, 4, 24]), torch.Size([4, 200, 2, 23]))
     """
 
     batch_locked = True
@@ -302,6 +302,7 @@ class BrakeOrCrashEnv(EnvBase):
             "lon_accel": s["accel"].clone(),
             "collided": crashed,
             "collided_with": torch.where(crashed, 1, 0).to(torch.int64),
+            "collided_ahead": crashed,  # the only obstacle is ahead
             "off_road": torch.zeros_like(crashed),
             "arrived": arrived,
         }

@@ -73,18 +73,19 @@ def decision_dt(cfg: Any) -> float:
     """The decision step (s) of a run's env, from its config alone: SUMO's step times ``env.decision_interval``.
 
     This is the value the env reports (``MASCSSimulation.dt``, read by
-    :func:`~drs_torchrl.evaluation.env_step_length`) without building an env or starting SUMO. The single place a
-    recipe gets ``dt`` from (discounts per second, training statistics); it can later read a scenario registry
-    instead, with no recipe changing.
+    :func:`~drs_torchrl.evaluation.env_step_length`) without building an env or starting SUMO: the scenario's
+    registered ``step_length`` (:func:`~drs_torchrl.envs.scenarios.scenario_spec`) times the decision interval. The
+    single place a recipe gets ``dt`` from (discounts per second, training statistics).
 
     Examples:
         >>> from drs_torchrl.training import decision_dt
         >>> decision_dt({"env": {"decision_interval": 5}}), decision_dt({})
         (0.5, 0.1)
     """
-    from drs_torchrl.envs.core import MASCSSimulation
+    from drs_torchrl.envs.scenarios import scenario_spec
 
-    return MASCSSimulation.step_length * int(cfg_get(cfg, "env.decision_interval", 1))  # the core's default: 1
+    step_length = scenario_spec(str(cfg_get(cfg, "env.scenario", "lveb"))).step_length
+    return step_length * int(cfg_get(cfg, "env.decision_interval", 1))  # the core's default: 1
 
 
 def action_spec(cfg: Any) -> Any:
@@ -132,6 +133,7 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None, train
         >>> env.close()
     """
     from drs_torchrl.envs import EnvFactory
+    from drs_torchrl.envs.scenarios import scenario_spec
     from drs_torchrl.envs.validation import check_horizon
     from drs_torchrl.training.algorithms import get_algorithm
     from drs_torchrl.transforms import AlphaScheduler, DCZRiskAnnotator
@@ -153,11 +155,14 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None, train
     if (constraints := cfg_get(cfg, "env.constraints")) is not None:
         env_kw["constraints"] = tuple(str(c) for c in _plain(constraints))
     env_kw.update(cfg_kwargs(cfg_get(cfg, "env.kwargs")))
-    transforms = [functools.partial(DCZRiskAnnotator, **cfg_kwargs(cfg_get(cfg, "risk")))]
+    scenario = str(cfg_get(cfg, "env.scenario", "lveb"))
+    spec = scenario_spec(scenario)  # the road the annotator measures lanes in (unless cfg.risk sets it)
+    road = {"lane_width": spec.lane_width, "road_heading": spec.road_heading}
+    transforms = [functools.partial(DCZRiskAnnotator, **{**road, **cfg_kwargs(cfg_get(cfg, "risk"))})]
     if get_algorithm(algorithm).uses_alpha:
         transforms.append(functools.partial(AlphaScheduler, **cfg_kwargs(cfg_get(cfg, "alpha"))))
     return EnvFactory(
-        str(cfg_get(cfg, "env.scenario", "lveb")),
+        scenario,
         int(cfg_get(cfg, "env.n_av", 2)),
         seed,
         transform_factories=transforms,
