@@ -73,6 +73,7 @@ class MaskedClipPPOLoss(ClipPPOLoss):
     Examples:
         >>> import torch
         >>> from tensordict import TensorDict
+        >>> from drs_torchrl.contract import NODE_FEATURES
         >>> from drs_torchrl.modules import make_task_actor, make_value_module
         >>> from drs_torchrl.objectives import MaskedClipPPOLoss
         >>> loss = MaskedClipPPOLoss(make_task_actor(), make_value_module(), normalize_advantage=True)
@@ -81,7 +82,7 @@ class MaskedClipPPOLoss(ClipPPOLoss):
         ...               value_target=("agents", "value_target"))
         >>> T, A, N = 6, 2, 4
         >>> alive = torch.tensor([True, False]).expand(T, A)  # agent 1 finished
-        >>> td = TensorDict({"agents": {"observation": {"nodes": torch.randn(T, A, N, 22),
+        >>> td = TensorDict({"agents": {"observation": {"nodes": torch.randn(T, A, N, NODE_FEATURES),
         ...     "adjacency": torch.ones(T, A, N, N), "node_mask": torch.ones(T, A, N, dtype=torch.bool)},
         ...     "action_mask": torch.ones(T, A, 23, dtype=torch.bool), "mask": alive,
         ...     "advantage": torch.randn(T, A, 1), "value_target": torch.randn(T, A, 1)}}, [T])
