@@ -6,8 +6,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from drs_torchrl.training import build_policy, make_env_factory, optimise_epochs, scale_rewards_, seed_iteration
-from drs_torchrl.training.collector import collector_options, make_collector
+from drs_torchrl.training import (
+    build_policy, cfg_kwargs, make_env_factory, optimise_epochs, scale_rewards_, seed_iteration,
+)
+from drs_torchrl.training.collector import make_collector
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "recipes" / "config"
 
@@ -19,11 +21,16 @@ def _cfg(*overrides):
         return compose(config_name="drs_ppo", overrides=list(overrides))
 
 
-def test_collector_options_from_the_recipe_config():
+def _collector_kwargs(cfg):
+    """What ``Run.make_collector`` passes to ``make_collector`` from ``cfg.collector``."""
+    return cfg_kwargs(cfg.collector, "frames_per_batch", "total_frames")
+
+
+def test_recipe_config_reaches_make_collector():
     cfg = _cfg("collector.num_workers=2", "collector.backend=ray", "collector.ray_num_cpus=2")
-    assert collector_options(cfg.collector) == {"num_workers": 2, "reset_at_each_iter": True, "backend": "ray",
-                                                "ray_num_cpus": 2}
-    assert collector_options(_cfg().collector)["backend"] == "local"  # the default
+    assert _collector_kwargs(cfg) == {"num_workers": 2, "reset_at_each_iter": True, "backend": "ray",
+                                      "ray_address": None, "ray_num_cpus": 2}
+    assert _collector_kwargs(_cfg())["backend"] == "local"  # the default
 
 
 def test_unknown_backend_is_refused():
@@ -45,7 +52,7 @@ def _short_drs_ppo_run(cfg, backend: str, iterations: int = 2):
     batches = RiskRolloutMinibatcher(16)
     fpb = int(cfg.collector.frames_per_batch)
     collector = make_collector(factory, actor, frames_per_batch=fpb, total_frames=iterations * fpb,
-                               **{**collector_options(cfg.collector), "backend": backend})
+                               **{**_collector_kwargs(cfg), "backend": backend})
     out = []
     try:
         data = iter(collector)
