@@ -94,10 +94,9 @@ def test_ray_collector_trains_like_the_local_collector():
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
 def test_learner_on_cuda_matches_cpu():
-    """The learner's device=cuda path: DualPPOLoss fwd+bwd and the DCZ annotator (torch path) on the GPU."""
+    """The learner's device=cuda path: both GAEs and DualPPOLoss fwd+bwd on the GPU give the CPU's numbers."""
     from drs_torchrl.envs import MaskedRandomPolicy
     from drs_torchrl.objectives import DualPPOLoss
-    from drs_torchrl.transforms import DCZRiskAnnotator
 
     cfg = _cfg("env.train_horizon=20")
     env = make_env_factory(cfg, "drs_ppo", training=True)()
@@ -108,21 +107,20 @@ def test_learner_on_cuda_matches_cpu():
         env.close()
     torch.manual_seed(0)
     actor, modules = build_policy("drs_ppo", cfg)
+    with torch.no_grad():
+        batch = actor(batch)  # head logits and log-probs of the collecting policy (the loss's "old" policy)
     results = {}
     for device in ("cpu", "cuda"):
         loss = DualPPOLoss(actor, modules["critic"], modules.get("safety_critic"), gamma=0.9, lmbda=0.95).to(device)
         loss.make_value_estimator(gamma=0.9, lmbda=0.95)
         td = batch.clone().to(device)
-        with torch.no_grad():
-            actor(td)  # log-probs of the current policy (ratio 1)
-            loss.estimate_advantages(td)
+        loss.estimate_advantages(td)
         out = loss(td)
         total = sum(v for k, v in out.items() if k.startswith("loss_"))
         loss.zero_grad()
         total.backward()
         grads = torch.cat([p.grad.flatten().cpu() for p in loss.parameters() if p.grad is not None])
-        risk = DCZRiskAnnotator().to(device)(td.select(("agents", "observation")))["agents", "risk"].cpu()
-        results[device] = (total.detach().cpu(), grads, risk)
+        results[device] = (total.detach().cpu(), grads, td["agents", "advantage"].cpu())
         loss.cpu()
-    (lc, gc, rc), (lg, gg, rg) = results["cpu"], results["cuda"]
-    assert torch.allclose(lc, lg, atol=1e-4) and torch.allclose(gc, gg, atol=1e-3) and torch.allclose(rc, rg, atol=1e-5)
+    (lc, gc, ac), (lg, gg, ag) = results["cpu"], results["cuda"]
+    assert torch.allclose(lc, lg, atol=1e-4) and torch.allclose(gc, gg, atol=1e-3) and torch.allclose(ac, ag, atol=1e-4)

@@ -139,8 +139,7 @@ class GraphEncoder(nn.Module):
         *hidden, last = zip(self.layers, self.activations)
         for layer, act in hidden:
             h = act(a_hat @ nn.functional.linear(h, layer.weight) + layer.bias) * m
-        # only the ego row of the last layer is returned: (Â H W)[0] = (Â[0] H) W, which aggregates before the
-        # matmul and skips the other N-1 rows (same value up to float rounding; ~40 % of the encoder's fwd+bwd)
+        # only the ego row of the last layer is returned: compute that row alone (Â[0] (H W) instead of Â (H W))
         layer, act = last
-        h0 = act(nn.functional.linear(a_hat[..., :1, :] @ h, layer.weight) + layer.bias) * m[..., :1, :]
+        h0 = act(a_hat[..., :1, :] @ nn.functional.linear(h, layer.weight) + layer.bias) * m[..., :1, :]
         return self.head(h0[..., 0, :])
