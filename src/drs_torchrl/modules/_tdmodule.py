@@ -2,7 +2,7 @@
 
 tensordict 0.14.3's ``TensorDictModule._write_to_tensordict`` passes every output through ``TensorDict.from_any``,
 which for a plain tensor ends in ``importlib.util.find_spec("pandas")``: a file-system search on every call when
-pandas is not installed (about 0.3 ms per output here, 40 % of a policy forward on one env's two agents; see
+pandas is not installed (the DRS actor's forward on one env's two agents: 1.50 ms with it, 1.10 ms without; see
 docs/performance.md). For a tensor ``from_any`` returns the object itself, so writing it directly is the same
 result without the search. Non-tensor outputs keep the library's path.
 """
