@@ -38,7 +38,9 @@ __all__ = [
 RESUME_MUST_MATCH = ("algorithm", "seed", "env", "model", "risk", "alpha", "collector.frames_per_batch")
 #: Config prefixes that may change on resume without a word (budget, output and bookkeeping).
 RESUME_IGNORED = ("resume", "collector.total_frames", "eval", "logger", "progress", "checkpoint", "torch_threads",
-                  "device", "hydra")
+                  "device", "hydra",
+                  # where the same worker processes run (the Ray actors seed and collect as the local workers do)
+                  "collector.backend", "collector.ray_address", "collector.ray_num_cpus")
 
 
 class ResumeError(CheckpointError):
