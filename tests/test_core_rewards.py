@@ -94,3 +94,29 @@ def test_braking_reward_in_the_env():
         assert max(bonus) > 0.3 and min(bonus) >= 0
     finally:
         sim.close()
+
+
+def test_avoid_plus_brake_safety_reward_pays_braking_at_the_lead():
+    """``safety_reward="avoid+brake"`` (beyond the paper) pays braking towards a braking lead in LVEB, where the
+    paper's avoidance term pays only steering; the default keeps the scenario's kind."""
+    from drs_torchrl.envs.actions import ACTION_TABLE
+    from drs_torchrl.envs.core import MASCSSimulation
+
+    brake = int(np.flatnonzero((ACTION_TABLE[:, 0] == -4.0) & (ACTION_TABLE[:, 1] == 0.0))[0])
+    extra = {}
+    for kind in (None, "avoid+brake"):
+        sim = MASCSSimulation("lveb", n_av=2, safety_reward=kind, brake_time=(1.0, 1.0), decision_interval=5)
+        try:
+            assert sim.safety_kind == (kind or "avoid")
+            obs, total = sim.reset(seed=3), 0.0
+            for k in range(12):
+                act = np.where(obs["action_mask"][:, brake], brake, 0) if k >= 2 else np.zeros(2, dtype=np.int64)
+                res = sim.step(act)
+                obs, total = res.obs, total + float((res.safety_reward - res.reward).sum())
+            extra[kind] = total
+        finally:
+            sim.close()
+    assert extra[None] == 0.0  # straight braking earns no avoidance reward
+    assert extra["avoid+brake"] > 1.0
+    with pytest.raises(ValueError, match="safety_reward"):
+        MASCSSimulation("lveb", safety_reward="swerve")

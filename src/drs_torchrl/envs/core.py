@@ -119,6 +119,9 @@ class MASCSSimulation:
             desired speed ``v_des``; lane changes take 2 s instead of SUMO's instantaneous jump), actions are ignored
             and the env reads the AVs' resulting state each step; observations, our box collisions, rewards and info
             are computed as for ``"model"``.
+        safety_reward: the safety reward's risk term(s) (:data:`~drs_torchrl.envs.rewards.SAFETY_KINDS`): ``None``
+            (default) the scenario's (the paper's: ``"avoid"`` for LVEB, OPI and RPC, ``"brake"`` for IJ);
+            ``"avoid+brake"`` pays both the avoidance and the braking term.
         **scenario_overrides: scenario parameters (see ``Scenario.params`` of each scenario), e.g.
             ``brake_decel=(9.0, 9.0)``.
 
@@ -159,6 +162,7 @@ class MASCSSimulation:
         decision_interval: int = 1,
         crash_penalty: str = "severity",
         av_driver: str = "model",
+        safety_reward: str | None = None,
         **scenario_overrides,
     ) -> None:
         self.spec = spec = get_scenario(scenario)
@@ -191,6 +195,10 @@ class MASCSSimulation:
             raise ValueError(f"decision_interval must be an integer >= 1 (simulation steps per action), got {decision_interval!r}")
         self.decision_interval = int(decision_interval)
         self.crash_penalty = check_choice("crash_penalty", crash_penalty, CRASH_PENALTIES)
+        self.safety_kind = check_choice("safety_reward", safety_reward or self.scenario.safety_kind, R.SAFETY_KINDS)
+        #: the conflicts of the chosen state the safety reward needs: the leading obstacle ("avoid") and, computed
+        #: only when an AV brakes, the smallest-TTC participant ("brake")
+        self._safety_terms = tuple(self.safety_kind.split("+"))
         self.backend = SumoBackend(backend, gui=gui, owner=f"MASCSSimulation({scenario!r}, n_av={n_av}) id={id(self):#x}")
         self.road = Road.from_net(self.net_file, self.scenario.av_edges[0])
         self.lane_y, self.lane_width = self.road.lane_y, self.road.lane_width
@@ -341,11 +349,14 @@ class MASCSSimulation:
         front_gap[world.live] = nb.front_gap[: world.n_live]
         task = R.task_reward(col.collided | off_road, self.avs.pose[:, 3], sc.v_des, front_gap, lon_acc, lat_acc,
                              impact_speed=col.impact_speed if self.crash_penalty == "severity" else None)
-        c, pre = self._decision.conflict, self._decision.world
-        if sc.safety_kind == "brake" and (acc[live] < 0).any():
-            c = conflicts(pre.w, pre.n_live, pre.live, A, sc.safety_kind, ttc=True)
-        safe = R.safety_reward(task, sc.safety_kind, gap=c["gap"], ttc=c["ttc"], closing_speed=c["closing"],
-                               obstacle_lat=c["lat"], steer=steer, accel=acc)
+        c = cb = self._decision.conflict
+        pre = self._decision.world
+        if "brake" in self._safety_terms and (acc[live] < 0).any():
+            cb = conflicts(pre.w, pre.n_live, pre.live, A, "brake", ttc=True)
+        if self.safety_kind == "brake":
+            c = cb
+        safe = R.safety_reward(task, self.safety_kind, gap=c["gap"], ttc=cb["ttc"], closing_speed=c["closing"],
+                               obstacle_lat=c["lat"], steer=steer, accel=acc, brake_gap=cb["gap"])
         return np.where(was_alive, task, 0.0).astype(np.float32), np.where(was_alive, safe, 0.0).astype(np.float32)
 
     def _remove_av(self, i: int) -> None:
@@ -369,7 +380,7 @@ class MASCSSimulation:
         base = node_features(w, world.lane, na, nb.features, (w[:na, Kin.Y] - lane_c) / self.lane_width)
         obs = graph_views(w, base, dist, adj, vis, live, self.n_av, self.max_nodes, lane_c)
         mask = self._action_mask()
-        self._decision = _Decision(mask, conflicts(w, na, live, self.n_av, self.scenario.safety_kind, nb.obstacle), world)
+        self._decision = _Decision(mask, conflicts(w, na, live, self.n_av, self._safety_terms[0], nb.obstacle), world)
         obs["action_mask"] = mask.copy()
         return obs
 

@@ -14,6 +14,7 @@ comfort bounds). Safety reward::
 
     R_safe  = R_task + W_AVOID * R_avoid    (lveb, opi, rpc)
     R_safe  = R_task + W_BRAKE * R_brake    (ij)
+    R_safe  = R_task + W_AVOID * R_avoid + W_BRAKE * R_brake   (safety_reward="avoid+brake", beyond the paper)
     R_avoid = exp(-d / LAMBDA) * max(v - v_f, 0) * clip(delta_away / DELTA0, -1, 1)
     R_brake = exp(-d / LAMBDA) * 1 / (TTC + EPS) * clip(-a / A0, 0, 1)
 
@@ -45,7 +46,7 @@ from drs_torchrl.envs._util import clip as _clip
 
 __all__ = [
     "C0", "W_VEL", "W_DIST", "W_COMF", "D_MAX", "R_DIST_MAX", "A_LON_REF_ACC", "A_LON_REF_BRAKE", "A_LAT_REF",
-    "SEVERITY_FLOOR", "V_IMPACT", "collision_severity", "W_AVOID", "W_BRAKE", "LAMBDA", "DELTA0", "A0", "EPS", "TTC_HORIZON", "task_terms", "task_reward", "avoid_reward", "brake_reward",
+    "SEVERITY_FLOOR", "V_IMPACT", "collision_severity", "W_AVOID", "W_BRAKE", "LAMBDA", "DELTA0", "A0", "EPS", "TTC_HORIZON", "SAFETY_KINDS", "task_terms", "task_reward", "avoid_reward", "brake_reward",
     "safety_reward",
 ]
 
@@ -73,6 +74,8 @@ LAMBDA, DELTA0, A0 = 10.0, 0.075, 4.0
 EPS = 0.1
 #: conflicts with a TTC above this (s) earn no avoidance / braking reward
 TTC_HORIZON = 5.0
+#: the safety reward's risk terms: the paper's avoidance or braking term, or both (beyond the paper)
+SAFETY_KINDS = ("avoid", "brake", "avoid+brake")
 
 
 def collision_severity(impact_speed) -> np.ndarray:
@@ -150,12 +153,20 @@ def brake_reward(gap, ttc, accel) -> np.ndarray:
 
 
 def safety_reward(task, kind: str, *, gap, closing_speed=None, obstacle_lat=None, steer=None, ttc=None,
-                  accel=None) -> np.ndarray:
-    """Safety reward ``[A]`` = task reward + ``W_AVOID * R_avoid`` (kind 'avoid') or ``W_BRAKE * R_brake`` ('brake')."""
+                  accel=None, brake_gap=None) -> np.ndarray:
+    """Safety reward ``[A]`` = task reward + ``W_AVOID * R_avoid`` (kind ``"avoid"``), ``W_BRAKE * R_brake``
+    (``"brake"``) or both (``"avoid+brake"``, beyond the paper: pays braking at the lead in LVEB).
+
+    ``gap`` is the obstacle gap of the kind's own conflict; with ``"avoid+brake"`` it is the avoidance conflict's and
+    ``brake_gap`` the braking conflict's (the smallest-TTC participant's).
+    """
+    if kind not in SAFETY_KINDS:
+        raise ValueError(f"unknown safety reward kind {kind!r}; expected one of {SAFETY_KINDS}")
     if kind == "avoid":
         extra = W_AVOID * avoid_reward(gap, closing_speed, obstacle_lat, steer)
     elif kind == "brake":
         extra = W_BRAKE * brake_reward(gap, ttc, accel)
     else:
-        raise ValueError(f"unknown safety reward kind {kind!r}; expected 'avoid' or 'brake'")
+        extra = (W_AVOID * avoid_reward(gap, closing_speed, obstacle_lat, steer)
+                 + W_BRAKE * brake_reward(gap if brake_gap is None else brake_gap, ttc, accel))
     return (np.asarray(task, dtype=np.float32) + extra).astype(np.float32)
