@@ -48,7 +48,9 @@ from drs_torchrl.envs.masks import (  # noqa: F401 - the constraint constants ar
     action_mask, side_occupancy,
 )
 from drs_torchrl.envs.masks import nearest_legal as _nearest_legal  # noqa: F401 - re-exported
-from drs_torchrl.envs.observation import SENSING_RANGE, conflicts, graph_views, neighbour_features, node_features, perception
+from drs_torchrl.envs.observation import (
+    SENSING_RANGE, Neighbours, conflicts, graph_views, neighbour_features, node_features, perception,
+)
 from drs_torchrl.envs.road import Road
 from drs_torchrl.envs.scenarios import (  # noqa: F401 - SCENARIOS and the seeds are re-exported
     EVAL_BASE, EVAL_SEEDS, SCENARIOS, Scenario, ScenarioAPI, eval_seeds, get_scenario, train_seed,
@@ -82,11 +84,13 @@ PAPER_CONSTRAINTS = ("a", "b", "c", "d")
 @dataclass
 class _Decision:
     """What the env keeps of the state an action is chosen in: its mask, the safety reward's conflict (the TTC search
-    of the braking reward runs lazily in the step, only when an AV brakes) and that state's world."""
+    of the braking reward runs lazily in the step, only when an AV brakes), that state's world and its neighbour
+    features (the graph views of the state are built from them)."""
 
     mask: np.ndarray
     conflict: dict[str, np.ndarray]
     world: World
+    neighbours: Neighbours
 
 
 class MASCSSimulation:
@@ -283,7 +287,7 @@ class MASCSSimulation:
         # conflict (_decide) but skip the graph views (_graph), built once at the end
         res = repeat_action(lambda a: self._advance(a, observe=False), act, self.decision_interval, lambda: self._mask,
                             lambda: self.alive, lambda: not self.alive.any() or self.t >= self.horizon)
-        return replace(res, obs=self._graph(self._last_nb))
+        return replace(res, obs=self._graph())
 
     def _advance(self, act: np.ndarray, observe: bool = True) -> StepResult:
         """One simulation step with already validated actions (``observe=False``: no graph views in ``obs``)."""
@@ -375,7 +379,7 @@ class MASCSSimulation:
         """The observation of the current world (``nb``: its neighbour features when already computed); keeps the
         mask and the safety reward's conflict of this state for the next step."""
         self._decide(nb)
-        return self._graph(self._last_nb)
+        return self._graph()
 
     def _decide(self, nb=None) -> None:
         """Keeps the action mask and the safety reward's conflict of the current world for the next (sub-)step."""
@@ -383,13 +387,12 @@ class MASCSSimulation:
         w, na, live = world.w, world.n_live, world.live
         if nb is None:
             nb = neighbour_features(w, self.lane_width)
-        self._last_nb = nb
         self._decision = _Decision(self._action_mask(), conflicts(w, na, live, self.n_av, self._safety_terms[0],
-                                                                  nb.obstacle), world)
+                                                                  nb.obstacle), world, nb)
 
-    def _graph(self, nb) -> dict[str, np.ndarray]:
-        """The graph views and action mask of the current world (after :meth:`_decide` on it, ``nb`` its features)."""
-        world, avs = self.world, self.avs
+    def _graph(self) -> dict[str, np.ndarray]:
+        """The graph views and action mask of the current world (after :meth:`_decide` on it)."""
+        world, avs, nb = self.world, self.avs, self._decision.neighbours
         w, na, live = world.w, world.n_live, world.live
         dist, adj, vis = perception(w, na, world.parked, self.obs_mode)
         lane_c = self.road.lane_centre(avs.lane[live])
