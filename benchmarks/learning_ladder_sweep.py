@@ -1,7 +1,8 @@
 """Seed sweep of the learning ladder (docs/learner.md, "Learning ladder"): one training + greedy evaluation per call.
 
 Usage: python benchmarks/learning_ladder_sweep.py '{"alg": "cppo", "iters": 55, "seed": 1, "old": true, "env": {...}}'
-(alg: cppo | drs_ppo; old: stock ClipPPOLoss; gamma: per-step discount; env: BrakeOrCrashEnv kwargs; every: log stride).
+(alg: cppo | drs_ppo; old: stock ClipPPOLoss; gamma: per-step discount; env: BrakeOrCrashEnv kwargs; every: log stride;
+loss: DualPPOLoss keyword arguments such as {"ratio_mode": "hybrid", "head_weights": "none"}).
 Prints per-iteration batch statistics (dead share, live/dead advantages and values, collisions) and the result.
 """
 import sys, time, json, warnings
@@ -48,6 +49,7 @@ if __name__ == "__main__":
     alg = cfg["alg"]; kw = {}
     if cfg.get("old"): kw["loss_class"] = ClipPPOLoss
     if "gamma" in cfg: kw["gamma"] = cfg["gamma"]
+    if "loss" in cfg: kw["dual_kwargs"] = cfg["loss"]  # DualPPOLoss options, e.g. {"ratio_mode": "hybrid"}
     res, tt, rec = run(alg, cfg["iters"], cfg["seed"], cfg.get("env"), **kw)
     every = cfg.get("every", 5)
     for i, d in enumerate(rec):

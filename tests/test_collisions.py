@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from drs_torchrl.contract import Kin, NodeKind
+from drs_torchrl.envs import rewards as R
 from drs_torchrl.envs.core import MASCSSimulation
 from drs_torchrl.geometry import box_corners, boxes_overlap, points_in_boxes, segments_hit_boxes
 
@@ -97,7 +98,7 @@ def test_off_road_ends_the_av():
             if r.terminated[0]:
                 break
         assert r.info["off_road"][0] and not r.info["collided"][0] and r.terminated[0]
-        assert r.reward[0] == pytest.approx(-100.0)
+        assert r.reward[0] == pytest.approx(-R.C_KIT)  # off-road costs the whole penalty
         assert not sim.on_road(sim._av[0, 0], sim._av[0, 1])
         assert "av_0" not in sim.api.vehicle.getIDList()
         assert r.obs["action_mask"][0].tolist() == [True] + [False] * 22

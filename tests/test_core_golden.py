@@ -7,7 +7,9 @@ terminated / truncated, every info field and the ground-truth world kinematics (
 digest unchanged; a change of behaviour must regenerate them on purpose (``python tests/test_core_golden.py`` prints
 the table) and say so in its commit.
 
-The digests were generated from main at ed0c844 (before the core split of issue 11).
+The digests were generated from main at ed0c844 (before the core split of issue 11), with the paper's task reward
+(``reward="paper"``, the core's only reward then); the kit reward is checked by its ranking
+(``tests/test_reward_ranking.py``) and its terms' tests.
 """
 
 from __future__ import annotations
@@ -70,7 +72,7 @@ def _feed_obs(h, obs) -> None:
 def run_case(name: str) -> tuple[str, int, float, float]:
     """Run one case and return its digest row."""
     scenario, seed, decisions, kw = CASES[name]
-    sim = MASCSSimulation(scenario, **kw)
+    sim = MASCSSimulation(scenario, **{"reward": "paper", **kw})  # the digests predate the kit reward (issue 16)
     rng = np.random.default_rng(1000 + seed)
     h = hashlib.sha256()
     task = safe = 0.0

@@ -48,7 +48,8 @@ def make_env(algorithm, n_envs, seed, env_kwargs=None):
     return TransformedEnv(env, Compose(*transforms))
 
 
-def train(algorithm, iterations, *, seed=0, env_kwargs=None, gamma=GAMMA, hook=None, fixed_norm=None, **cppo_kwargs):
+def train(algorithm, iterations, *, seed=0, env_kwargs=None, gamma=GAMMA, hook=None, fixed_norm=None,
+          dual_kwargs=None, **cppo_kwargs):
     """Trains like recipes/drs_ppo.py or recipes/ppo.py (small settings, passed explicitly); returns (actor, logs)."""
     torch.manual_seed(seed)
     actor, modules = build_policy(algorithm, MODEL)
@@ -56,7 +57,8 @@ def train(algorithm, iterations, *, seed=0, env_kwargs=None, gamma=GAMMA, hook=N
                normalize_advantage=True, gamma=gamma, lmbda=LMBDA)
     projection = None
     if algorithm == "drs_ppo":
-        loss = DualPPOLoss(actor, modules["critic"], modules.get("safety_critic"), ratio_mode="paper", **ppo)
+        loss = DualPPOLoss(actor, modules["critic"], modules.get("safety_critic"),
+                           **{"ratio_mode": "paper", **(dual_kwargs or {})}, **ppo)
         loss.make_value_estimator(gamma=gamma, lmbda=LMBDA)
         if fixed_norm is None:  # what recipes/drs_ppo.py does by default: C from the initial norms
             projection = ParameterNormProjection.from_initial_norms(modules["task_actor"], modules["safety_actor"],

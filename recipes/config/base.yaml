@@ -12,7 +12,8 @@ env:
   max_nodes: null
   decision_interval: 5  # simulation steps (0.1 s) per action (action repeat: a decision every 0.5 s); 1 = the paper
   constraints: null     # action constraints of the env mask; null = all (a)-(d) + (f) lateral; [a,b,c,d] = the paper
-  crash_penalty: severity  # severity (C0 scaled by the impact speed) | flat (the paper's C0)
+  crash_penalty: severity  # severity (the penalty scaled by the impact speed) | flat (the whole penalty)
+  reward: kit           # kit (headway, lane keeping, a crash costs more than it avoids) | paper (the paper's terms)
   kwargs: {}            # scenario overrides forwarded to the simulation core
 risk:                   # DCZRiskAnnotator keyword arguments (its documented defaults for the rest)
   ttc_mask_threshold: 1.2  # mask constraint (e) of the paper (no hold / accelerate under TTC 1.2 s, the authors' value); null = off
@@ -27,6 +28,7 @@ collector:
 model:
   gcn_hidden: [64, 128]
   mlp_hidden: [128]
+  ego_skip: 64          # the ego's own features beside the GCN embedding (every actor and critic); 0 = the paper's plain GCN
 logger:
   backend: wandb        # wandb (always offline) | csv | none
   project: drs_torchrl

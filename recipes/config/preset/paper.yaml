@@ -8,6 +8,7 @@ env:
   train_horizon: null           # train on full episodes
   constraints: [a, b, c, d]     # no lateral-safety constraint (f)
   crash_penalty: flat           # C0 = 100 whatever the impact speed
+  reward: paper                 # the paper's task reward terms
 loss:
   gamma: 0.9                    # per 0.1 s step (a ~1 s horizon)
   gamma_per_second: null
@@ -19,5 +20,7 @@ optim:
   lr: 7.5e-4
   epochs: 3
   minibatch_size: 64
+model:
+  ego_skip: 0                   # the plain GCN
 projection:                     # DRS-PPO only (ignored by the other recipes)
   max_norm: 12.0                # a fixed C: the safety bound 0.27 C = 3.24 is active from the first step

@@ -117,7 +117,11 @@ class MASCSSimulation:
             :meth:`step`); the horizon stays counted in simulation steps, :attr:`dt` is the decision step (s).
         crash_penalty: ``"severity"`` (default): a collision costs ``C0`` scaled by its impact speed
             (:func:`~drs_torchrl.envs.rewards.collision_severity`); ``"flat"``: the paper's ``C0`` whatever the
-            impact. Off-road always costs ``C0``.
+            impact. Off-road always costs the full penalty.
+        reward: the task reward (:data:`~drs_torchrl.envs.rewards.REWARD_KINDS`): ``"kit"`` (default; time-headway
+            following term, lane keeping, a crash penalty above anything a crash avoids) or ``"paper"`` (the
+            paper's terms and ``C0``); see :mod:`~drs_torchrl.envs.rewards`. The safety reward adds its risk term
+            to whichever task reward this is.
         av_driver: ``"model"`` (default: the actions move the AVs) or ``"sumo"``: SUMO's driver model drives the AVs
             (default speed mode and lane-change mode, accel/decel/emergency decel ``A_MAX``, max speed ``v_max``,
             desired speed ``v_des``; lane changes take 2 s instead of SUMO's instantaneous jump), actions are ignored
@@ -165,6 +169,7 @@ class MASCSSimulation:
         net_file: str | pathlib.Path | None = None,
         decision_interval: int = 1,
         crash_penalty: str = "severity",
+        reward: str = "kit",
         av_driver: str = "model",
         safety_reward: str | None = None,
         **scenario_overrides,
@@ -199,6 +204,7 @@ class MASCSSimulation:
             raise ValueError(f"decision_interval must be an integer >= 1 (simulation steps per action), got {decision_interval!r}")
         self.decision_interval = int(decision_interval)
         self.crash_penalty = check_choice("crash_penalty", crash_penalty, CRASH_PENALTIES)
+        self.reward_kind = check_choice("reward", reward, R.REWARD_KINDS)
         self.safety_kind = check_choice("safety_reward", safety_reward or self.scenario.safety_kind, R.SAFETY_KINDS)
         #: the conflicts of the chosen state the safety reward needs: the leading obstacle ("avoid") and, computed
         #: only when an AV brakes, the smallest-TTC participant ("brake")
@@ -354,8 +360,14 @@ class MASCSSimulation:
         A, sc = self.n_av, self.scenario
         front_gap = np.full(A, np.inf)
         front_gap[world.live] = nb.front_gap[: world.n_live]
-        task = R.task_reward(col.collided | off_road, self.avs.pose[:, 3], sc.v_des, front_gap, lon_acc, lat_acc,
-                             impact_speed=col.impact_speed if self.crash_penalty == "severity" else None)
+        pose = self.avs.pose
+        lane_off = heading_dev = None
+        if self.reward_kind == "kit":
+            lane_off = (pose[:, 1] - self.road.lane_centre(self.av_lane_index(pose[:, 1]))) / (0.5 * self.lane_width)
+            heading_dev = wrap(pose[:, 2] - sc.road_heading)
+        task = R.task_reward(col.collided | off_road, pose[:, 3], sc.v_des, front_gap, lon_acc, lat_acc,
+                             impact_speed=col.impact_speed if self.crash_penalty == "severity" else None,
+                             kind=self.reward_kind, lane_offset=lane_off, heading_dev=heading_dev)
         c = cb = self._decision.conflict
         pre = self._decision.world
         if "brake" in self._safety_terms and (acc[live] < 0).any():

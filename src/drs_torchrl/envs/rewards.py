@@ -10,7 +10,17 @@ Task reward (per AV and step)::
     r_comf = -max(0.5 * ((a_lon / A_LON_REF)^2 + (a_lat / A_LAT_REF)^2), ... ) clipped to [-1, 0]
 
 with ``A_LON_REF`` 2.40 m/s^2 when accelerating and 4.05 m/s^2 when braking and ``A_LAT_REF`` = 4.89 m/s^2 (nuPlan
-comfort bounds). Safety reward::
+comfort bounds). That is the paper's task reward (``kind="paper"``). The kit's default (``kind="kit"``, beyond the
+paper) is built so that every crash-free way through a hazard out-earns every crashing one (tested on 50 variants
+per scenario, ``tests/test_reward_ranking.py``)::
+
+    R_task = -C_KIT (scaled by the impact severity with floor KIT_SEVERITY_FLOOR)     on a collision
+           = W_VEL * r_vel + W_DIST * r_head + W_COMF * r_comf + W_LANE * r_lane  otherwise
+    r_head = -clip(1 - (d / v) / T_HEADWAY, 0, 1)     time headway d / v: a car at standstill pays nothing
+    r_lane = -min(|y - y_lane| / (w_lane / 2) + |psi - psi_road| / HEADING_REF, 1)   lane keeping
+
+The paper's ``r_dist`` charges a car standing 2-5 m behind a stopped leader 0.5-1.5 per 0.1 s, so a gentle brake
+that ends in a soft crash out-earned a full stop; and nothing in it charged weaving across the lanes. Safety reward::
 
     R_safe  = R_task + W_AVOID * R_avoid    (lveb, opi, rpc)
     R_safe  = R_task + W_BRAKE * R_brake    (ij)
@@ -47,7 +57,7 @@ from drs_torchrl.envs._util import clip as _clip
 __all__ = [
     "C0", "W_VEL", "W_DIST", "W_COMF", "D_MAX", "R_DIST_MAX", "A_LON_REF_ACC", "A_LON_REF_BRAKE", "A_LAT_REF",
     "SEVERITY_FLOOR", "V_IMPACT", "collision_severity", "W_AVOID", "W_BRAKE", "LAMBDA", "DELTA0", "A0", "EPS", "TTC_HORIZON", "SAFETY_KINDS", "task_terms", "task_reward", "avoid_reward", "brake_reward",
-    "safety_reward",
+    "safety_reward", "REWARD_KINDS", "C_KIT", "KIT_SEVERITY_FLOOR", "T_HEADWAY", "W_LANE", "HEADING_REF",
 ]
 
 #: collision penalty C0 (authors' value)
@@ -63,6 +73,13 @@ W_VEL, W_DIST, W_COMF = 4.0, 3.0, 0.5
 D_MAX, R_DIST_MAX = 50.0, 2.0
 #: comfort references (m/s^2): nuPlan longitudinal (accelerating, braking) and lateral bounds
 A_LON_REF_ACC, A_LON_REF_BRAKE, A_LAT_REF = 2.40, 4.05, 4.89
+#: the task rewards: the kit's default (headway, lane keeping, a crash costs more than it avoids) and the paper's
+REWARD_KINDS = ("kit", "paper")
+#: the kit reward's collision penalty and the floor of its severity scaling: a crash at any impact speed costs at
+#: least C_KIT * KIT_SEVERITY_FLOOR, more than the discounted reward a crash-free stop gives up
+C_KIT, KIT_SEVERITY_FLOOR = 400.0, 0.5
+#: the kit reward's time headway (s) below which following is charged, lane-keeping weight and heading reference (rad)
+T_HEADWAY, W_LANE, HEADING_REF = 1.5, 1.0, 0.2
 #: weights of the avoidance and braking terms in the safety reward. R_avoid is in m/s (closing speed) and reaches a few
 #: units next to an obstacle; R_brake is in 1/s and an order of magnitude smaller at the same distance, hence its
 #: larger weight (at d = 20 m, TTC = 3 s and full braking W_BRAKE * R_brake is about 0.4; at d = 5 m, TTC = 0.5 s
@@ -78,48 +95,81 @@ TTC_HORIZON = 5.0
 SAFETY_KINDS = ("avoid", "brake", "avoid+brake")
 
 
-def collision_severity(impact_speed) -> np.ndarray:
-    """Share of ``C0`` a collision costs at a given impact speed (m/s, the norm of the relative velocity):
-    ``SEVERITY_FLOOR + (1 - SEVERITY_FLOOR) * min(v / V_IMPACT, 1)`` (beyond the paper, see the module doc).
+def collision_severity(impact_speed, floor: float = SEVERITY_FLOOR) -> np.ndarray:
+    """Share of the collision penalty a collision costs at a given impact speed (m/s, the norm of the relative
+    velocity): ``floor + (1 - floor) * min(v / V_IMPACT, 1)`` (beyond the paper, see the module doc).
 
     Examples:
         >>> collision_severity(np.array([0.0, 7.5, 30.0])).round(3).tolist()
         [0.25, 0.625, 1.0]
     """
     v = np.maximum(np.asarray(impact_speed, dtype=np.float64), 0.0)
-    return SEVERITY_FLOOR + (1.0 - SEVERITY_FLOOR) * np.minimum(v / V_IMPACT, 1.0)
+    return floor + (1.0 - floor) * np.minimum(v / V_IMPACT, 1.0)
 
 
-def task_terms(speed, v_des, front_gap, lon_accel, lat_accel) -> dict[str, np.ndarray]:
-    """The named terms of the task reward without a collision, unweighted ``[A]``: ``"velocity"`` (``r_vel``),
-    ``"distance"`` (``r_dist``) and ``"comfort"`` (``r_comf``), see the module doc.
+def task_terms(speed, v_des, front_gap, lon_accel, lat_accel, *, kind: str = "paper", lane_offset=None,
+               heading_dev=None) -> dict[str, np.ndarray]:
+    """The named terms of the task reward without a collision, unweighted ``[A]``, see the module doc.
+
+    ``kind="paper"``: ``"velocity"`` (``r_vel``), ``"distance"`` (``r_dist``), ``"comfort"`` (``r_comf``).
+    ``kind="kit"``: ``"velocity"``, ``"distance"`` (the time-headway ``r_head``), ``"comfort"`` and ``"lane"``
+    (``r_lane``, from ``lane_offset``, the offset from the nearest lane centre in half lane widths, and
+    ``heading_dev``, the heading minus the road's, rad).
 
     Examples:
         >>> t = task_terms(np.array([5.0]), 10.0, np.array([10.0]), np.array([0.0]), np.array([0.0]))
         >>> {k: round(float(v[0]), 3) for k, v in t.items()}
         {'velocity': 0.5, 'distance': -0.08, 'comfort': -0.0}
+        >>> t = task_terms(np.array([0.0, 10.0]), 10.0, np.array([3.0, 5.0]), np.zeros(2), np.zeros(2), kind="kit",
+        ...                lane_offset=np.array([0.0, 0.5]), heading_dev=np.array([0.0, 0.05]))
+        >>> {k: v.round(3).tolist() for k, v in t.items()}
+        {'velocity': [0.0, 1.0], 'distance': [-0.0, -0.667], 'comfort': [-0.0, -0.0], 'lane': [-0.0, -0.75]}
     """
+    if kind not in REWARD_KINDS:
+        raise ValueError(f"unknown task reward kind {kind!r}; expected one of {REWARD_KINDS}")
     v = np.asarray(speed, dtype=np.float64)
     r_vel = _clip(1.0 - np.abs(v - v_des) / v_des, -1.0, 1.0)
     d = np.maximum(np.asarray(front_gap, dtype=np.float64), 1e-3)
-    r_dist = np.where(d < D_MAX, -np.minimum(1.0 / d - 1.0 / D_MAX, R_DIST_MAX), 0.0)
     a_lon = np.asarray(lon_accel, dtype=np.float64)
     lon_ref = np.where(a_lon >= 0, A_LON_REF_ACC, A_LON_REF_BRAKE)
     r_comf = -np.minimum(0.5 * ((a_lon / lon_ref) ** 2 + (np.asarray(lat_accel) / A_LAT_REF) ** 2), 1.0)
-    return {"velocity": r_vel, "distance": r_dist, "comfort": r_comf}
+    if kind == "paper":
+        r_dist = np.where(d < D_MAX, -np.minimum(1.0 / d - 1.0 / D_MAX, R_DIST_MAX), 0.0)
+        return {"velocity": r_vel, "distance": r_dist, "comfort": r_comf}
+    if lane_offset is None or heading_dev is None:
+        raise ValueError("the kit task reward needs lane_offset and heading_dev (the lane-keeping term)")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        headway = np.where(v > 1e-3, d / np.maximum(v, 1e-3), np.inf)
+    r_head = -_clip(1.0 - headway / T_HEADWAY, 0.0, 1.0)
+    r_lane = -np.minimum(np.abs(np.asarray(lane_offset, dtype=np.float64))
+                         + np.abs(np.asarray(heading_dev, dtype=np.float64)) / HEADING_REF, 1.0)
+    return {"velocity": r_vel, "distance": r_head, "comfort": r_comf, "lane": r_lane}
 
 
-def task_reward(collided, speed, v_des, front_gap, lon_accel, lat_accel, impact_speed=None) -> np.ndarray:
-    """Task reward ``[A]`` (see the module doc): ``-C0`` (scaled) on a collision, else
-    ``W_VEL * velocity + W_DIST * distance + W_COMF * comfort`` of :func:`task_terms`. ``front_gap`` is the bumper
-    gap to the participant ahead (m).
+def task_reward(collided, speed, v_des, front_gap, lon_accel, lat_accel, impact_speed=None, *, kind: str = "paper",
+                lane_offset=None, heading_dev=None) -> np.ndarray:
+    """Task reward ``[A]`` (see the module doc): a collision penalty on a collision, else the weighted terms of
+    :func:`task_terms`. ``front_gap`` is the bumper gap to the participant ahead (m).
 
-    ``impact_speed`` (m/s per AV, ``inf`` for a flat penalty, e.g. off-road): when given, a collision costs
-    ``C0 * collision_severity(impact_speed)`` instead of the paper's flat ``C0``.
+    ``kind="paper"``: ``-C0``, else ``W_VEL * velocity + W_DIST * distance + W_COMF * comfort``. ``kind="kit"``:
+    ``-C_KIT``, else the same plus ``W_LANE * lane``. ``impact_speed`` (m/s per AV, ``inf`` for a full penalty,
+    e.g. off-road): when given, a collision costs the penalty times :func:`collision_severity` (floor
+    ``SEVERITY_FLOOR``, or ``KIT_SEVERITY_FLOOR`` for the kit reward) instead of the flat penalty.
+
+    Examples:
+        >>> r = task_reward(np.array([False, True]), np.array([10.0, 10.0]), 10.0, np.array([100.0, 100.0]),
+        ...                 np.zeros(2), np.zeros(2), impact_speed=np.array([0.0, 0.0]), kind="kit",
+        ...                 lane_offset=np.zeros(2), heading_dev=np.zeros(2))
+        >>> r.tolist()
+        [4.0, -200.0]
     """
-    t = task_terms(speed, v_des, front_gap, lon_accel, lat_accel)
+    t = task_terms(speed, v_des, front_gap, lon_accel, lat_accel, kind=kind, lane_offset=lane_offset,
+                   heading_dev=heading_dev)
     r = W_VEL * t["velocity"] + W_DIST * t["distance"] + W_COMF * t["comfort"]
-    penalty = C0 if impact_speed is None else C0 * collision_severity(impact_speed)
+    if kind == "kit":
+        r = r + W_LANE * t["lane"]
+    c, floor = (C0, SEVERITY_FLOOR) if kind == "paper" else (C_KIT, KIT_SEVERITY_FLOOR)
+    penalty = c if impact_speed is None else c * collision_severity(impact_speed, floor)
     return np.where(np.asarray(collided, dtype=bool), -penalty, r).astype(np.float32)
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from drs_torchrl.evaluation.runner import EvaluationResult, evaluate_policy
+from drs_torchrl.evaluation.runner import EvaluationResult, env_step_length, evaluate_policy
 
 __all__ = ["REFERENCE_NAMES", "evaluate_reference"]
 
@@ -22,7 +22,8 @@ REFERENCE_NAMES = {"scripted": "Scripted look-ahead", "sumo": "SUMO driver", "ke
 def evaluate_reference(driver: str, scenario: str, *, episodes: int = 200, n_av: int = 2, progress: bool = False,
                        env_kwargs: Mapping[str, Any] | None = None) -> EvaluationResult:
     """One reference driver on the first ``episodes`` evaluation seeds of ``scenario`` (``env_kwargs`` go to
-    ``make_env``, e.g. scenario overrides or ``horizon``).
+    ``make_env``, e.g. scenario overrides, ``horizon`` or ``decision_interval``; the scripted rule plans for the
+    env's decision step).
 
     Examples:
         >>> from drs_torchrl.evaluation.reference import evaluate_reference
@@ -40,7 +41,9 @@ def evaluate_reference(driver: str, scenario: str, *, episodes: int = 200, n_av:
         kw["av_driver"] = "sumo"
     env = make_env(scenario, n_av=n_av, **kw)
     try:
-        policy = LookAheadDriver.for_scenario(scenario) if driver == "scripted" else HoldPolicy()
+        # the rule plans one decision ahead: give it the env's decision step (0.5 s at decision_interval=5)
+        policy = (LookAheadDriver.for_scenario(scenario, dt=env_step_length(env)) if driver == "scripted"
+                  else HoldPolicy())
         return evaluate_policy(env, policy, episodes=episodes, scenario=scenario, progress=progress)
     finally:
         env.close()

@@ -11,7 +11,7 @@ from drs_torchrl.modules.actors import (
 )
 from drs_torchrl.modules.critics import ValueNet, make_critics, make_value_module
 from drs_torchrl.modules.distributions import HybridMaskedCategorical, masked_log_softmax
-from drs_torchrl.modules.gcn import GraphEncoder, normalized_adjacency
+from drs_torchrl.modules.gcn import DEFAULT_EGO_SKIP, GraphEncoder, normalized_adjacency
 from drs_torchrl.modules.qnets import (
     ACTION_VALUE_KEY,
     CHOSEN_ACTION_VALUE_KEY,
@@ -27,6 +27,7 @@ __all__ = [
     "make_egreedy_policy",
     "make_qvalue_actor",
     "DEFAULT_SAFETY_RATIO",
+    "DEFAULT_EGO_SKIP",
     "GraphEncoder",
     "HybridMaskedCategorical",
     "SafetyActorNet",

@@ -26,7 +26,7 @@ from torchrl.modules import MLP, MaskedCategorical, ProbabilisticActor
 from drs_torchrl.contract import N_ACTIONS, NODE_FEATURES, Keys
 from drs_torchrl.modules.distributions import HybridMaskedCategorical, masked_log_softmax
 from drs_torchrl.modules._tdmodule import TensorOutModule
-from drs_torchrl.modules.gcn import GraphEncoder
+from drs_torchrl.modules.gcn import DEFAULT_EGO_SKIP, GraphEncoder
 
 __all__ = [
     "TaskActorNet",
@@ -36,6 +36,7 @@ __all__ = [
     "make_drs_actor",
     "make_task_actor",
     "DEFAULT_SAFETY_RATIO",
+    "DEFAULT_EGO_SKIP",
 ]
 
 #: The paper's size of the safety model relative to the task model.
@@ -61,6 +62,8 @@ class TaskActorNet(nn.Module):
         mlp_hidden: hidden widths of the MLP head.
         n_actions: number of discrete actions.
         activation: activation class used everywhere.
+        ego_skip: width of the encoder's ego skip (the ego's own features beside the GCN embedding, see
+            :class:`~drs_torchrl.modules.gcn.GraphEncoder`); 0 = the plain GCN of the paper.
 
     Examples:
         >>> net = TaskActorNet()
@@ -76,9 +79,10 @@ class TaskActorNet(nn.Module):
         mlp_hidden: Sequence[int] = (128,),
         n_actions: int = N_ACTIONS,
         activation: type[nn.Module] = nn.ReLU,
+        ego_skip: int = DEFAULT_EGO_SKIP,
     ) -> None:
         super().__init__()
-        self.encoder = GraphEncoder(in_features, gcn_hidden, activation=activation)
+        self.encoder = GraphEncoder(in_features, gcn_hidden, activation=activation, ego_skip=ego_skip)
         self.head = MLP(
             in_features=self.encoder.out_features,
             out_features=n_actions,
@@ -104,6 +108,8 @@ class SafetyActorNet(nn.Module):
         n_mlp_layers: number of hidden MLP layers.
         n_actions: number of discrete actions.
         activation: activation class used everywhere.
+        ego_skip: give the encoder an ego skip of ``width`` units (see
+            :class:`~drs_torchrl.modules.gcn.GraphEncoder`).
 
     Examples:
         >>> net = SafetyActorNet(width=16)
@@ -121,13 +127,15 @@ class SafetyActorNet(nn.Module):
         n_mlp_layers: int = 1,
         n_actions: int = N_ACTIONS,
         activation: type[nn.Module] = nn.ReLU,
+        ego_skip: bool = True,
     ) -> None:
         super().__init__()
         if width <= 0 or n_hops <= 0 or n_mlp_layers < 0:
             raise ValueError(f"need width > 0, n_hops > 0, n_mlp_layers >= 0; got {width}, {n_hops}, {n_mlp_layers}")
-        self.encoder = GraphEncoder(in_features, (width,) * n_hops, activation=activation)
+        self.encoder = GraphEncoder(in_features, (width,) * n_hops, activation=activation,
+                                    ego_skip=width if ego_skip else 0)
         self.head = MLP(
-            in_features=width + n_actions,
+            in_features=self.encoder.out_features + n_actions,
             out_features=n_actions,
             num_cells=[width] * n_mlp_layers,
             activation_class=activation,
@@ -151,6 +159,7 @@ def build_safety_actor_net(
     n_mlp_layers: int = 1,
     n_actions: int = N_ACTIONS,
     activation: type[nn.Module] = nn.ReLU,
+    ego_skip: bool | None = None,
 ) -> SafetyActorNet:
     """Build a :class:`SafetyActorNet` whose parameter count is closest to ``ratio`` times the task actor's.
 
@@ -160,6 +169,8 @@ def build_safety_actor_net(
         task_net: the task actor (or its parameter count).
         ratio: requested size ratio safety/task, in ``(0, 1]`` (0.27 in the paper).
         in_features, n_hops, n_mlp_layers, n_actions, activation: see :class:`SafetyActorNet`.
+        ego_skip: give the safety encoder an ego skip; ``None`` (default): as the task net's encoder has one (a
+            plain ``int`` task size: yes).
 
     Examples:
         >>> task = TaskActorNet()
@@ -170,10 +181,14 @@ def build_safety_actor_net(
     if not 0.0 < ratio <= 1.0:
         raise ValueError(f"ratio must lie in (0, 1], got {ratio}")
     target = ratio * (task_net if isinstance(task_net, int) else count_parameters(task_net))
+    if ego_skip is None:
+        encoder = getattr(task_net, "encoder", None)
+        ego_skip = bool(getattr(encoder, "ego_skip", 1))
+    skip = 1 if ego_skip else 0
 
     def n_params(w: int) -> int:
-        gcn = (in_features + 1) * w + (n_hops - 1) * (w + 1) * w
-        mlp_in = w + n_actions
+        gcn = (in_features + 1) * w * (1 + skip) + (n_hops - 1) * (w + 1) * w
+        mlp_in = w * (1 + skip) + n_actions
         if n_mlp_layers == 0:
             return gcn + (mlp_in + 1) * n_actions
         mlp = (mlp_in + 1) * w + (n_mlp_layers - 1) * (w + 1) * w + (w + 1) * n_actions
@@ -183,7 +198,7 @@ def build_safety_actor_net(
     while n_params(hi) < target:
         hi *= 2
     best = min(range(1, hi + 1), key=lambda w: abs(n_params(w) - target))
-    net = SafetyActorNet(in_features, best, n_hops, n_mlp_layers, n_actions, activation)
+    net = SafetyActorNet(in_features, best, n_hops, n_mlp_layers, n_actions, activation, bool(ego_skip))
     if count_parameters(net) != n_params(best):  # the closed form must track the architecture
         raise AssertionError(f"parameter formula mismatch: {count_parameters(net)} != {n_params(best)}")
     return net

@@ -17,7 +17,7 @@ from torchrl.modules import MLP
 
 from drs_torchrl.contract import NODE_FEATURES, Keys
 from drs_torchrl.modules._tdmodule import TensorOutModule
-from drs_torchrl.modules.gcn import GraphEncoder
+from drs_torchrl.modules.gcn import DEFAULT_EGO_SKIP, GraphEncoder
 
 __all__ = ["ValueNet", "make_critics", "make_value_module"]
 
@@ -41,11 +41,12 @@ class ValueNet(nn.Module):
         mlp_hidden: Sequence[int] = (128,),
         n_heads: int = 1,
         activation: type[nn.Module] = nn.ReLU,
+        ego_skip: int = DEFAULT_EGO_SKIP,
     ) -> None:
         super().__init__()
         if n_heads < 1:
             raise ValueError(f"n_heads must be >= 1, got {n_heads}")
-        self.encoder = GraphEncoder(in_features, gcn_hidden, activation=activation)
+        self.encoder = GraphEncoder(in_features, gcn_hidden, activation=activation, ego_skip=ego_skip)
         self.heads = nn.ModuleList(
             MLP(in_features=self.encoder.out_features, out_features=1, num_cells=list(mlp_hidden), activation_class=activation)
             for _ in range(n_heads)
@@ -85,6 +86,7 @@ def make_critics(
     *,
     gcn_hidden: Sequence[int] = (64, 128),
     mlp_hidden: Sequence[int] = (128,),
+    ego_skip: int = DEFAULT_EGO_SKIP,
     value_key=Keys.state_value,
     safety_value_key=Keys.safety_state_value,
     nodes_key=Keys.nodes,
@@ -103,11 +105,10 @@ def make_critics(
         ([('agents', 'state_value'), ('agents', 'safety_state_value')], None)
     """
     keys = dict(nodes_key=nodes_key, adjacency_key=adjacency_key, node_mask_key=node_mask_key)
+    sizes = dict(gcn_hidden=gcn_hidden, mlp_hidden=mlp_hidden, ego_skip=ego_skip)
     if shared_trunk:
-        net = ValueNet(gcn_hidden=gcn_hidden, mlp_hidden=mlp_hidden, n_heads=2)
+        net = ValueNet(**sizes, n_heads=2)
         return make_value_module(net, out_keys=(value_key, safety_value_key), **keys), None
-    task = make_value_module(ValueNet(gcn_hidden=gcn_hidden, mlp_hidden=mlp_hidden), out_keys=(value_key,), **keys)
-    safe = make_value_module(
-        ValueNet(gcn_hidden=gcn_hidden, mlp_hidden=mlp_hidden), out_keys=(safety_value_key,), **keys
-    )
+    task = make_value_module(ValueNet(**sizes), out_keys=(value_key,), **keys)
+    safe = make_value_module(ValueNet(**sizes), out_keys=(safety_value_key,), **keys)
     return task, safe

@@ -21,7 +21,10 @@ from torch import Tensor, nn
 
 from drs_torchrl.contract import NODE_FEATURES
 
-__all__ = ["GraphEncoder", "normalized_adjacency"]
+__all__ = ["GraphEncoder", "normalized_adjacency", "DEFAULT_EGO_SKIP"]
+
+#: Width of the ego skip of the kit's task networks, critics and Q-networks (0 = the paper's plain GCN).
+DEFAULT_EGO_SKIP = 64
 
 
 def normalized_adjacency(adjacency: Tensor, node_mask: Tensor, symmetrize: bool = True) -> Tensor:
@@ -82,6 +85,9 @@ class GraphEncoder(nn.Module):
             width is ``hidden_sizes[-1]``.
         activation: activation class applied after every GCN layer.
         symmetrize: make the adjacency undirected (see :func:`normalized_adjacency`).
+        ego_skip: width of the ego skip (node 0's own features through ``Linear`` + ``activation``, concatenated to
+            the GCN ego embedding); 0 (default) = the plain GCN. The output width is ``hidden_sizes[-1] + ego_skip``
+            before the optional ``out_features`` map.
 
     Examples:
         >>> import torch
@@ -91,6 +97,9 @@ class GraphEncoder(nn.Module):
         >>> mask = torch.tensor([True] * 4 + [False] * 2).expand(4, 2, 6)
         >>> enc(nodes, adj, mask).shape, enc.out_features
         (torch.Size([4, 2, 32]), 32)
+        >>> skip = GraphEncoder(hidden_sizes=(16, 32), ego_skip=8)
+        >>> skip(nodes, adj, mask).shape, skip.out_features
+        (torch.Size([4, 2, 40]), 40)
     """
 
     out_features: int
@@ -102,6 +111,7 @@ class GraphEncoder(nn.Module):
         out_features: int | None = None,
         activation: type[nn.Module] = nn.ReLU,
         symmetrize: bool = True,
+        ego_skip: int = 0,
     ) -> None:
         super().__init__()
         hidden_sizes = tuple(int(h) for h in hidden_sizes)
@@ -114,12 +124,19 @@ class GraphEncoder(nn.Module):
         widths = (self.in_features, *hidden_sizes)
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(widths[:-1], widths[1:]))
         self.activations = nn.ModuleList(activation() for _ in hidden_sizes)
+        if isinstance(ego_skip, bool) or int(ego_skip) != ego_skip or ego_skip < 0:
+            raise ValueError(f"ego_skip must be a non-negative int (0 = no skip), got {ego_skip!r}")
+        self.ego_skip = int(ego_skip)
+        self.skip: nn.Module | None = None
+        if self.ego_skip:
+            self.skip = nn.Sequential(nn.Linear(self.in_features, self.ego_skip), activation())
+        width = hidden_sizes[-1] + self.ego_skip
         if out_features is not None:
-            self.head: nn.Module = nn.Linear(hidden_sizes[-1], int(out_features))
+            self.head: nn.Module = nn.Linear(width, int(out_features))
             self.out_features = int(out_features)
         else:
             self.head = nn.Identity()
-            self.out_features = hidden_sizes[-1]
+            self.out_features = width
 
     def forward(self, nodes: Tensor, adjacency: Tensor, node_mask: Tensor) -> Tensor:
         """Encode ``[*, N, F]`` nodes with ``[*, N, N]`` adjacency and ``[*, N]`` mask into ``[*, out_features]``."""
@@ -142,4 +159,7 @@ class GraphEncoder(nn.Module):
         # only the ego row of the last layer is returned: compute that row alone (Â[0] (H W) instead of Â (H W))
         layer, act = last
         h0 = act(a_hat[..., :1, :] @ nn.functional.linear(h, layer.weight) + layer.bias) * m[..., :1, :]
-        return self.head(h0[..., 0, :])
+        z = h0[..., 0, :]
+        if self.skip is not None:  # the ego's own features, unmixed (node 0 is always a real participant)
+            z = torch.cat([z, self.skip(nodes[..., 0, :])], -1)
+        return self.head(z)

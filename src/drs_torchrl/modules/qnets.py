@@ -29,7 +29,7 @@ from torchrl.modules import MLP, EGreedyModule, QValueActor
 
 from drs_torchrl.contract import AGENT_GROUP, N_ACTIONS, NODE_FEATURES, Keys
 from drs_torchrl.modules._tdmodule import TensorOutModule
-from drs_torchrl.modules.gcn import GraphEncoder
+from drs_torchrl.modules.gcn import DEFAULT_EGO_SKIP, GraphEncoder
 
 __all__ = [
     "ACTION_VALUE_KEY",
@@ -80,11 +80,12 @@ class GraphQNet(nn.Module):
         n_actions: int = N_ACTIONS,
         dueling: bool = False,
         activation: type[nn.Module] = nn.ReLU,
+        ego_skip: int = DEFAULT_EGO_SKIP,
     ) -> None:
         super().__init__()
         if n_actions < 1:
             raise ValueError(f"n_actions must be >= 1, got {n_actions}")
-        self.encoder = GraphEncoder(in_features, gcn_hidden, activation=activation)
+        self.encoder = GraphEncoder(in_features, gcn_hidden, activation=activation, ego_skip=ego_skip)
         self.n_actions = int(n_actions)
         self.dueling = bool(dueling)
         width = self.encoder.out_features
@@ -154,6 +155,7 @@ def make_qvalue_actor(
     gcn_hidden: Sequence[int] = (64, 128),
     mlp_hidden: Sequence[int] = (128,),
     n_actions: int = N_ACTIONS,
+    ego_skip: int = DEFAULT_EGO_SKIP,
     nodes_key: NestedKey = Keys.nodes,
     adjacency_key: NestedKey = Keys.adjacency,
     node_mask_key: NestedKey = Keys.node_mask,
@@ -175,8 +177,8 @@ def make_qvalue_actor(
 
     Keyword Args:
         dueling: CD3QN's dueling head.
-        net: a prebuilt :class:`GraphQNet` (overrides ``dueling``, ``gcn_hidden``, ``mlp_hidden``).
-        gcn_hidden, mlp_hidden, n_actions: see :class:`GraphQNet`.
+        net: a prebuilt :class:`GraphQNet` (overrides ``dueling``, ``gcn_hidden``, ``mlp_hidden``, ``ego_skip``).
+        gcn_hidden, mlp_hidden, n_actions, ego_skip: see :class:`GraphQNet`.
         nodes_key, adjacency_key, node_mask_key, action_mask_key, action_key, action_value_key,
             chosen_action_value_key: TensorDict keys.
 
@@ -194,7 +196,8 @@ def make_qvalue_actor(
                 [4, 4]])
     """
     if net is None:
-        net = GraphQNet(gcn_hidden=gcn_hidden, mlp_hidden=mlp_hidden, n_actions=n_actions, dueling=dueling)
+        net = GraphQNet(gcn_hidden=gcn_hidden, mlp_hidden=mlp_hidden, n_actions=n_actions, dueling=dueling,
+                        ego_skip=ego_skip)
     in_keys = [nodes_key, adjacency_key, node_mask_key]
     if getattr(net, "dueling", False):
         in_keys.append(action_mask_key)

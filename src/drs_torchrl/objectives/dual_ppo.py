@@ -20,6 +20,12 @@ Ratio modes (``ratio_mode``):
   each surrogate (and its clipping) is the true hybrid PPO surrogate, but ``L_task`` only trains ``theta`` and
   ``L_safe`` only ``phi``.
 
+Head weights (``head_weights``): ``"alpha"`` (Algorithm 1) multiplies the task surrogate by ``(1 - alpha)`` and the
+safety surrogate by ``alpha`` as written above. ``"none"`` leaves both at weight 1: with ``ratio_mode="hybrid"`` that
+is plain PPO on the policy that collected the data (the chain rule through ``pi`` already gives each head its
+``(1 - alpha)`` / ``alpha`` share), whereas ``"alpha"`` on top of it weights the task head by ``(1 - alpha)^2``,
+0.04 at ``alpha = 0.8``: the task head hardly learns where the hazard is (docs/learner.md).
+
 In both modes the safety network reads the task head's *detached* probabilities, so no safety term reaches the
 task parameters. Both critics are regressed on their GAE targets (weighted by ``w``, masked by ``m``); each head gets
 an entropy bonus weighted like its surrogate (``(1 - alpha)`` / ``alpha``).
@@ -41,9 +47,10 @@ from torchrl.objectives.value import GAE
 from drs_torchrl.contract import AGENT_GROUP, Keys
 from drs_torchrl.modules.distributions import HybridMaskedCategorical, masked_log_softmax
 
-__all__ = ["DualPPOLoss", "RATIO_MODES"]
+__all__ = ["DualPPOLoss", "RATIO_MODES", "HEAD_WEIGHTS"]
 
 RATIO_MODES = ("paper", "hybrid")
+HEAD_WEIGHTS = ("alpha", "none")
 
 
 def _masked_mean(x: Tensor, valid: Tensor) -> Tensor:
@@ -64,6 +71,8 @@ class DualPPOLoss(LossModule):
 
     Keyword Args:
         ratio_mode: ``"paper"`` or ``"hybrid"`` (module docstring).
+        head_weights: ``"alpha"`` (the paper's ``(1 - alpha)`` / ``alpha`` surrogate weights) or ``"none"`` (module
+            docstring).
         clip_epsilon: PPO clip range (both heads).
         entropy_coeff: entropy bonus coefficient of the task head (0 disables it).
         safety_entropy_coeff: of the safety head (defaults to ``entropy_coeff``).
@@ -154,6 +163,7 @@ class DualPPOLoss(LossModule):
         safety_critic_network: TensorDictModule | None = None,
         *,
         ratio_mode: str = "paper",
+        head_weights: str = "alpha",
         clip_epsilon: float = 0.2,
         entropy_coeff: float = 0.01,
         safety_entropy_coeff: float | None = None,
@@ -166,6 +176,8 @@ class DualPPOLoss(LossModule):
     ) -> None:
         if ratio_mode not in RATIO_MODES:
             raise ValueError(f"ratio_mode must be one of {RATIO_MODES}, got {ratio_mode!r}")
+        if head_weights not in HEAD_WEIGHTS:
+            raise ValueError(f"head_weights must be one of {HEAD_WEIGHTS}, got {head_weights!r}")
         if not 0.0 < clip_epsilon < 1.0:
             raise ValueError(f"clip_epsilon must lie in (0, 1), got {clip_epsilon}")
         if loss_critic_type not in ("l1", "l2", "smooth_l1"):
@@ -183,6 +195,7 @@ class DualPPOLoss(LossModule):
             self.safety_critic_network_params = None
             self.target_safety_critic_network_params = None
         self.ratio_mode = ratio_mode
+        self.head_weights = head_weights
         self.register_buffer("clip_epsilon", torch.tensor(float(clip_epsilon)))
         self.entropy_coeff = float(entropy_coeff)
         self.safety_entropy_coeff = float(entropy_coeff if safety_entropy_coeff is None else safety_entropy_coeff)
@@ -386,17 +399,18 @@ class DualPPOLoss(LossModule):
 
         gain_t, clip_t = self._clipped_gain(logw_t, adv_t, valid)
         gain_s, clip_s = self._clipped_gain(logw_s, adv_s, valid)
+        w_t, w_s = (1 - alpha, alpha) if self.head_weights == "alpha" else (torch.ones_like(alpha),) * 2
         out = {
-            "loss_objective_task": -wmean((1 - alpha) * gain_t),
-            "loss_objective_safe": -wmean(alpha * gain_s),
+            "loss_objective_task": -wmean(w_t * gain_t),
+            "loss_objective_safe": -wmean(w_s * gain_s),
             "clip_fraction_task": clip_t,
             "clip_fraction_safe": clip_s,
         }
         ent_t, ent_s = dist.task_entropy(), dist.safe_entropy()
         if self.entropy_coeff > 0:
-            out["loss_entropy_task"] = -self.entropy_coeff * wmean((1 - alpha) * ent_t)
+            out["loss_entropy_task"] = -self.entropy_coeff * wmean(w_t * ent_t)
         if self.safety_entropy_coeff > 0:
-            out["loss_entropy_safe"] = -self.safety_entropy_coeff * wmean(alpha * ent_s)
+            out["loss_entropy_safe"] = -self.safety_entropy_coeff * wmean(w_s * ent_s)
 
         with torch.no_grad():
             lp = dist.log_prob(action)

@@ -128,9 +128,12 @@ def build_policy(algorithm: str, cfg: Any, action_spec: Any = None) -> tuple[nn.
 
 
 # ---------------------------------------------------------------------------------------------- built-in builders
-def _hidden(cfg: Any) -> dict[str, tuple[int, ...]]:
+def _hidden(cfg: Any) -> dict[str, Any]:
+    from drs_torchrl.modules import DEFAULT_EGO_SKIP
+
     return {"gcn_hidden": tuple(int(x) for x in cfg_get(cfg, "model.gcn_hidden", (64, 128))),
-            "mlp_hidden": tuple(int(x) for x in cfg_get(cfg, "model.mlp_hidden", (128,)))}
+            "mlp_hidden": tuple(int(x) for x in cfg_get(cfg, "model.mlp_hidden", (128,))),
+            "ego_skip": int(cfg_get(cfg, "model.ego_skip", DEFAULT_EGO_SKIP) or 0)}
 
 
 def _drs_ppo_policy(cfg: Any, action_spec: Any = None) -> tuple[nn.Module, dict[str, nn.Module]]:

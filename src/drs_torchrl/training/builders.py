@@ -150,8 +150,9 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None, train
     for name in ("max_nodes", "decision_interval"):
         if (value := cfg_get(cfg, f"env.{name}")) is not None:
             env_kw[name] = int(value)
-    if (crash_penalty := cfg_get(cfg, "env.crash_penalty")) is not None:
-        env_kw["crash_penalty"] = str(crash_penalty)
+    for name in ("crash_penalty", "reward"):
+        if (value := cfg_get(cfg, f"env.{name}")) is not None:
+            env_kw[name] = str(value)
     if (constraints := cfg_get(cfg, "env.constraints")) is not None:
         env_kw["constraints"] = tuple(str(c) for c in _plain(constraints))
     env_kw.update(cfg_kwargs(cfg_get(cfg, "env.kwargs")))
