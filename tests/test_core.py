@@ -135,7 +135,8 @@ def test_masks_never_allow_what_they_forbid(lveb):
 
 
 def test_finished_av_leaves_every_view():
-    sim = MASCSSimulation("lveb", n_av=2, horizon=120, lead_gap=(10.0, 10.0), brake_time=(1.0, 1.0), crash_penalty="flat")
+    sim = MASCSSimulation("lveb", n_av=2, horizon=120, lead_gap=(10.0, 10.0), brake_time=(1.0, 1.0), crash_penalty="flat",
+                          reward="paper")
     try:
         obs = sim.reset(seed=0)
         for _ in range(120):

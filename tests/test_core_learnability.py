@@ -171,14 +171,16 @@ def test_bad_decision_interval():
             MASCSSimulation("lveb", n_av=1, decision_interval=bad)
 
 
-def test_severity_crash_penalty_scales_with_the_impact_speed():
-    from drs_torchrl.envs.rewards import C0, collision_severity
+@pytest.mark.parametrize("reward", ["paper", "kit"])
+def test_severity_crash_penalty_scales_with_the_impact_speed(reward):
+    from drs_torchrl.envs.rewards import C0, C_KIT, KIT_SEVERITY_FLOOR, SEVERITY_FLOOR, collision_severity
 
+    c, floor = (C0, SEVERITY_FLOOR) if reward == "paper" else (C_KIT, KIT_SEVERITY_FLOOR)
     out = {}
     for brake in (HOLD, 7):  # keep speed, or brake at 2 m/s^2: the same crash, at a lower impact speed
         for kind in ("flat", "severity"):
             sim = MASCSSimulation("lveb", n_av=1, horizon=200, brake_time=(1.0, 1.0), lead_gap=(10.0, 10.0),
-                                  brake_decel=(10.0, 10.0), crash_penalty=kind)
+                                  brake_decel=(10.0, 10.0), crash_penalty=kind, reward=reward)
             try:
                 sim.reset(seed=2)
                 t, res = 0, None
@@ -193,8 +195,8 @@ def test_severity_crash_penalty_scales_with_the_impact_speed():
     for brake in (HOLD, 7):
         r_flat, hit, v_av, v_lead = out[brake, "flat"]
         r_sev = out[brake, "severity"][0]
-        assert hit and r_flat == -C0
-        assert r_sev == pytest.approx(-C0 * float(collision_severity(abs(v_av - v_lead))), rel=1e-4)
+        assert hit and r_flat == -c
+        assert r_sev == pytest.approx(-c * float(collision_severity(abs(v_av - v_lead), floor)), rel=1e-4)
     assert out[7, "severity"][0] > out[HOLD, "severity"][0]  # braking before the unavoidable crash pays
 
 

@@ -40,7 +40,7 @@ import numpy as np
 from drs_torchrl.contract import INFO_FIELDS, N_ACTIONS, Kin
 from drs_torchrl.envs import rewards as R
 from drs_torchrl.envs._util import wrap
-from drs_torchrl.envs.actions import ACTION_TABLE, bicycle_step
+from drs_torchrl.envs.actions import ACTION_TABLE, HOLD, STEER_ACTIONS, bicycle_step
 from drs_torchrl.envs.backends import BACKENDS, SumoBackend
 from drs_torchrl.envs.driver import configure_av, move_avs, read_sumo_driven, remove_vehicle, sumo_args
 from drs_torchrl.envs.masks import (  # noqa: F401 - the constraint constants are re-exported (they lived here)
@@ -77,6 +77,8 @@ AV_DRIVERS = ("model", "sumo")
 CONSTRAINTS = ("a", "b", "c", "d", "f")
 #: collision penalty kinds: scaled by the impact speed (default) or the paper's flat C0
 CRASH_PENALTIES = ("severity", "flat")
+#: the action sets of the ``action_set`` option: all 23 actions, or the 11 accelerations (no steering)
+ACTION_SETS = ("full", "longitudinal")
 #: the paper's constraint set (a)-(d) (plus (e) in the DCZ annotator)
 PAPER_CONSTRAINTS = ("a", "b", "c", "d")
 
@@ -127,6 +129,11 @@ class MASCSSimulation:
             desired speed ``v_des``; lane changes take 2 s instead of SUMO's instantaneous jump), actions are ignored
             and the env reads the AVs' resulting state each step; observations, our box collisions, rewards and info
             are computed as for ``"model"``.
+        background_traffic: place the scenario's background vehicles (default True). False keeps only the AVs and
+            the hazard's own actors (lead, parked row, cut-in car, pedestrians): the simpler rungs of the
+            learnability ladder (``benchmarks/learnability.py``). The variant is drawn the same either way.
+        action_set: ``"full"`` (default, the 23 actions) or ``"longitudinal"`` (the mask also forbids the 12
+            steering actions: the 11 accelerations only), a rung of the learnability ladder.
         safety_reward: the safety reward's risk term(s) (:data:`~drs_torchrl.envs.rewards.SAFETY_KINDS`): ``None``
             (default) the scenario's (the paper's: ``"avoid"`` for LVEB, OPI and RPC, ``"brake"`` for IJ);
             ``"avoid+brake"`` pays both the avoidance and the braking term.
@@ -172,6 +179,8 @@ class MASCSSimulation:
         reward: str = "kit",
         av_driver: str = "model",
         safety_reward: str | None = None,
+        background_traffic: bool = True,
+        action_set: str = "full",
         **scenario_overrides,
     ) -> None:
         self.spec = spec = get_scenario(scenario)
@@ -205,6 +214,10 @@ class MASCSSimulation:
         self.decision_interval = int(decision_interval)
         self.crash_penalty = check_choice("crash_penalty", crash_penalty, CRASH_PENALTIES)
         self.reward_kind = check_choice("reward", reward, R.REWARD_KINDS)
+        if not isinstance(background_traffic, (bool, np.bool_)):
+            raise ValueError(f"background_traffic must be True or False, got {background_traffic!r}")
+        self.background_traffic = bool(background_traffic)
+        self.action_set = check_choice("action_set", action_set, ACTION_SETS)
         self.safety_kind = check_choice("safety_reward", safety_reward or self.scenario.safety_kind, R.SAFETY_KINDS)
         #: the conflicts of the chosen state the safety reward needs: the leading obstacle ("avoid") and, computed
         #: only when an AV brakes, the smallest-TTC participant ("brake")
@@ -253,6 +266,8 @@ class MASCSSimulation:
         self.avs = avs = AVState.empty(self.n_av)
         ctx.added.clear()
         self._variant = sc.sample(rng, self.n_av)
+        if not self.background_traffic:
+            self._variant.bvs = []
         sc.populate(ctx, self._variant)
         for av, p in zip(self.agents, self._variant.av):
             ctx.place(av, p, vtype=spec.av_vtype)
@@ -417,7 +432,11 @@ class MASCSSimulation:
         live, avs, sc = np.flatnonzero(self.alive), self.avs, self.scenario
         ms = MaskState(avs.pose[live], avs.length[live], avs.width[live], avs.lc_timer[live], self.world, self.road,
                        sc.v_max, sc.road_heading, self.step_length)
-        return action_mask(ms, live, self.n_av, self.constraints)
+        mask = action_mask(ms, live, self.n_av, self.constraints)
+        if self.action_set == "longitudinal":
+            mask[:, STEER_ACTIONS] = False
+            mask[~mask.any(1), HOLD] = True
+        return mask
 
     def _side_occupancy(self, live: np.ndarray) -> np.ndarray:
         """Constraint (f)'s side occupancy ``[L, 2]`` (see :func:`~drs_torchrl.envs.masks.side_occupancy`)."""
