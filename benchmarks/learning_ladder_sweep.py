@@ -1,8 +1,9 @@
 """Seed sweep of the learning ladder (docs/learner.md, "Learning ladder"): one training + greedy evaluation per call.
 
 Usage: python benchmarks/learning_ladder_sweep.py '{"alg": "cppo", "iters": 55, "seed": 1, "old": true, "env": {...}}'
-(alg: cppo | drs_ppo; old: stock ClipPPOLoss; gamma: per-step discount; env: BrakeOrCrashEnv kwargs; every: log stride;
-loss: DualPPOLoss keyword arguments such as {"ratio_mode": "hybrid", "head_weights": "none"}).
+(alg: cppo | drs_ppo; gamma: per-step discount; env: BrakeOrCrashEnv kwargs; every: log stride; overrides: Hydra
+overrides of the recipe config, e.g. ["loss.ratio_mode=hybrid", "loss.head_weights=none"]). It trains through the
+recipes' own config, Run and update (tests/test_learning_ladder.py's train()).
 Prints per-iteration batch statistics (dead share, live/dead advantages and values, collisions) and the result.
 """
 import sys, time, json, warnings
@@ -10,7 +11,6 @@ from pathlib import Path
 warnings.filterwarnings("ignore")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import torch
-from torchrl.objectives import ClipPPOLoss
 import test_learning_ladder as L
 torch.set_num_threads(1)
 
@@ -47,9 +47,8 @@ def run(alg, iters, seed, env_kwargs, **kw):
 if __name__ == "__main__":
     cfg = json.loads(sys.argv[1])
     alg = cfg["alg"]; kw = {}
-    if cfg.get("old"): kw["loss_class"] = ClipPPOLoss
     if "gamma" in cfg: kw["gamma"] = cfg["gamma"]
-    if "loss" in cfg: kw["dual_kwargs"] = cfg["loss"]  # DualPPOLoss options, e.g. {"ratio_mode": "hybrid"}
+    kw["overrides"] = cfg.get("overrides", [])  # recipe-config overrides, e.g. ["loss.ratio_mode=hybrid"]
     res, tt, rec = run(alg, cfg["iters"], cfg["seed"], cfg.get("env"), **kw)
     every = cfg.get("every", 5)
     for i, d in enumerate(rec):

@@ -20,11 +20,8 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="drs_ppo", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    from drs_torchrl.data import RiskRolloutMinibatcher
-    from drs_torchrl.objectives import ParameterNormProjection
-    from drs_torchrl.training import (
-        Run, TrainingStats, cfg_kwargs, decision_dt, make_env_factory, optimise_epochs, scale_rewards_,
-    )
+    from drs_torchrl.training import Run, TrainingStats, decision_dt, make_env_factory
+    from drs_torchrl.training.updates import DualPPOUpdate
 
     run = Run.start(cfg, recipe="drs_ppo")  # validate, seed, run folder, logger, resume point
 
@@ -32,18 +29,12 @@ def main(cfg: DictConfig) -> None:
     env_factory = make_env_factory(cfg, cfg.algorithm, training=True)
     actor, modules = run.algorithm.build_policy(cfg)
 
-    # Learner: DualPPOLoss (cfg.loss, both GAEs), Adam, and the norm projection of task (C) and safety (rho * C)
+    # Learner: DualPPOLoss (cfg.loss, both GAEs), Adam; the update of an iteration: rewards x cfg.loss.reward_scale
+    # -> both GAEs on the rollout -> risk-prioritised minibatches with IS weights (cfg.sampler) -> cfg.optim.epochs
+    # of guarded Adam steps, each followed by the norm projection of task (C) and safety (rho * C) (cfg.projection)
     loss = run.algorithm.build_loss(cfg, actor, modules)
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
-    projection = None
-    if cfg.projection.enabled and cfg.projection.max_norm is not None:  # a fixed C (the paper's preset: 12)
-        projection = ParameterNormProjection(modules["task_actor"], modules["safety_actor"],
-                                             max_norm=cfg.projection.max_norm, ratio=cfg.projection.safety_ratio)
-    elif cfg.projection.enabled:  # C from the initial norms: inactive at initialisation (docs/learner.md)
-        projection = ParameterNormProjection.from_initial_norms(modules["task_actor"], modules["safety_actor"],
-                                                                ratio=cfg.projection.safety_ratio,
-                                                                headroom=cfg.projection.headroom)
-    minibatcher = RiskRolloutMinibatcher(int(cfg.optim.minibatch_size), **cfg_kwargs(cfg.sampler))
+    update = DualPPOUpdate(cfg, loss, optim, modules)
 
     stats = TrainingStats(decision_dt(cfg), high_risk=cfg.alpha.tau_risk)
     components = {**{f"model.{k}": m for k, m in modules.items()}, "loss": loss, "optim": optim, "stats": stats}
@@ -51,18 +42,8 @@ def main(cfg: DictConfig) -> None:
 
     for it, batch in run.batches():  # seeded from (seed, iteration)
         log = stats.update(batch)  # raw rewards: logged returns stay in the paper's units
-
-        scale_rewards_(batch, cfg.loss.reward_scale)
-        with torch.no_grad():
-            loss.estimate_advantages(batch)  # both GAEs on the whole rollout, before minibatching
-        minibatcher.set_rollout(batch)
-        # risk-prioritised minibatches with "priority_weight" IS weights; the norm projection after every step
-        losses = optimise_epochs(loss, minibatcher, optim, epochs=cfg.optim.epochs,
-                                 max_grad_norm=cfg.optim.max_grad_norm, after_step=projection,
-                                 max_bad_steps=cfg.optim.max_bad_steps)
+        log.update(update(batch))
         collector.update_policy_weights_()
-
-        log.update(losses)
         run.end_iteration(log, show={"alpha": "train/alpha"})  # log, checkpoint, progress bar
     run.finish(actor)  # last.pt, final evaluation, close
 

@@ -10,6 +10,9 @@ statistics, every loss term and the logged entropy (the old CPPO path fails this
 and why the success of the old path does not differ are in ``docs/learner.md`` ("Learning ladder").
 """
 
+import functools
+from pathlib import Path
+
 import pytest
 import torch
 from torchrl.collectors import Collector
@@ -48,50 +51,69 @@ def make_env(algorithm, n_envs, seed, env_kwargs=None):
     return TransformedEnv(env, Compose(*transforms))
 
 
-def train(algorithm, iterations, *, seed=0, env_kwargs=None, gamma=GAMMA, hook=None, fixed_norm=None,
-          dual_kwargs=None, **cppo_kwargs):
-    """Trains like recipes/drs_ppo.py or recipes/ppo.py (small settings, passed explicitly); returns (actor, logs)."""
-    torch.manual_seed(seed)
-    actor, modules = build_policy(algorithm, MODEL)
-    ppo = dict(clip_epsilon=0.2, entropy_coeff=0.003, critic_coeff=0.5, loss_critic_type="smooth_l1",
-               normalize_advantage=True, gamma=gamma, lmbda=LMBDA)
-    projection = None
-    if algorithm == "drs_ppo":
-        loss = DualPPOLoss(actor, modules["critic"], modules.get("safety_critic"),
-                           **{"ratio_mode": "paper", **(dual_kwargs or {})}, **ppo)
-        loss.make_value_estimator(gamma=gamma, lmbda=LMBDA)
-        if fixed_norm is None:  # what recipes/drs_ppo.py does by default: C from the initial norms
-            projection = ParameterNormProjection.from_initial_norms(modules["task_actor"], modules["safety_actor"],
-                                                                    ratio=0.27)
-        else:  # a fixed C (the paper preset: 12)
-            projection = ParameterNormProjection(modules["task_actor"], modules["safety_actor"], max_norm=fixed_norm,
-                                                 ratio=0.27)
-        minibatches = RiskRolloutMinibatcher(MINIBATCH, kappa=1.0, beta=1.0, floor=1e-3,
-                                             generator=torch.Generator().manual_seed(seed))
-    else:
-        loss = make_cppo_loss(actor, modules["critic"], **ppo, **cppo_kwargs)
-        minibatches = TensorDictReplayBuffer(storage=LazyTensorStorage(N_ENVS * STEPS),
-                                             sampler=SamplerWithoutReplacement(), batch_size=MINIBATCH)
-    optim = torch.optim.Adam(loss.parameters(), lr=LR)
-    collector = Collector(make_env(algorithm, N_ENVS, seed, env_kwargs), actor, frames_per_batch=N_ENVS * STEPS,
-                          total_frames=N_ENVS * STEPS * iterations)
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "recipes" / "config"
+RECIPE = {"drs_ppo": "drs_ppo", "cppo": "ppo"}
+
+
+def recipe_config(algorithm, iterations, *, seed=0, gamma=GAMMA, overrides=()):
+    """The recipe's own config (``recipes/config/<recipe>.yaml`` composed by Hydra) with the ladder's budget: the
+    toy's 30-step credit horizon needs a per-step gamma of 0.99, its 2048-frame batches larger minibatches."""
+    from hydra import compose, initialize_config_dir
+
+    budget = [f"seed={seed}", "model.gcn_hidden=[32,32]", "model.mlp_hidden=[64]", f"loss.gamma={gamma}",
+              "loss.gamma_per_second=null", "loss.reward_scale=1.0", f"loss.lmbda={LMBDA}", f"optim.lr={LR}",
+              f"optim.epochs={EPOCHS}", f"optim.minibatch_size={MINIBATCH}",
+              f"collector.frames_per_batch={N_ENVS * STEPS}", f"collector.total_frames={N_ENVS * STEPS * iterations}",
+              "collector.reset_at_each_iter=false", "logger.backend=none", "progress=false", "eval.episodes=0",
+              "checkpoint.interval=100000"]
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        return compose(config_name=RECIPE[algorithm], overrides=[*budget, *overrides])
+
+
+def break_safety_stream(loss):
+    """Negative control: the safety advantage is overwritten by the task advantage after both GAEs."""
+    estimate = loss.estimate_advantages
+
+    def patched(td):
+        out = estimate(td)
+        td.set(loss.tensor_keys.safety_advantage, td.get(loss.tensor_keys.advantage).clone())
+        return out
+
+    loss.estimate_advantages = patched
+    return loss
+
+
+def train(algorithm, iterations, *, seed=0, env_kwargs=None, gamma=GAMMA, hook=None, overrides=(), run_dir=None,
+          patch_loss=None):
+    """Trains as recipes/drs_ppo.py and recipes/ppo.py do, on the toy: the recipe's composed config, ``Run``, the
+    ``AlgorithmSpec``'s networks and loss, and the recipe's update (:mod:`drs_torchrl.training.updates`).
+    ``overrides``: Hydra overrides of the recipe config (e.g. ``loss.ratio_mode=hybrid``); ``patch_loss``: applied to
+    the built loss (the negative controls). Returns (actor, logs)."""
+    import tempfile
+
+    from drs_torchrl.training import Run
+    from drs_torchrl.training.updates import DualPPOUpdate, PPOUpdate
+
+    cfg = recipe_config(algorithm, iterations, seed=seed, gamma=gamma, overrides=overrides)
+    run = Run.start(cfg, recipe=RECIPE[algorithm], run_dir=run_dir or tempfile.mkdtemp(prefix="ladder_"))
+    actor, modules = run.algorithm.build_policy(cfg)
+    loss = run.algorithm.build_loss(cfg, actor, modules)
+    if patch_loss is not None:
+        loss = patch_loss(loss)
+    optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+    update = DualPPOUpdate(cfg, loss, optim, modules) if algorithm == "drs_ppo" else PPOUpdate(cfg, loss, optim)
+    factory = functools.partial(make_env, algorithm, N_ENVS, seed, env_kwargs)
+    collector = run.make_collector(factory, actor, {"loss": loss, "optim": optim})
     logs = []
-    for batch in collector:
-        with torch.no_grad():
-            if algorithm == "drs_ppo":
-                loss.estimate_advantages(batch)
-                minibatches.set_rollout(batch)
-            else:
-                loss.value_estimator(batch, params=loss.critic_network_params,
-                                     target_params=loss.target_critic_network_params)
-                minibatches.empty()
-                minibatches.extend(batch.reshape(-1))
-        out = optimise_epochs(loss, minibatches, optim, epochs=EPOCHS, max_grad_norm=1.0, after_step=projection)
+    for it, batch in run.batches():
+        out = update(batch)
         out["dead_share"] = 1.0 - float(batch["agents", "mask"].float().mean())
         if hook is not None:
             hook(out, batch, loss, actor)
         logs.append(out)
-    collector.shutdown()
+        collector.update_policy_weights_()
+        run.end_iteration({"train/task_return": 0.0, "train/collision_rate": 0.0})
+    run.finish(actor)
     return actor, logs
 
 

@@ -99,3 +99,35 @@ def test_bad_inputs_raise():
         enc(nodes, adj[..., :4, :4], mask)
     with pytest.raises(ValueError, match="hidden_sizes"):
         GraphEncoder(hidden_sizes=())
+
+
+def test_ego_skip_carries_the_ego_row_unmixed():
+    """With ``ego_skip`` the last ``ego_skip`` outputs are a function of node 0's features alone: on a complete graph
+    the GCN part moves when the other participants change, the skip part does not (and follows node 0)."""
+    torch.manual_seed(0)
+    enc = GraphEncoder(hidden_sizes=(16, 16), ego_skip=8)
+    assert enc.out_features == 24
+    nodes = torch.randn(3, 6, 24)
+    adj, mask = torch.ones(3, 6, 6), torch.ones(3, 6, dtype=torch.bool)
+    base = enc(nodes, adj, mask)
+    others = nodes.clone()
+    others[:, 1:] = torch.randn(3, 5, 24)
+    moved = enc(others, adj, mask)
+    assert torch.equal(moved[:, 16:], base[:, 16:])
+    assert (moved[:, :16] - base[:, :16]).abs().max() > 1e-3
+    ego = nodes.clone()
+    ego[:, 0] += 1.0
+    assert (enc(ego, adj, mask)[:, 16:] - base[:, 16:]).abs().max() > 1e-3
+    with pytest.raises(ValueError, match="ego_skip"):
+        GraphEncoder(ego_skip=-1)
+
+
+def test_every_kit_network_has_the_ego_skip_and_the_safety_actor_keeps_its_ratio():
+    from drs_torchrl.modules import GraphQNet, TaskActorNet, ValueNet, build_safety_actor_net, count_parameters
+
+    task = TaskActorNet()
+    for net in (task, ValueNet(), GraphQNet(), build_safety_actor_net(task)):
+        assert net.encoder.ego_skip > 0, type(net).__name__
+    assert TaskActorNet(ego_skip=0).encoder.skip is None
+    for t in (task, TaskActorNet(ego_skip=0)):
+        assert abs(count_parameters(build_safety_actor_net(t)) / count_parameters(t) - 0.27) < 0.01

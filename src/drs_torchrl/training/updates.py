@@ -1,0 +1,118 @@
+"""The PPO-family recipes' update of one iteration, built from the run config: one definition that the recipes and
+the learning-ladder tests both call, so the ladder exercises the recipes' own wiring (reward scale, the GAEs, the
+sampler, the projection, the optimiser settings).
+
+* :class:`PPOUpdate` (CPPO, PPO-Lagrangian): rewards x ``loss.reward_scale`` -> GAE (the loss's value estimator) ->
+  uniform minibatches without replacement -> ``optim.epochs`` of guarded Adam steps.
+* :class:`DualPPOUpdate` (DRS-PPO): rewards x ``loss.reward_scale`` -> both GAEs -> risk-prioritised minibatches with
+  IS weights (``cfg.sampler``) -> guarded Adam steps, each followed by the parameter-norm projection
+  (``cfg.projection``).
+
+Examples:
+    >>> import torch
+    >>> from drs_torchrl.training import build_policy, get_algorithm
+    >>> from drs_torchrl.training.updates import build_projection
+    >>> cfg = {"model": {"gcn_hidden": [8], "mlp_hidden": [8]}, "projection": {"enabled": True, "headroom": 1.5}}
+    >>> actor, modules = build_policy("drs_ppo", cfg)
+    >>> proj = build_projection(cfg, modules)
+    >>> round(proj.max_norm / max(float(torch.cat([p.flatten() for p in modules["task_actor"].parameters()]).norm()),
+    ...       float(torch.cat([p.flatten() for p in modules["safety_actor"].parameters()]).norm()) / 0.27), 3)
+    1.5
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from tensordict import TensorDictBase
+
+from drs_torchrl.training.builders import cfg_get, cfg_kwargs
+from drs_torchrl.training.stats import optimise_epochs
+from drs_torchrl.training.targets import scale_rewards_
+
+__all__ = ["PPOUpdate", "DualPPOUpdate", "build_projection"]
+
+
+def build_projection(cfg: Any, modules: dict):
+    """The DRS-PPO parameter-norm projection of ``cfg.projection`` (``None`` when disabled): a fixed ``max_norm``
+    (the paper preset's C = 12) or C from the initial norms times ``headroom`` (inactive at initialisation)."""
+    from drs_torchrl.objectives import ParameterNormProjection
+
+    if not bool(cfg_get(cfg, "projection.enabled", True)):
+        return None
+    ratio = float(cfg_get(cfg, "projection.safety_ratio", 0.27))
+    task, safe = modules["task_actor"], modules["safety_actor"]
+    if (max_norm := cfg_get(cfg, "projection.max_norm")) is not None:
+        return ParameterNormProjection(task, safe, max_norm=float(max_norm), ratio=ratio)
+    return ParameterNormProjection.from_initial_norms(task, safe, ratio=ratio,
+                                                      headroom=float(cfg_get(cfg, "projection.headroom", 1.5)))
+
+
+class PPOUpdate:
+    """One iteration's update of a clipped-PPO loss (CPPO, PPO-Lagrangian) from the run config.
+
+    Args:
+        cfg: the run config (``loss.reward_scale``, ``collector.frames_per_batch``, ``optim.*``).
+        loss: the algorithm's loss (``AlgorithmSpec.build_loss``); its ``value_estimator`` writes the advantages.
+        optim: the optimiser of ``loss.parameters()``.
+
+    Calling it with a collected batch (raw rewards) updates the networks and returns the loss averages.
+    """
+
+    def __init__(self, cfg: Any, loss: torch.nn.Module, optim: torch.optim.Optimizer) -> None:
+        from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
+
+        self.cfg, self.loss, self.optim = cfg, loss, optim
+        self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(int(cfg_get(cfg, "collector.frames_per_batch"))),
+                                             sampler=SamplerWithoutReplacement(),
+                                             batch_size=int(cfg_get(cfg, "optim.minibatch_size")))
+
+    def advantages(self, batch: TensorDictBase) -> None:
+        self.loss.value_estimator(batch, params=self.loss.critic_network_params,
+                                  target_params=self.loss.target_critic_network_params)
+
+    def minibatches(self, batch: TensorDictBase):
+        self.buffer.empty()
+        self.buffer.extend(batch.reshape(-1))
+        return self.buffer
+
+    def after_step(self):
+        return None
+
+    def __call__(self, batch: TensorDictBase) -> dict[str, float]:
+        cfg = self.cfg
+        scale_rewards_(batch, float(cfg_get(cfg, "loss.reward_scale", 1.0)))
+        with torch.no_grad():
+            self.advantages(batch)  # on the whole rollout, before minibatching
+        return optimise_epochs(self.loss, self.minibatches(batch), self.optim, epochs=int(cfg_get(cfg, "optim.epochs")),
+                               max_grad_norm=float(cfg_get(cfg, "optim.max_grad_norm")), after_step=self.after_step(),
+                               max_bad_steps=int(cfg_get(cfg, "optim.max_bad_steps", 3)))
+
+
+class DualPPOUpdate(PPOUpdate):
+    """DRS-PPO's update: both GAEs, risk-prioritised minibatches with IS weights (``cfg.sampler``) and the
+    parameter-norm projection (``cfg.projection``, :func:`build_projection`) after every step.
+
+    Args:
+        cfg, loss, optim: as :class:`PPOUpdate` (``loss`` a :class:`~drs_torchrl.objectives.DualPPOLoss`).
+        modules: the policy's modules (``task_actor``, ``safety_actor``) for the projection.
+    """
+
+    def __init__(self, cfg: Any, loss: torch.nn.Module, optim: torch.optim.Optimizer, modules: dict) -> None:
+        from drs_torchrl.data import RiskRolloutMinibatcher
+
+        self.cfg, self.loss, self.optim = cfg, loss, optim
+        self.projection = build_projection(cfg, modules)
+        self.minibatcher = RiskRolloutMinibatcher(int(cfg_get(cfg, "optim.minibatch_size")),
+                                                  **cfg_kwargs(cfg_get(cfg, "sampler")))
+
+    def advantages(self, batch: TensorDictBase) -> None:
+        self.loss.estimate_advantages(batch)
+
+    def minibatches(self, batch: TensorDictBase):
+        self.minibatcher.set_rollout(batch)
+        return self.minibatcher
+
+    def after_step(self):
+        return self.projection
