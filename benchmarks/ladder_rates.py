@@ -62,7 +62,8 @@ def main():
     print("|---|---|---|")
     for v, rs in by.items():
         ok = sum(r["success"] >= 0.95 for r in rs)
-        print(f"| {v} | {ok} / {len(rs)} | {', '.join(f's{r['seed']}: {r['success']:.2f}' for r in rs)} |")
+        per_seed = ", ".join("s%d: %.2f" % (r["seed"], r["success"]) for r in rs)
+        print(f"| {v} | {ok} / {len(rs)} | {per_seed} |")
 
 if __name__ == "__main__":
     main()
