@@ -10,6 +10,8 @@ env:
   crash_penalty: flat           # C0 = 100 whatever the impact speed
   reward: paper                 # the paper's task reward terms
 loss:
+  ratio_mode: paper             # DRS-PPO: each head's own ratio (Algorithm 1)
+  head_weights: alpha           # DRS-PPO: task surrogate x (1 - alpha), safety x alpha
   gamma: 0.9                    # per 0.1 s step (a ~1 s horizon)
   gamma_per_second: null
   reward_scale: 1.0

@@ -175,6 +175,8 @@ def _dqn_policy(cfg: Any, action_spec: Any = None, *, dueling: bool = False) -> 
 
 #: ``loss.*`` keys the PPO-family recipes use themselves (the discount is derived from them).
 _RECIPE_LOSS_KEYS = ("gamma_per_second", "reward_scale")
+#: ``loss.*`` keys only DualPPOLoss takes: the shared ``+preset=paper`` sets them, the single-head losses skip them
+_DUAL_ONLY_LOSS_KEYS = ("ratio_mode", "head_weights")
 
 
 def _ppo_gamma(cfg: Any) -> float:
@@ -199,8 +201,8 @@ def _cppo_loss(cfg: Any, actor: nn.Module, modules: Mapping[str, nn.Module]) -> 
     """TorchRL's ``ClipPPOLoss`` on the per-agent keys with GAE, finished agents masked (``make_cppo_loss``)."""
     from drs_torchrl.objectives import make_cppo_loss
 
-    return make_cppo_loss(actor, modules["critic"],
-                          **cfg_kwargs(cfg_get(cfg, "loss"), *_RECIPE_LOSS_KEYS, gamma=_ppo_gamma(cfg)))
+    return make_cppo_loss(actor, modules["critic"], **cfg_kwargs(cfg_get(cfg, "loss"), *_RECIPE_LOSS_KEYS,
+                                                                 *_DUAL_ONLY_LOSS_KEYS, gamma=_ppo_gamma(cfg)))
 
 
 def _ppo_lag_loss(cfg: Any, actor: nn.Module, modules: Mapping[str, nn.Module]) -> nn.Module:
@@ -208,7 +210,8 @@ def _ppo_lag_loss(cfg: Any, actor: nn.Module, modules: Mapping[str, nn.Module]) 
     from drs_torchrl.objectives.ppo_lagrangian import PPOLagrangianLoss
 
     return PPOLagrangianLoss(actor, modules["critic"], modules["cost_critic"],
-                             **cfg_kwargs(cfg_get(cfg, "loss"), *_RECIPE_LOSS_KEYS, gamma=_ppo_gamma(cfg)))
+                             **cfg_kwargs(cfg_get(cfg, "loss"), *_RECIPE_LOSS_KEYS, *_DUAL_ONLY_LOSS_KEYS,
+                                          gamma=_ppo_gamma(cfg)))
 
 
 def _dqn_loss(cfg: Any, actor: nn.Module, modules: Mapping[str, nn.Module], *, double_default: bool) -> nn.Module:
