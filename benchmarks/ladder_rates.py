@@ -21,6 +21,8 @@ VARIANTS = {
     "drs_paper_none": ("drs_ppo", 25, ["loss.ratio_mode=paper", "loss.head_weights=none"]),
     "drs_hybrid_alpha": ("drs_ppo", 25, ["loss.ratio_mode=hybrid", "loss.head_weights=alpha"]),
     "drs_hybrid_none": ("drs_ppo", 25, ["loss.ratio_mode=hybrid", "loss.head_weights=none"]),
+    "drs_paper_55": ("drs_ppo", 55, ["loss.ratio_mode=paper", "loss.head_weights=alpha"]),
+    "drs_hybrid_none_55": ("drs_ppo", 55, ["loss.ratio_mode=hybrid", "loss.head_weights=none"]),
     "drs_broken_safety": ("drs_ppo", 25, ["loss.ratio_mode=hybrid", "loss.head_weights=none", "BREAK_SAFETY"]),
     "drs_fixed_c12": ("drs_ppo", 25, ["projection.max_norm=12.0"]),
 }
