@@ -457,3 +457,30 @@ def test_recorded_ij_episode_stays_on_road():
         assert back_at is not None and back_at <= 90 + 40, back_at  # measured: t=115
     finally:
         sim.close()
+
+
+def test_rung_options_strip_the_background_traffic_and_the_steering():
+    """``background_traffic=False`` keeps the AVs and the hazard's actors only (the same variant is drawn);
+    ``action_set="longitudinal"`` leaves the 11 accelerations (the learnability ladder's lower rungs)."""
+    from drs_torchrl.envs.actions import ACCEL_ACTIONS, STEER_ACTIONS
+
+    full = MASCSSimulation("lveb", n_av=1, decision_interval=5)
+    try:
+        obs_full = full.reset(seed=900001)
+        v_full = full.variant
+    finally:
+        full.close()
+    bare = MASCSSimulation("lveb", n_av=1, decision_interval=5, background_traffic=False, action_set="longitudinal")
+    try:
+        obs = bare.reset(seed=900001)
+        assert bare.variant.bvs == [] and bare.variant.lead == v_full.lead and bare.variant.av == v_full.av
+        assert int(obs["node_mask"].sum()) == 2 < int(obs_full["node_mask"].sum())  # the AV and the lead
+        for _ in range(6):
+            assert not obs["action_mask"][:, STEER_ACTIONS].any() and obs["action_mask"][:, ACCEL_ACTIONS].any()
+            obs = bare.step(np.array([0])).obs
+    finally:
+        bare.close()
+    with pytest.raises(ValueError, match="action_set"):
+        MASCSSimulation("lveb", n_av=1, action_set="lateral")
+    with pytest.raises(ValueError, match="background_traffic"):
+        MASCSSimulation("lveb", n_av=1, background_traffic="no")

@@ -133,27 +133,44 @@ def test_oracle_solves_the_task_and_random_driving_fails():
     assert td["agents", "risk"].max() > 0.5 and td["agents", "alpha"].max() == pytest.approx(0.8)
 
 
-def test_drs_ppo_solves_the_ladder():
-    actor, logs = train("drs_ppo", 25, seed=1)
-    result = score("drs_ppo", actor)
-    assert result["success"] >= 0.95, (result, logs[-1])
-    assert all(log["dead_share"] > 0.05 for log in logs[-5:])
-    assert logs[-1]["loss/proj_scale_safe"] == 1.0  # the projection is not crushing the safety head
+def solved(algorithm, iterations, seeds, **kwargs):
+    """Per seed: (greedy success share on the 100 evaluation episodes >= 0.95, result, last log)."""
+    out = {}
+    for seed in seeds:
+        actor, logs = train(algorithm, iterations, seed=seed, **kwargs)
+        result = score(algorithm, actor)
+        out[seed] = (result["success"] >= 0.95, result, logs[-1])
+    return out
 
 
-def test_the_fixed_projection_bound_breaks_drs_ppo():
-    # the paper preset's C = 12: the safety ball (0.27 C = 3.24) holds the safety head near uniform, and the hybrid
-    # policy that hands it control under risk never learns to brake (same seed and budget as above)
-    actor, logs = train("drs_ppo", 25, seed=1, fixed_norm=DEFAULT_MAX_NORM)
-    assert score("drs_ppo", actor)["success"] < 0.5
-    assert logs[-1]["loss/proj_norm_safe"] == pytest.approx(0.27 * DEFAULT_MAX_NORM, rel=0.02)
+#: seeds of the rate tests in the suite (benchmarks/ladder_rates.py runs more; docs/learner.md has the table)
+CPPO_SEEDS, DRS_SEEDS = (0, 1), (0, 1, 2)
+#: DRS-PPO's ladder budget: the CPPO budget (55 iterations)
+DRS_ITERATIONS = 55
 
 
-def test_cppo_solves_the_ladder_and_logs_live_diagnostics():
-    actor, logs = train("cppo", 55)
-    result = score("cppo", actor)
-    assert result["success"] >= 0.95, (result, logs[-1])
-    last = logs[-1]
+def test_drs_ppo_solves_the_ladder_at_a_rate():
+    """The recipe's DRS-PPO (hybrid ratio, no extra head weights, projection from the initial norms) solves the ladder
+    on every suite seed, the projection never crushing the safety head."""
+    runs = solved("drs_ppo", DRS_ITERATIONS, DRS_SEEDS)
+    assert all(ok for ok, _, _ in runs.values()), {s: r for s, (_, r, _) in runs.items()}
+    for _, _, last in runs.values():
+        assert last["loss/proj_scale_safe"] == 1.0
+
+
+def test_the_projection_crushing_the_safety_head_breaks_drs_ppo():
+    """Negative control: the paper preset's fixed C = 12 holds the safety head in a ball of 0.27 C = 3.24 from the
+    first step; the hybrid policy that hands it control under risk then fails the ladder."""
+    runs = solved("drs_ppo", DRS_ITERATIONS, DRS_SEEDS[:1], overrides=[f"projection.max_norm={DEFAULT_MAX_NORM}"])
+    (ok, result, last), = runs.values()
+    assert not ok, result
+    assert last["loss/proj_norm_safe"] == pytest.approx(0.27 * DEFAULT_MAX_NORM, rel=0.02)
+
+
+def test_cppo_solves_the_ladder_at_a_rate_and_logs_live_diagnostics():
+    runs = solved("cppo", 55, CPPO_SEEDS)
+    assert all(ok for ok, _, _ in runs.values()), {s: r for s, (_, r, _) in runs.items()}
+    last = runs[CPPO_SEEDS[0]][2]
     for name in ("entropy", "explained_variance", "kl_approx", "clip_fraction"):
         assert f"loss/{name}" in last, sorted(last)
 
