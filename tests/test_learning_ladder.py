@@ -112,7 +112,7 @@ def train(algorithm, iterations, *, seed=0, env_kwargs=None, gamma=GAMMA, hook=N
             hook(out, batch, loss, actor)
         logs.append(out)
         collector.update_policy_weights_()
-        run.end_iteration({"train/task_return": 0.0, "train/collision_rate": 0.0})
+        run.end_iteration({})
     run.finish(actor)
     return actor, logs
 

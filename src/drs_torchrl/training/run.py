@@ -175,9 +175,9 @@ class Run:
 
         Adds the parameter norms of the checkpointed models, ``frames``, ``iteration`` and the frame rates
         (``time/fps`` of the whole iteration, ``time/collect_fps`` of its collection) to ``log``. The bar's postfix
-        shows the task return, the collision rate and ``show`` (postfix name -> log key). After a SIGINT/SIGTERM it
-        writes a checkpoint of this iteration (if the interval did not just write one), prints the resume command
-        and exits with status 128 + the signal number.
+        shows the task return, the collision rate and ``show`` (postfix name -> log key), those that ``log`` holds.
+        After a SIGINT/SIGTERM it writes a checkpoint of this iteration (if the interval did not just write one),
+        prints the resume command and exits with status 128 + the signal number.
         """
         self.iteration += 1
         dt_iter = time.perf_counter() - self._t0
@@ -188,8 +188,9 @@ class Run:
         self.logger.log(log, step=self.frames)
         saved = self.checkpointer.maybe_save(self.iteration, self.frames)
         self._pbar.update(self._batch_frames)
-        self._pbar.set_postfix(ret=f"{log['train/task_return']:.2f}", cr=f"{log['train/collision_rate']:.0f}%",
-                               **{name: f"{log[key]:.2f}" for name, key in (show or {}).items()})
+        postfix = {"ret": ("train/task_return", "{:.2f}"), "cr": ("train/collision_rate", "{:.0f}%"),
+                   **{name: (key, "{:.2f}") for name, key in (show or {}).items()}}
+        self._pbar.set_postfix({name: fmt.format(log[key]) for name, (key, fmt) in postfix.items() if key in log})
         if INTERRUPT.requested:
             self._pbar.close()
             INTERRUPT.stop(saved or self.checkpointer.save(self.iteration, self.frames), self.logger)
