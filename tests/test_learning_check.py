@@ -53,36 +53,53 @@ def _rollout(actor, g):
     return td, risk
 
 
-@pytest.mark.parametrize("ratio_mode", ["paper", "hybrid"])
-def test_hybrid_learns_to_avoid_the_unsafe_action(ratio_mode):
+def _train(ratio_mode, head_weights="alpha", break_safety=False):
     torch.manual_seed(0)
     task = TaskActorNet()
     safe = build_safety_actor_net(task)
     actor = make_drs_actor(task, safe)
     critic, _ = make_critics()
-    loss = DualPPOLoss(actor, critic, ratio_mode=ratio_mode, normalize_advantage=True, entropy_coeff=0.0)
+    loss = DualPPOLoss(actor, critic, ratio_mode=ratio_mode, head_weights=head_weights, normalize_advantage=True,
+                       entropy_coeff=0.0)
     opt = torch.optim.Adam(loss.parameters(), lr=1e-3)
     proj = ParameterNormProjection(task, safe)  # default C: active (see test_projection)
     g = torch.Generator().manual_seed(0)
     for _ in range(60):
         td, risk = _rollout(actor, g)
         loss.estimate_advantages(td)
+        if break_safety:  # negative control: the safety stream carries the task advantage
+            td.set(loss.tensor_keys.safety_advantage, td.get(loss.tensor_keys.advantage).clone())
         for _ in range(2):
             out = loss(td)
             opt.zero_grad()
             sum(out[k] for k in loss.out_keys).backward()
             opt.step()
             logs = proj()
-    assert logs["scale_task"] < 1.0 and logs["scale_safe"] < 1.0, "the default projection should be active"
     td, risk = _rollout(actor, g)
     with torch.no_grad():
         d = actor.get_dist(td.select(*actor.in_keys))
     p_unsafe_risky = d.probs[..., BEST][risk].mean()
     p_best_calm = d.probs[..., BEST][~risk].mean()
     p_task_risky = d.task_probs[..., BEST][risk].mean()
+    return logs, float(p_unsafe_risky), float(p_best_calm), float(p_task_risky)
+
+
+@pytest.mark.parametrize("ratio_mode,head_weights", [("paper", "alpha"), ("hybrid", "alpha"), ("hybrid", "none")])
+def test_hybrid_learns_to_avoid_the_unsafe_action(ratio_mode, head_weights):
+    logs, p_unsafe_risky, p_best_calm, p_task_risky = _train(ratio_mode, head_weights)
+    assert logs["scale_task"] < 1.0 and logs["scale_safe"] < 1.0, "the default projection should be active"
     # the task head alone still prefers the (task-optimal, unsafe) action: the safety correction is residual ...
     assert p_task_risky > 0.8
     # ... and the hybrid avoids it under risk (only the (1 - alpha) * p_task = 0.1 residual is left) ...
     assert p_unsafe_risky < 0.15, p_unsafe_risky
     # ... while keeping task performance when alpha is low
     assert p_best_calm > 0.85, p_best_calm
+
+
+@pytest.mark.parametrize("ratio_mode", ["paper", "hybrid"])
+def test_a_broken_safety_stream_takes_the_unsafe_action(ratio_mode):
+    """Negative control: with the safety advantage replaced by the task advantage nothing teaches the safety head
+    that the task-optimal action is unsafe: the safety head drifts towards it instead of away (measured: 0.24 in both
+    modes, against 0.11 / 0.12 with the intact stream), so the bound of the test above fails."""
+    _, p_unsafe_risky, _, _ = _train(ratio_mode, break_safety=True)
+    assert p_unsafe_risky > 0.2, p_unsafe_risky
