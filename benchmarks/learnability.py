@@ -113,7 +113,7 @@ def summarize(out: Path) -> None:
              "|---|---|---|---|---|---|---|---|"]
     for (rung, alg), cs in sorted(groups.items()):
         cr = [c["validation"]["cr"] for c in cs]
-        cr_av = [c["validation"].get("cr_per_av", float("nan")) for c in cs]
+        cr_av = [c["validation"].get("cr_av", float("nan")) for c in cs]
         speed = [c["validation"]["as"] for c in cs]
         safe = [first_safe(c["curve"])[0] for c in cs]
         lines.append(f"| {rung} | {alg} | {len(cs)} | {np.mean(cr):.1f} ({', '.join(f'{x:.0f}' for x in cr)}) | "
