@@ -29,6 +29,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
 from drs_torchrl.contract import Keys
+from drs_torchrl.envs.actions import ACTION_TABLE, HOLD
 from drs_torchrl.envs.masks import nearest_legal
 
 __all__ = ["ConstantBrake", "VariantRanking", "reward_ranking", "RANKING_POLICIES"]
@@ -58,6 +59,9 @@ class ConstantBrake(TensorDictModuleBase):
         if decel not in range(6):
             raise ValueError(f"decel must be an integer level 0..5 (m/s^2), got {decel!r}")
         self.decel = int(decel)
+        #: the action of this deceleration at zero steering (looked up in the action table)
+        self.brake_action = HOLD if not decel else int(np.flatnonzero(
+            (ACTION_TABLE[:, 0] == -float(decel)) & (ACTION_TABLE[:, 1] == 0.0))[0])
         self.events_key, self.action_mask_key, self.action_key = events_key, action_mask_key, action_key
         self.in_keys, self.out_keys = [events_key, action_mask_key], [action_key]
         self.onset: int | None = None
@@ -70,7 +74,7 @@ class ConstantBrake(TensorDictModuleBase):
         mask = td.get(self.action_mask_key).cpu().numpy()
         if self.onset is None and bool(td.get(self.events_key).any()):
             self.onset = self._t
-        want = np.full(mask.shape[:-1], 5 + self.decel if (self.onset is not None and self.decel) else 0)
+        want = np.full(mask.shape[:-1], self.brake_action if self.onset is not None else HOLD)
         act = nearest_legal(want.reshape(-1), mask.reshape(-1, mask.shape[-1])).reshape(want.shape)
         self._t += 1
         return td.set(self.action_key, torch.as_tensor(act, dtype=torch.int64))
@@ -136,6 +140,7 @@ def reward_ranking(scenario: str, seeds: Sequence[int], *, policies: Sequence[st
     from drs_torchrl.envs import make_env
     from drs_torchrl.envs.reference import HoldPolicy, LookAheadDriver
     from drs_torchrl.envs.scenarios import scenario_spec
+    from drs_torchrl.evaluation.runner import env_step_length
     from drs_torchrl.transforms import DCZRiskAnnotator
 
     bad = [p for p in policies if p not in RANKING_POLICIES]
@@ -149,7 +154,7 @@ def reward_ranking(scenario: str, seeds: Sequence[int], *, policies: Sequence[st
                         transforms=[DCZRiskAnnotator(**ann)], **{**env_kwargs, **extra})
 
     env = build()  # libsumo holds one simulation per process: SUMO's driver gets its own env afterwards
-    dt = env.sim.dt if hasattr(env, "sim") else spec.step_length * decision_interval
+    dt = env_step_length(env)  # the decision step (s)
     gamma = gamma_per_second ** dt
     max_steps = 10_000
     makers = {f"brake{b}": (lambda b=b: ConstantBrake(b)) for b in range(1, 6)}
