@@ -48,6 +48,7 @@ class Pipeline:
     def __init__(self, cfg, algorithm: str) -> None:
         from drs_torchrl.evaluation import env_step_length
         from drs_torchrl.training import build_policy, make_collector, make_env_factory, step_discount
+        from drs_torchrl.training.updates import make_optimizer
 
         self.cfg, self.algorithm = cfg, algorithm
         self.env_factory = make_env_factory(cfg, algorithm, training=True)
@@ -84,7 +85,7 @@ class Pipeline:
             self.batches = TensorDictReplayBuffer(storage=LazyTensorStorage(self.fpb),
                                                   sampler=SamplerWithoutReplacement(),
                                                   batch_size=int(cfg.optim.minibatch_size))
-        self.optim = torch.optim.Adam(self.loss.parameters(), lr=cfg.optim.lr)
+        self.optim = make_optimizer(cfg, self.loss)
         self.collector = make_collector(self.env_factory, self.actor, frames_per_batch=self.fpb,
                                         total_frames=10**9, num_workers=int(cfg.collector.num_workers),
                                         reset_at_each_iter=bool(cfg.collector.reset_at_each_iter))

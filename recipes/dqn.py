@@ -25,6 +25,7 @@ def main(cfg: DictConfig) -> None:
     from drs_torchrl.training import (
         LossAverager, ReplayContents, Run, TrainingStats, action_spec, decision_dt, make_env_factory,
     )
+    from drs_torchrl.training.updates import make_optimizer
 
     run = Run.start(cfg, recipe="dqn")  # algorithm=cdqn or cd3qn; validate, seed, run folder, logger, resume point
 
@@ -39,7 +40,7 @@ def main(cfg: DictConfig) -> None:
         target_updater = SoftUpdate(loss, tau=cfg.loss.tau)
     else:
         target_updater = HardUpdate(loss, value_network_update_interval=cfg.loss.hard_update_interval)
-    optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+    optim = make_optimizer(cfg, loss)  # Adam at cfg.optim.lr (fused kernel: cfg.optim.fused)
     if cfg.buffer.risk_prioritized:
         buffer = make_risk_replay_buffer(cfg.buffer.size, batch_size=cfg.buffer.batch_size, kappa=cfg.buffer.kappa,
                                          beta=cfg.buffer.beta)

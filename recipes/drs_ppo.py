@@ -21,7 +21,7 @@ from omegaconf import DictConfig
 @hydra.main(config_path="config", config_name="drs_ppo", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     from drs_torchrl.training import Run, TrainingStats, decision_dt, make_env_factory
-    from drs_torchrl.training.updates import DualPPOUpdate
+    from drs_torchrl.training.updates import DualPPOUpdate, make_optimizer
 
     run = Run.start(cfg, recipe="drs_ppo")  # validate, seed, run folder, logger, resume point
 
@@ -33,7 +33,7 @@ def main(cfg: DictConfig) -> None:
     # -> both GAEs on the rollout -> risk-prioritised minibatches with IS weights (cfg.sampler) -> cfg.optim.epochs
     # of guarded Adam steps, each followed by the norm projection of task (C) and safety (rho * C) (cfg.projection)
     loss = run.algorithm.build_loss(cfg, actor, modules)
-    optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+    optim = make_optimizer(cfg, loss)  # Adam at cfg.optim.lr (fused kernel: cfg.optim.fused)
     update = DualPPOUpdate(cfg, loss, optim, modules)
 
     stats = TrainingStats(decision_dt(cfg), high_risk=cfg.alpha.tau_risk)

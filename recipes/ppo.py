@@ -18,7 +18,7 @@ from omegaconf import DictConfig
 @hydra.main(config_path="config", config_name="ppo", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     from drs_torchrl.training import Run, TrainingStats, decision_dt, make_env_factory
-    from drs_torchrl.training.updates import PPOUpdate
+    from drs_torchrl.training.updates import PPOUpdate, make_optimizer
 
     run = Run.start(cfg, recipe="ppo")  # validate, seed, run folder, logger, resume point
 
@@ -30,7 +30,7 @@ def main(cfg: DictConfig) -> None:
     # the advantage standardisation and the logged diagnostics (MaskedClipPPOLoss). The update of an iteration:
     # rewards x cfg.loss.reward_scale -> GAE on the rollout -> uniform minibatches -> cfg.optim.epochs of Adam steps
     loss = run.algorithm.build_loss(cfg, actor, modules)
-    optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+    optim = make_optimizer(cfg, loss)  # Adam at cfg.optim.lr (fused kernel: cfg.optim.fused)
     update = PPOUpdate(cfg, loss, optim)
 
     stats = TrainingStats(decision_dt(cfg))

@@ -20,6 +20,7 @@ def main(cfg: DictConfig) -> None:
 
     from drs_torchrl.contract import Keys
     from drs_torchrl.training import Run, TrainingStats, decision_dt, make_env_factory, optimise_epochs, scale_rewards_
+    from drs_torchrl.training.updates import make_optimizer
 
     run = Run.start(cfg, recipe="ppo_lag")  # validate, seed, run folder, logger, resume point
 
@@ -27,7 +28,7 @@ def main(cfg: DictConfig) -> None:
     actor, modules = run.algorithm.build_policy(cfg)  # task actor, critic, cost critic
 
     loss = run.algorithm.build_loss(cfg, actor, modules)  # PPOLagrangianLoss(**cfg.loss)
-    optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+    optim = make_optimizer(cfg, loss)  # Adam at cfg.optim.lr (fused kernel: cfg.optim.fused)
     buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(int(cfg.collector.frames_per_batch)),
                                     sampler=SamplerWithoutReplacement(), batch_size=int(cfg.optim.minibatch_size))
 

@@ -92,7 +92,7 @@ def train(algorithm, iterations, *, seed=0, env_kwargs=None, gamma=GAMMA, hook=N
     import tempfile
 
     from drs_torchrl.training import Run
-    from drs_torchrl.training.updates import DualPPOUpdate, PPOUpdate
+    from drs_torchrl.training.updates import DualPPOUpdate, PPOUpdate, make_optimizer
 
     cfg = recipe_config(algorithm, iterations, seed=seed, gamma=gamma, overrides=overrides)
     run = Run.start(cfg, recipe=RECIPE[algorithm], run_dir=run_dir or tempfile.mkdtemp(prefix="ladder_"))
@@ -100,7 +100,7 @@ def train(algorithm, iterations, *, seed=0, env_kwargs=None, gamma=GAMMA, hook=N
     loss = run.algorithm.build_loss(cfg, actor, modules)
     if patch_loss is not None:
         loss = patch_loss(loss)
-    optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+    optim = make_optimizer(cfg, loss)
     update = DualPPOUpdate(cfg, loss, optim, modules) if algorithm == "drs_ppo" else PPOUpdate(cfg, loss, optim)
     factory = functools.partial(make_env, algorithm, N_ENVS, seed, env_kwargs)
     collector = run.make_collector(factory, actor, {"loss": loss, "optim": optim})

@@ -87,6 +87,41 @@ def test_nan_parameters_after_projection_are_restored():
     assert all(torch.equal(state_before[k], optim.state[w.weight][k]) for k in state_before)
 
 
+def test_restore_uses_the_state_of_just_before_the_bad_step():
+    """The guard's snapshot buffers are reused from step to step: a bad second step restores the parameters and the
+    Adam state after the first (good) step, and a bad first step leaves no Adam state behind."""
+    w, loss, batches, optim = _regression(0.01, torch.optim.Adam)
+    seen = {}
+
+    def projection_bad_on_second_call():
+        seen["n"] = seen.get("n", 0) + 1
+        if seen["n"] == 1:
+            seen["params"] = [p.detach().clone() for p in w.parameters()]
+            seen["state"] = {k: v.clone() for k, v in optim.state[w.weight].items()}
+        else:
+            with torch.no_grad():
+                w.bias.fill_(float("inf"))
+        return {}
+
+    with pytest.warns(RuntimeWarning, match="after the projection"):
+        logs = optimise_epochs(loss, batches[:1], optim, epochs=2, max_grad_norm=1.0,
+                               after_step=projection_bad_on_second_call)
+    assert logs["loss/bad_steps"] == 1.0
+    assert all(torch.equal(a, b) for a, b in zip(seen["params"], w.parameters()))
+    assert all(torch.equal(seen["state"][k], optim.state[w.weight][k]) for k in seen["state"])
+
+    w, loss, batches, optim = _regression(0.01, torch.optim.Adam)
+
+    def nan_projection():
+        with torch.no_grad():
+            w.weight.fill_(float("nan"))
+        return {}
+
+    with pytest.warns(RuntimeWarning, match="after the projection"):
+        optimise_epochs(loss, batches[:1], optim, epochs=1, max_grad_norm=1.0, after_step=nan_projection)
+    assert len(optim.state) == 0  # the state Adam created in the bad step is gone: the next step is a first step
+
+
 def test_absurd_gradient_norm_warns():
     w, loss, batches, optim = _regression(1e-12)
     with pytest.warns(RuntimeWarning, match=r"gradient norm .* before clipping is above 1e\+06"):

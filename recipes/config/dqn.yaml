@@ -22,5 +22,6 @@ exploration:
   annealing_frames: 12000
 optim:
   lr: 5.0e-4
+  fused: true           # torch's fused Adam kernel (one call for all parameters); false = the per-tensor loop
   updates_per_batch: 150  # gradient steps per collected batch
   max_grad_norm: 10.0

@@ -15,6 +15,7 @@ loss:
   normalize_advantage: true
 optim:
   lr: 1.5e-3
+  fused: true           # torch's fused Adam kernel (one call for all parameters); false = the per-tensor loop
   epochs: 10
   minibatch_size: 64
   max_grad_norm: 1.0

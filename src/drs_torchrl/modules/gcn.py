@@ -76,7 +76,9 @@ class GraphEncoder(nn.Module):
     Layer ``k`` computes ``H_{k+1} = act(Â H_k W_k + b_k) * m`` with ``Â`` from :func:`normalized_adjacency` and
     ``m`` the node mask, so padding rows stay exactly zero and never leak into real nodes. With ``L`` layers the ego
     sees its ``L``-hop neighbourhood. The output is ``H_L[..., 0, :]``, optionally followed by a linear map to
-    ``out_features``. Leading dims are arbitrary (batch, time, agents, ...).
+    ``out_features``. Leading dims are arbitrary (batch, time, agents, ...). The products are evaluated in the
+    cheaper order: ``(Â H) W`` where a layer widens, ``Â (H W)`` where it narrows, and the last layer for the ego row
+    alone, ``(Â[0] H) W`` (the same function; float rounding differs from the naive order at the 1e-7 level).
 
     Args:
         in_features: node feature width (default :data:`~drs_torchrl.contract.NODE_FEATURES`).
@@ -155,11 +157,14 @@ class GraphEncoder(nn.Module):
         h = nodes * m
         *hidden, last = zip(self.layers, self.activations)
         for layer, act in hidden:
-            h = act(a_hat @ nn.functional.linear(h, layer.weight) + layer.bias) * m
-        # only the ego row of the last layer is returned: compute that row alone (Â[0] (H W) instead of Â (H W))
+            # Â H W in the cheaper order: aggregate on the narrower side of the layer
+            if layer.in_features < layer.out_features:
+                h = act(layer(a_hat @ h)) * m
+            else:
+                h = act(a_hat @ nn.functional.linear(h, layer.weight) + layer.bias) * m
+        # only the ego row of the last layer is returned: (Â[0] H) W, one aggregated row through the layer
         layer, act = last
-        h0 = act(a_hat[..., :1, :] @ nn.functional.linear(h, layer.weight) + layer.bias) * m[..., :1, :]
-        z = h0[..., 0, :]
+        z = act(layer((a_hat[..., :1, :] @ h)[..., 0, :])) * m[..., 0, :]
         if self.skip is not None:  # the ego's own features, unmixed (node 0 is always a real participant)
             z = torch.cat([z, self.skip(nodes[..., 0, :])], -1)
         return self.head(z)

@@ -52,7 +52,9 @@ def nonfinite_tensors(state: Any, prefix: str = "") -> list[str]:
 
 
 def _finite_params(params: Iterable[torch.Tensor]) -> bool:
-    return all(bool(torch.isfinite(p).all()) for p in params)
+    """One check (and one host sync) over all of ``params``."""
+    flat = [p.detach().reshape(-1) for p in params]
+    return not flat or bool(torch.isfinite(torch.cat(flat)).all())
 
 
 class StepGuard:
@@ -87,6 +89,7 @@ class StepGuard:
         self.max_grad_norm_seen = 0.0
         self.last_reason = ""
         self._snapshot: tuple[list[torch.Tensor], dict] | None = None
+        self._buffers: list[torch.Tensor] | None = None
 
     # ------------------------------------------------------------------ verdicts
     def _bad(self, reason: str) -> bool:
@@ -136,25 +139,45 @@ class StepGuard:
         return True
 
     def snapshot(self) -> None:
-        """Saves the parameters and the optimiser state (call just before ``optim.step()``)."""
-        state = {id(p): {k: (v.clone() if isinstance(v, torch.Tensor) else v) for k, v in self.optim.state[p].items()}
-                 for p in self.params if p in self.optim.state}
-        self._snapshot = ([p.detach().clone() for p in self.params], state)
+        """Saves the parameters and the optimiser state (call just before ``optim.step()``).
+
+        The copies go into buffers kept from the previous step (one ``foreach`` copy, no allocation) while the
+        optimiser's state keeps its layout; they are rebuilt when it changes (e.g. Adam creates its state at the
+        first step).
+        """
+        tensors = [p.detach() for p in self.params]
+        others: dict[int, dict] = {}
+        for p in self.params:
+            state = self.optim.state.get(p)
+            if state is None:
+                continue
+            others[id(p)] = {}
+            for k, v in state.items():
+                if isinstance(v, torch.Tensor):
+                    tensors.append(v)
+                else:
+                    others[id(p)][k] = v
+        saved = self._buffers
+        if saved is None or len(saved) != len(tensors) or any(
+                s.shape != t.shape or s.dtype != t.dtype for s, t in zip(saved, tensors)):
+            saved = self._buffers = [t.clone() for t in tensors]
+        else:
+            torch._foreach_copy_(saved, tensors)
+        self._snapshot = (tensors, others)
 
     def check_params(self, where: str) -> bool:
         """True if every parameter is finite; else restores the snapshot and skips the step (False)."""
         if _finite_params(self.params):
             return True
         if self._snapshot is not None:
-            saved, state = self._snapshot
+            tensors, others = self._snapshot
             with torch.no_grad():
-                for p, s in zip(self.params, saved, strict=True):
-                    p.copy_(s)
+                torch._foreach_copy_(tensors, self._buffers)  # the same tensors: params and state update in place
             for p in self.params:
-                if id(p) in state:
-                    self.optim.state[p] = state[id(p)]
+                if id(p) not in others:
+                    self.optim.state.pop(p, None)  # state created by the bad step
                 else:
-                    self.optim.state.pop(p, None)
+                    self.optim.state[p].update(others[id(p)])
             self._snapshot = None
         return self._bad(f"non-finite parameters after {where}; restored the parameters and optimiser state of "
                          "before the step")
