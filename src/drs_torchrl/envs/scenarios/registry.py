@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import TYPE_CHECKING, Any, Mapping
 
-from drs_torchrl.sumo_nets import NETS_DIR
+from drs_torchrl.sumo_nets import NETS_DIR, SOURCES_DIR
 
 if TYPE_CHECKING:  # pragma: no cover
     from drs_torchrl.envs.scenarios.base import Scenario
@@ -105,6 +105,9 @@ _REGISTRY: dict[str, ScenarioSpec] = {}
 def shipped_net(name: str, netconvert_options: tuple[str, ...] = ()) -> dict[str, Any]:
     """The net fields of a scenario shipped in :mod:`drs_torchrl.sumo_nets` (folder ``<name>/``).
 
+    The built net and the additionals are the package's; ``net_sources`` is the scenario's folder in the
+    repository's top-level ``sumo_nets/`` (``None`` in an install without the source tree, e.g. from a wheel).
+
     Examples:
         >>> from drs_torchrl.envs.scenarios import shipped_net
         >>> f = shipped_net("opi", ("--walkingareas", "true"))
@@ -113,7 +116,8 @@ def shipped_net(name: str, netconvert_options: tuple[str, ...] = ()) -> dict[str
     """
     d = NETS_DIR / name
     return dict(net_file=d / f"{name}.net.xml", additional_files=(NETS_DIR / "vtypes.add.xml", d / f"{name}.add.xml"),
-                net_sources=d, netconvert_options=tuple(netconvert_options))
+                net_sources=SOURCES_DIR / name if SOURCES_DIR is not None else None,
+                netconvert_options=tuple(netconvert_options))
 
 
 def register_scenario(spec: ScenarioSpec, *, replace: bool = False) -> ScenarioSpec:
