@@ -60,6 +60,10 @@ import gc, json, os, pathlib, signal, sys, time, traceback
 blocks, out, root = json.loads(pathlib.Path(sys.argv[1]).read_text()), pathlib.Path(sys.argv[2]), pathlib.Path(sys.argv[3])
 limit = int(sys.argv[4])
 
+import torch  # as tests/conftest.py: one intra-op thread (the default oversubscribes shared cores ~100x slower)
+
+torch.set_num_threads(1)
+
 
 def _alarm(signum, frame):
     raise TimeoutError(f"the block ran past {limit} s")

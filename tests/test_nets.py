@@ -103,7 +103,7 @@ def test_wheel_installs_and_runs_without_the_source_tree(tmp_path):
         shutil.copy(REPO / f, tree / f)
     shutil.copytree(REPO / "src", tree / "src", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
     wheels = tmp_path / "wheels"
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env = {**{k: v for k, v in os.environ.items() if k != "PYTHONPATH"}, "OMP_NUM_THREADS": "1"}
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(wheels),
                     str(tree)], check=True, env=env, cwd=tmp_path, timeout=120)
     (whl,) = wheels.glob("drs_torchrl-*.whl")
