@@ -30,8 +30,9 @@ def test_docs_site_builds_strict(tmp_path):
         html = (site / "api" / sub / "index.html").read_text()
         assert f'id="drs_torchrl.{sub}"' in html and html.count('id="drs_torchrl.') > 20, sub
     dcz = (site / "api" / "transforms" / "index.html").read_text()
-    # a grouped "Args" item is rendered as one row per parameter
+    # a grouped "Args" item is rendered as one row per parameter; Sphinx roles as code
     assert dcz.count("<code>node_mask_key</code>") >= 2
+    assert ":class:" not in dcz and ":func:" not in (site / "api" / "envs" / "index.html").read_text()
     assert (site / "img" / "lveb_drs_vs_cppo.gif").is_file()
     assert not list(site.rglob("*.py"))  # the figure scripts are not part of the site
 
@@ -69,10 +70,11 @@ def test_a_documented_parameter_missing_from_the_signature_fails_the_build(tmp_p
 def test_grouped_args_are_split_one_item_per_name():
     sys.path.insert(0, str(REPO / "docs" / "_ext"))
     try:
-        from griffe_grouped_args import rewrite
+        from griffe_grouped_args import rewrite, roles_to_code
     finally:
         sys.path.remove(str(REPO / "docs" / "_ext"))
     doc = "Args:\n    a, b_key,\n        c_key: shared.\n        more.\n    *_key: keys.\n    **kw: rest.\n\nReturns:\n    x, y: z."
     assert rewrite(doc, ["a", "b_key", "c_key", "d_key", "kw"]) == (
         "Args:\n    a: shared.\n        more.\n    b_key: shared.\n        more.\n    c_key: shared.\n        more.\n"
         "    b_key: keys.\n    c_key: keys.\n    d_key: keys.\n    **kw: rest.\n\nReturns:\n    x, y: z.")
+    assert roles_to_code(":class:`~a.B` :meth:`.C.d` :data:`x.Y`") == "`B` `C.d` `x.Y`"

@@ -5,6 +5,9 @@ parameters that share one description; Google style has one name per item. Befor
 rewrites every grouped item of an ``Args`` / ``Keyword Args`` / ``Parameters`` section into one item per name with
 the shared description, and a pattern with ``*`` into the signature's matching parameters. Each name is then checked
 against the signature as usual, so a renamed argument still fails ``mkdocs build --strict``.
+
+It also shows the Sphinx roles some docstrings use (``:class:`~drs_torchrl.contract.Keys```) as code spans
+(``Keys``) instead of literal role markup.
 """
 
 from __future__ import annotations
@@ -16,6 +19,17 @@ import griffe
 
 _SECTIONS = re.compile(r"^(Args|Arguments|Parameters|Params|Keyword Args|Keyword Arguments|Other Parameters):\s*$")
 _NAME = re.compile(r"^\*{0,2}[A-Za-z_*][\w*]*$")
+_ROLE = re.compile(r":(?:py:)?(?:class|func|meth|attr|mod|data|obj|exc|const):`(~?)([^`]+)`")
+
+
+def roles_to_code(text: str) -> str:
+    """Sphinx cross-reference roles as Markdown code spans (``~`` keeps the last name only).
+
+    Examples:
+        >>> roles_to_code("a :class:`~drs_torchrl.contract.Keys` and :func:`make_env`")
+        'a `Keys` and `make_env`'
+    """
+    return _ROLE.sub(lambda m: f"`{m.group(2).rsplit('.', 1)[-1] if m.group(1) else m.group(2).lstrip('.')}`", text)
 
 
 def _names(head: str) -> list[str] | None:
@@ -112,7 +126,7 @@ class GroupedArgs(griffe.Extension):
                 continue
             seen.add(id(obj))
             if obj.docstring is not None and ":" in obj.docstring.value:
-                new = rewrite(obj.docstring.value, _params(obj))
+                new = roles_to_code(rewrite(obj.docstring.value, _params(obj)))
                 if new != obj.docstring.value:
                     obj.docstring.value = new
                     obj.docstring.__dict__.pop("parsed", None)
