@@ -49,6 +49,7 @@ def test_the_extraction_finds_the_blocks():
     for f, line, lang, code, no_run in BLOCKS:
         if no_run is not None:  # a marker belongs to a python block
             assert lang in ("python", "py"), f"{f}:{line}: a no-run marker before a {lang or 'plain'} fence"
+        assert not lang.startswith("py") or lang in ("python", "py"), f"{f}:{line}: ```{lang} would not run: use ```python"
         if not lang:
             assert not re.search(r"^\s*(from|import) (drs_torchrl|torch|torchrl)\b", code, re.M), (
                 f"{f}:{line}: untagged fence with Python code: tag it ```python (it then runs) or ```text")
