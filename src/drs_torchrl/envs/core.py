@@ -45,7 +45,7 @@ from drs_torchrl.envs.backends import BACKENDS, SumoBackend
 from drs_torchrl.envs.driver import configure_av, move_avs, read_sumo_driven, remove_vehicle, sumo_args
 from drs_torchrl.envs.masks import (  # noqa: F401 - the constraint constants are re-exported (they lived here)
     LANE_CHANGE_COOLDOWN, LATERAL_HORIZON, LATERAL_MARGIN, MAX_HEADING_DEV, RECOVERY_STEPS, ROAD_LOOKAHEAD, MaskState,
-    action_mask, side_occupancy,
+    action_mask, held_actions_legal, side_occupancy,
 )
 from drs_torchrl.envs.masks import nearest_legal as _nearest_legal  # noqa: F401 - re-exported
 from drs_torchrl.envs.observation import (
@@ -85,14 +85,19 @@ PAPER_CONSTRAINTS = ("a", "b", "c", "d")
 
 @dataclass
 class _Decision:
-    """What the env keeps of the state an action is chosen in: its mask, the safety reward's conflict (the TTC search
-    of the braking reward runs lazily in the step, only when an AV brakes), that state's world and its neighbour
-    features (the graph views of the state are built from them)."""
+    """What the env keeps of the state an action is chosen in: the safety reward's conflict (the TTC search of the
+    braking reward runs lazily in the step, only when an AV brakes), that state's world, its neighbour features (the
+    graph views of the state are built from them; between the sub-steps of a decision only the live AVs' rows), the
+    live AVs and their poses, lengths, widths and lane-change timers (copies: what the mask is computed from) and the
+    action mask, built on first use (``MASCSSimulation._mask``: the sub-steps of a decision only check the held
+    actions, :func:`~drs_torchrl.envs.masks.held_actions_legal`)."""
 
-    mask: np.ndarray
     conflict: dict[str, np.ndarray]
     world: World
     neighbours: Neighbours
+    live: np.ndarray
+    mask_args: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    mask: np.ndarray | None = None
 
 
 class MASCSSimulation:
@@ -307,7 +312,8 @@ class MASCSSimulation:
         # only the state the decision ends in is observed: the sub-steps keep the mask and the safety reward's
         # conflict (_decide) but skip the graph views (_graph), built once at the end
         res = repeat_action(lambda a: self._advance(a, observe=False), act, self.decision_interval, lambda: self._mask,
-                            lambda: self.alive, lambda: not self.alive.any() or self.t >= self.horizon)
+                            lambda: self.alive, lambda: not self.alive.any() or self.t >= self.horizon,
+                            self._held_legal)
         return replace(res, obs=self._graph())
 
     def _advance(self, act: np.ndarray, observe: bool = True) -> StepResult:
@@ -347,7 +353,8 @@ class MASCSSimulation:
         world = self._read_world()
         col = detect_collisions(world, A)
         arrived = self.alive & ~col.collided & (s[:, 0] >= sc.goal_x)
-        nb = neighbour_features(world.w, self.lane_width)
+        # the rewards and the next sub-step read only the live AVs' rows; the decision's graph the full features
+        nb = neighbour_features(world.w, self.lane_width, None if observe else world.n_live)
         task, safe = self._rewards(world, nb, col, off_road, lon_acc, lat_acc, acc, steer, live, was_alive)
         done = col.collided | arrived
         for i in np.flatnonzero(done):
@@ -405,38 +412,64 @@ class MASCSSimulation:
     def _observe(self, nb=None) -> dict[str, np.ndarray]:
         """The observation of the current world (``nb``: its neighbour features when already computed); keeps the
         mask and the safety reward's conflict of this state for the next step."""
-        self._decide(nb)
+        self._decide(neighbour_features(self.world.w, self.lane_width) if nb is None else nb)
         return self._graph()
 
     def _decide(self, nb=None) -> None:
         """Keeps the action mask and the safety reward's conflict of the current world for the next (sub-)step."""
-        world = self.world
+        world, avs = self.world, self.avs
         w, na, live = world.w, world.n_live, world.live
         if nb is None:
-            nb = neighbour_features(w, self.lane_width)
-        self._decision = _Decision(self._action_mask(), conflicts(w, na, live, self.n_av, self._safety_terms[0],
-                                                                  nb.obstacle), world, nb)
+            nb = neighbour_features(w, self.lane_width, na)
+        alive = np.flatnonzero(self.alive)
+        self._decision = _Decision(conflicts(w, na, live, self.n_av, self._safety_terms[0], nb.obstacle), world, nb,
+                                   alive, (avs.pose[alive], avs.length[alive], avs.width[alive], avs.lc_timer[alive]))
 
     def _graph(self) -> dict[str, np.ndarray]:
         """The graph views and action mask of the current world (after :meth:`_decide` on it)."""
-        world, avs, nb = self.world, self.avs, self._decision.neighbours
+        world, avs, d = self.world, self.avs, self._decision
         w, na, live = world.w, world.n_live, world.live
+        nb = d.neighbours
+        if len(nb.features) < len(w):  # the sub-steps' live-AV rows only
+            nb = d.neighbours = neighbour_features(w, self.lane_width)
         dist, adj, vis = perception(w, na, world.parked, self.obs_mode)
         lane_c = self.road.lane_centre(avs.lane[live])
         base = node_features(w, world.lane, na, nb.features, (w[:na, Kin.Y] - lane_c) / self.lane_width)
         obs = graph_views(w, base, dist, adj, vis, live, self.n_av, self.max_nodes, lane_c)
-        obs["action_mask"] = self._decision.mask.copy()
+        obs["action_mask"] = self._mask.copy()
         return obs
 
-    def _action_mask(self) -> np.ndarray:
-        live, avs, sc = np.flatnonzero(self.alive), self.avs, self.scenario
-        ms = MaskState(avs.pose[live], avs.length[live], avs.width[live], avs.lc_timer[live], self.world, self.road,
-                       sc.v_max, sc.road_heading, self.step_length)
-        mask = action_mask(ms, live, self.n_av, self.constraints)
+    def _mask_state(self, live: np.ndarray, args: tuple, world: World, actions: np.ndarray | None = None) -> MaskState:
+        """The :class:`~drs_torchrl.envs.masks.MaskState` of the live AVs ``live`` (their pose, length, width and
+        lane-change timer ``args``) in ``world`` (``actions``: one per live AV)."""
+        sc = self.scenario
+        return MaskState(*args, world, self.road, sc.v_max, sc.road_heading, self.step_length, actions)
+
+    def _action_mask(self, decided: bool = False) -> np.ndarray:
+        """The action mask ``[n_av, 23]`` of the current state, or (``decided``) of the state of the last
+        :meth:`_decide` (from the copies it kept)."""
+        if decided:
+            d = self._decision
+            live, args, world = d.live, d.mask_args, d.world
+        else:
+            live, avs, world = np.flatnonzero(self.alive), self.avs, self.world
+            args = (avs.pose[live], avs.length[live], avs.width[live], avs.lc_timer[live])
+        mask = action_mask(self._mask_state(live, args, world), live, self.n_av, self.constraints)
         if self.action_set == "longitudinal":
             mask[:, STEER_ACTIONS] = False
             mask[~mask.any(1), HOLD] = True
         return mask
+
+    def _held_legal(self, act: np.ndarray) -> bool:
+        """Whether every ``act[i]`` is legal in the decided state, without building the mask where that is exact
+        (:func:`~drs_torchrl.envs.masks.held_actions_legal`; ``False``: unsure, the caller builds the mask)."""
+        d = self._decision
+        if d.mask is not None:
+            return bool(d.mask[np.arange(self.n_av), act].all())
+        if self.action_set == "longitudinal" and np.isin(act[d.live], STEER_ACTIONS).any():
+            return False
+        return held_actions_legal(self._mask_state(d.live, d.mask_args, d.world, act[d.live]), d.live, act, self.n_av,
+                                  self.constraints)
 
     def _side_occupancy(self, live: np.ndarray) -> np.ndarray:
         """Constraint (f)'s side occupancy ``[L, 2]`` (see :func:`~drs_torchrl.envs.masks.side_occupancy`)."""
@@ -446,7 +479,13 @@ class MASCSSimulation:
     _av = property(lambda self: self.avs.pose)
     _av_len = property(lambda self: self.avs.length)
     _av_wid = property(lambda self: self.avs.width)
-    _mask = property(lambda self: self._decision.mask)
+    @property
+    def _mask(self) -> np.ndarray:
+        """The action mask of the decided state (built on first use)."""
+        d = self._decision
+        if d.mask is None:
+            d.mask = self._action_mask(decided=True)
+        return d.mask
     _parked = property(lambda self: self.reader.parked)
 
     # ------------------------------------------------------------------ misc

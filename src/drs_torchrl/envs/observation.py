@@ -85,40 +85,54 @@ class Neighbours(NamedTuple):
     obstacle: dict[str, np.ndarray]
 
 
-def neighbour_features(w: np.ndarray, lane_width: float) -> Neighbours:
-    """Neighbour slots, front gap and leading obstacle of every participant of the kinematics ``w [M, K]``."""
+def neighbour_features(w: np.ndarray, lane_width: float, n_rows: int | None = None) -> Neighbours:
+    """Neighbour slots, front gap and leading obstacle of every participant of the kinematics ``w [M, K]``, or of
+    its first ``n_rows`` rows only (against all participants; e.g. the live AVs, what the rewards read).
+
+    Examples:
+        >>> import numpy as np
+        >>> from drs_torchrl.contract import KIN_FEATURES, Kin, NodeKind
+        >>> w = np.zeros((3, KIN_FEATURES))
+        >>> w[:, Kin.LENGTH], w[:, Kin.WIDTH], w[:, Kin.ON_ROAD], w[:, Kin.X] = 4.5, 1.8, 1.0, (0.0, 24.5, 60.0)
+        >>> full, first = neighbour_features(w, 3.2), neighbour_features(w, 3.2, n_rows=1)
+        >>> first.features.shape, bool((first.features == full.features[:1]).all()), first.front_gap.tolist()
+        ((1, 12), True, [20.0])
+    """
     m = len(w)
-    if m == 0:  # nobody left on the road
+    n = m if n_rows is None else min(int(n_rows), m)
+    if m == 0 or n == 0:  # nobody on the road / no rows asked for
         return Neighbours(np.zeros((0, 12)), np.zeros(0), {"gap": np.zeros(0), "closing": np.zeros(0), "lat": np.zeros(0)})
     x, y, h, v, ln = w[:, Kin.X], w[:, Kin.Y], w[:, Kin.HEADING], w[:, Kin.SPEED], w[:, Kin.LENGTH]
-    c, s = np.cos(h)[:, None], np.sin(h)[:, None]
-    dx, dy = x[None, :] - x[:, None], y[None, :] - y[:, None]
+    xr, yr, hr = x[:n, None], y[:n, None], h[:n, None]
+    c, s = np.cos(hr), np.sin(hr)
+    dx, dy = x[None, :] - xr, y[None, :] - yr
     lon = dx * c + dy * s
     lat = -dx * s + dy * c
-    gap = np.abs(lon) - 0.5 * (ln[:, None] + ln[None, :])
+    gap = np.abs(lon) - 0.5 * (ln[:n, None] + ln[None, :])
     lw = lane_width
-    cand = (w[:, Kin.ON_ROAD] > 0)[None, :] & ~np.eye(m, dtype=bool) & (gap < SENSING_RANGE)
+    alat = np.abs(lat)
+    cand = (w[:, Kin.ON_ROAD] > 0)[None, :] & ~np.eye(n, m, dtype=bool) & (gap < SENSING_RANGE)
     # neighbour category of every pair: 0 front, 1 rear, 2 left-front, 3 left-rear, 4 right-front, 5 right-rear
-    side = np.where(np.abs(lat) < 0.5 * lw, 0, np.where(lat > 0, 1, 2))
-    ok = cand & (np.abs(lat) < 1.5 * lw)
+    side = np.where(alat < 0.5 * lw, 0, np.where(lat > 0, 1, 2))
+    ok = cand & (alat < 1.5 * lw)
     ahead = lon > 0
     cat = 2 * side + (~ahead)
     gap_c = clip(gap, 0.0, SENSING_RANGE)
-    dv = v[None, :] * np.cos(h[None, :] - h[:, None]) - v[:, None]
-    ar = np.arange(m)
-    g6 = np.full((m, 6, m), np.inf)
+    dv = v[None, :] * np.cos(h[None, :] - hr) - v[:n, None]
+    ar = np.arange(n)
+    g6 = np.full((n, 6, m), np.inf)
     ri, ci = np.nonzero(ok)
     g6[ri, cat[ri, ci], ci] = gap_c[ri, ci]
-    j = g6.argmin(2)  # [m, 6]
+    j = g6.argmin(2)  # [n, 6]
     best = g6[ar[:, None], _SIX[None, :], j]
     has = np.isfinite(best)
-    feats = np.empty((m, 12))
+    feats = np.empty((n, 12))
     feats[:, 0::2] = np.where(has, best, SENSING_RANGE) / SENSING_RANGE
     feats[:, 1::2] = clip(np.where(has, dv[ar[:, None], j], 0.0) / SPEED_SCALE, -1.0, 1.0)
     front_gap = np.where(has[:, 0], np.maximum(gap[ar, j[:, 0]], 0.0), np.inf)
     # leading obstacle (avoidance reward): nearest participant ahead overlapping the row's corridor
     wd = w[:, Kin.WIDTH]
-    corridor = cand & ahead & (np.abs(lat) < 0.5 * (wd[:, None] + wd[None, :]) + 0.5)
+    corridor = cand & ahead & (alat < 0.5 * (wd[:n, None] + wd[None, :]) + 0.5)
     g = np.where(corridor, gap_c, np.inf)
     jo = g.argmin(1)
     og = g[ar, jo]
