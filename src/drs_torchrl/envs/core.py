@@ -354,7 +354,8 @@ class MASCSSimulation:
         col = detect_collisions(world, A)
         arrived = self.alive & ~col.collided & (s[:, 0] >= sc.goal_x)
         # the rewards and the next sub-step read only the live AVs' rows; the decision's graph the full features
-        nb = neighbour_features(world.w, self.lane_width, None if observe else world.n_live)
+        nb = neighbour_features(world.w, self.lane_width) if observe else neighbour_features(
+            world.w, self.lane_width, world.n_live, slots=False)
         task, safe = self._rewards(world, nb, col, off_road, lon_acc, lat_acc, acc, steer, live, was_alive)
         done = col.collided | arrived
         for i in np.flatnonzero(done):
@@ -385,7 +386,8 @@ class MASCSSimulation:
         pose = self.avs.pose
         lane_off = heading_dev = None
         if self.reward_kind == "kit":
-            lane_off = (pose[:, 1] - self.road.lane_centre(self.av_lane_index(pose[:, 1]))) / (0.5 * self.lane_width)
+            # avs.lane is the lane index of these poses (update_lanes after the move / the read)
+            lane_off = (pose[:, 1] - self.road.lane_centre(self.avs.lane)) / (0.5 * self.lane_width)
             heading_dev = wrap(pose[:, 2] - sc.road_heading)
         task = R.task_reward(col.collided | off_road, pose[:, 3], sc.v_des, front_gap, lon_acc, lat_acc,
                              impact_speed=col.impact_speed if self.crash_penalty == "severity" else None,
@@ -420,7 +422,7 @@ class MASCSSimulation:
         world, avs = self.world, self.avs
         w, na, live = world.w, world.n_live, world.live
         if nb is None:
-            nb = neighbour_features(w, self.lane_width, na)
+            nb = neighbour_features(w, self.lane_width, na, slots=False)
         alive = np.flatnonzero(self.alive)
         self._decision = _Decision(conflicts(w, na, live, self.n_av, self._safety_terms[0], nb.obstacle), world, nb,
                                    alive, (avs.pose[alive], avs.length[alive], avs.width[alive], avs.lc_timer[alive]))
@@ -430,7 +432,7 @@ class MASCSSimulation:
         world, avs, d = self.world, self.avs, self._decision
         w, na, live = world.w, world.n_live, world.live
         nb = d.neighbours
-        if len(nb.features) < len(w):  # the sub-steps' live-AV rows only
+        if nb.features is None:  # the sub-steps' front gaps and obstacles only
             nb = d.neighbours = neighbour_features(w, self.lane_width)
         dist, adj, vis = perception(w, na, world.parked, self.obs_mode)
         lane_c = self.road.lane_centre(avs.lane[live])

@@ -320,15 +320,16 @@ def side_occupancy(world: World, n_rows: int, road_heading: float, lane_width: f
         return out
     rh = road_heading
     cr, sr = math.cos(rh), math.sin(rh)
-    veh = w[:, Kin.KIND] != NodeKind.PED
-    dx, dy = w[None, :, Kin.X] - w[:na, None, Kin.X], w[None, :, Kin.Y] - w[:na, None, Kin.Y]
+    x, y, ln = w[:, Kin.X], w[:, Kin.Y], w[:, Kin.LENGTH]
+    dx, dy = x[None, :] - x[:na, None], y[None, :] - y[:na, None]
     lon, lat = dx * cr + dy * sr, -dx * sr + dy * cr
     vlon = w[:, Kin.SPEED] * np.cos(w[:, Kin.HEADING] - rh)
     end = lon + (vlon[None, :] - vlon[:na, None]) * LATERAL_HORIZON
     closest = np.where(np.sign(lon) != np.sign(end), 0.0, np.minimum(np.abs(lon), np.abs(end)))
-    overlap = closest < 0.5 * (w[:na, None, Kin.LENGTH] + w[None, :, Kin.LENGTH]) + LATERAL_MARGIN
+    alat = np.abs(lat)
     lw = lane_width
-    beside = veh[None, :] & overlap & (np.abs(lat) >= 0.25 * lw) & (np.abs(lat) < 1.5 * lw)
+    beside = ((closest < 0.5 * (ln[:na, None] + ln[None, :]) + LATERAL_MARGIN) & (alat >= 0.25 * lw) & (alat < 1.5 * lw)
+              & (w[:, Kin.KIND] != NodeKind.PED)[None, :])
     beside[np.arange(na), np.arange(na)] = False
     out[:, 0] = (beside & (lat < 0)).any(1)
     out[:, 1] = (beside & (lat > 0)).any(1)

@@ -68,7 +68,7 @@ class Neighbours(NamedTuple):
     """Result of :func:`neighbour_features` (all rows of the world).
 
     Attributes:
-        features: ``[M, 12]`` (gap / SENSING_RANGE, clipped dv / SPEED_SCALE) for front, rear, left-front, left-rear,
+        features: ``[M, 12]`` (``None`` with ``slots=False``) (gap / SENSING_RANGE, clipped dv / SPEED_SCALE) for front, rear, left-front, left-rear,
             right-front, right-rear (defaults 1 and 0).
         front_gap: ``[M]`` bumper gap (m) to the participant in front (``inf`` without one).
         obstacle: the leading obstacle of the avoidance reward, ``{"gap", "closing", "lat"}`` each ``[M]``.
@@ -85,9 +85,11 @@ class Neighbours(NamedTuple):
     obstacle: dict[str, np.ndarray]
 
 
-def neighbour_features(w: np.ndarray, lane_width: float, n_rows: int | None = None) -> Neighbours:
+def neighbour_features(w: np.ndarray, lane_width: float, n_rows: int | None = None, slots: bool = True) -> Neighbours:
     """Neighbour slots, front gap and leading obstacle of every participant of the kinematics ``w [M, K]``, or of
-    its first ``n_rows`` rows only (against all participants; e.g. the live AVs, what the rewards read).
+    its first ``n_rows`` rows only (against all participants; e.g. the live AVs, what the rewards read);
+    ``slots=False`` leaves the six neighbour slots out (``features`` is then ``None``: the front gap and the
+    obstacle alone, what the rewards read between the sub-steps of a decision).
 
     Examples:
         >>> import numpy as np
@@ -97,11 +99,14 @@ def neighbour_features(w: np.ndarray, lane_width: float, n_rows: int | None = No
         >>> full, first = neighbour_features(w, 3.2), neighbour_features(w, 3.2, n_rows=1)
         >>> first.features.shape, bool((first.features == full.features[:1]).all()), first.front_gap.tolist()
         ((1, 12), True, [20.0])
+        >>> neighbour_features(w, 3.2, n_rows=1, slots=False).front_gap.tolist()
+        [20.0]
     """
     m = len(w)
     n = m if n_rows is None else min(int(n_rows), m)
     if m == 0 or n == 0:  # nobody on the road / no rows asked for
-        return Neighbours(np.zeros((0, 12)), np.zeros(0), {"gap": np.zeros(0), "closing": np.zeros(0), "lat": np.zeros(0)})
+        return Neighbours(np.zeros((0, 12)) if slots else None, np.zeros(0),
+                          {"gap": np.zeros(0), "closing": np.zeros(0), "lat": np.zeros(0)})
     x, y, h, v, ln = w[:, Kin.X], w[:, Kin.Y], w[:, Kin.HEADING], w[:, Kin.SPEED], w[:, Kin.LENGTH]
     xr, yr, hr = x[:n, None], y[:n, None], h[:n, None]
     c, s = np.cos(hr), np.sin(hr)
@@ -112,24 +117,31 @@ def neighbour_features(w: np.ndarray, lane_width: float, n_rows: int | None = No
     lw = lane_width
     alat = np.abs(lat)
     cand = (w[:, Kin.ON_ROAD] > 0)[None, :] & ~np.eye(n, m, dtype=bool) & (gap < SENSING_RANGE)
-    # neighbour category of every pair: 0 front, 1 rear, 2 left-front, 3 left-rear, 4 right-front, 5 right-rear
-    side = np.where(alat < 0.5 * lw, 0, np.where(lat > 0, 1, 2))
     ok = cand & (alat < 1.5 * lw)
     ahead = lon > 0
-    cat = 2 * side + (~ahead)
     gap_c = clip(gap, 0.0, SENSING_RANGE)
-    dv = v[None, :] * np.cos(h[None, :] - hr) - v[:n, None]
     ar = np.arange(n)
-    g6 = np.full((n, 6, m), np.inf)
-    ri, ci = np.nonzero(ok)
-    g6[ri, cat[ri, ci], ci] = gap_c[ri, ci]
-    j = g6.argmin(2)  # [n, 6]
-    best = g6[ar[:, None], _SIX[None, :], j]
-    has = np.isfinite(best)
-    feats = np.empty((n, 12))
-    feats[:, 0::2] = np.where(has, best, SENSING_RANGE) / SENSING_RANGE
-    feats[:, 1::2] = clip(np.where(has, dv[ar[:, None], j], 0.0) / SPEED_SCALE, -1.0, 1.0)
-    front_gap = np.where(has[:, 0], np.maximum(gap[ar, j[:, 0]], 0.0), np.inf)
+    if slots:
+        # neighbour category of every pair: 0 front, 1 rear, 2 left-front, 3 left-rear, 4 right-front, 5 right-rear
+        side = np.where(alat < 0.5 * lw, 0, np.where(lat > 0, 1, 2))
+        cat = 2 * side + (~ahead)
+        dv = v[None, :] * np.cos(h[None, :] - hr) - v[:n, None]
+        g6 = np.full((n, 6, m), np.inf)
+        ri, ci = np.nonzero(ok)
+        g6[ri, cat[ri, ci], ci] = gap_c[ri, ci]
+        j = g6.argmin(2)  # [n, 6]
+        best = g6[ar[:, None], _SIX[None, :], j]
+        has = np.isfinite(best)
+        feats = np.empty((n, 12))
+        feats[:, 0::2] = np.where(has, best, SENSING_RANGE) / SENSING_RANGE
+        feats[:, 1::2] = clip(np.where(has, dv[ar[:, None], j], 0.0) / SPEED_SCALE, -1.0, 1.0)
+        j0, has0 = j[:, 0], has[:, 0]
+    else:  # the front slot (category 0) alone
+        gf = np.where(ok & ahead & (alat < 0.5 * lw), gap_c, np.inf)
+        j0 = gf.argmin(1)
+        has0 = np.isfinite(gf[ar, j0])
+        feats = None
+    front_gap = np.where(has0, np.maximum(gap[ar, j0], 0.0), np.inf)
     # leading obstacle (avoidance reward): nearest participant ahead overlapping the row's corridor
     wd = w[:, Kin.WIDTH]
     corridor = cand & ahead & (alat < 0.5 * (wd[:n, None] + wd[None, :]) + 0.5)
@@ -137,7 +149,8 @@ def neighbour_features(w: np.ndarray, lane_width: float, n_rows: int | None = No
     jo = g.argmin(1)
     og = g[ar, jo]
     fin = np.isfinite(og)
-    obstacle = {"gap": og, "closing": np.where(fin, -dv[ar, jo], 0.0), "lat": np.where(fin, lat[ar, jo], 0.0)}
+    dvo = dv[ar, jo] if slots else v[jo] * np.cos(h[jo] - h[:n]) - v[:n]
+    obstacle = {"gap": og, "closing": np.where(fin, -dvo, 0.0), "lat": np.where(fin, lat[ar, jo], 0.0)}
     return Neighbours(feats, front_gap, obstacle)
 
 
