@@ -322,9 +322,10 @@ class MASCSSimulation:
         live = np.flatnonzero(self.alive)
         sumo_driven = self.av_driver == "sumo"
         was_alive = self.alive.copy()
-        acc, steer = np.zeros(A), np.zeros(A)
-        if not sumo_driven:
-            acc[live], steer[live] = ACTION_TABLE[act[live], 0], ACTION_TABLE[act[live], 1]
+        if sumo_driven:
+            acc, steer = np.zeros(A), np.zeros(A)
+        else:  # the live AVs' (acceleration, steering); 0 for the finished ones
+            acc, steer = np.where(was_alive, ACTION_TABLE[act].T, 0.0)
         s = avs.pose
         v0 = s[:, 3].copy()
         xn, yn, pn, vn = bicycle_step(s[:, 0], s[:, 1], s[:, 2], s[:, 3], acc, steer, dt, sc.v_max)
@@ -336,7 +337,7 @@ class MASCSSimulation:
             off_road[live] = ~self.on_road(xn[live], yn[live])
             on = live[~off_road[live]]
             off_road[move_avs(self.api.vehicle, self.agents, on, xn, yn, pn, vn, avs.length, self.backend.error)] = True
-            s[live, 0], s[live, 1], s[live, 2], s[live, 3] = xn[live], yn[live], wrap(pn[live]), vn[live]
+            s[live] = np.stack((xn, yn, wrap(pn), vn), 1)[live]
             avs.accel[live], avs.yaw_rate[live] = lon_acc[live], yaw[live]
             avs.update_lanes(self.av_lane_index, dt)
         for i in np.flatnonzero(off_road):
@@ -364,10 +365,11 @@ class MASCSSimulation:
             self._read_world()
             nb = None
         obs = self._observe(nb) if observe else self._decide(nb)
+        speed, lat_a, lon_a = np.where(was_alive, np.stack((s[:, 3], lat_acc, lon_acc)), 0.0).astype(np.float32)
         info = {
-            "speed": np.where(was_alive, s[:, 3], 0.0).astype(np.float32),
-            "lat_accel": np.where(was_alive, lat_acc, 0.0).astype(np.float32),
-            "lon_accel": np.where(was_alive, lon_acc, 0.0).astype(np.float32),
+            "speed": speed,
+            "lat_accel": lat_a,
+            "lon_accel": lon_a,
             "collided": col.collided,
             "collided_with": col.collided_with,
             "collided_ahead": col.collided_ahead,

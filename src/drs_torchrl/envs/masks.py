@@ -139,12 +139,17 @@ class MaskState:
         return side_occupancy(self.world, len(self.pose), self.road_heading, self.road.lane_width)
 
     @cached_property
+    def corners_now(self) -> tuple[np.ndarray, np.ndarray]:
+        """Corners ``x, y [L, 4]`` of the current boxes; action-independent."""
+        dl0, dw0 = _CORNERS[:, 0] * self.length[:, None], _CORNERS[:, 1] * self.width[:, None]  # [L, 4]
+        cc, cs = self.cp, self.sp
+        return self.x + dl0 * cc - dw0 * cs, self.y + dl0 * cs + dw0 * cc
+
+    @cached_property
     def off_extent(self) -> np.ndarray:
         """Constraint (a)'s off-road extent of the current boxes ``[L]`` (summed corner distances to the drivable
         area; 0 when the whole box is on it); action-independent."""
-        dl0, dw0 = _CORNERS[:, 0] * self.length[:, None], _CORNERS[:, 1] * self.width[:, None]  # [L, 4]
-        cc, cs = self.cp, self.sp
-        return self.road.off_road_distance(self.x + dl0 * cc - dw0 * cs, self.y + dl0 * cs + dw0 * cc).sum(-1)
+        return self.road.off_road_distance(*self.corners_now).sum(-1)
 
     @cached_property
     def boxes(self) -> dict[str, np.ndarray]:
@@ -170,6 +175,14 @@ class MaskState:
         return {"px": px, "py": py, "qx": px + sx, "qy": py + sy, "ax": ax, "ay": ay, "dl": dl, "dw": dw}
 
 
+def _road_points(ms: MaskState) -> tuple[np.ndarray, np.ndarray]:
+    """The points constraint (a) keeps on the drivable area ``[L, A, 12]`` (x, y): the corners of the predicted box,
+    of the straightened box and of that box ``ROAD_LOOKAHEAD`` m ahead."""
+    b = ms.boxes
+    qx, qy = b["qx"], b["qy"]
+    return np.concatenate([b["px"], qx, qx + b["ax"]], -1), np.concatenate([b["py"], qy, qy + b["ay"]], -1)
+
+
 def constraint_a(ms: MaskState) -> np.ndarray:
     """(a) off-road: the whole predicted box stays on the drivable area, and it can still straighten out (the
     straightened box fits, also ``ROAD_LOOKAHEAD`` m further along the road direction, where the drivable area may
@@ -179,8 +192,8 @@ def constraint_a(ms: MaskState) -> np.ndarray:
     most 2 cm, one whose extent is smaller after ``RECOVERY_STEPS`` steps of holding it: a turn back first swings the
     rear corner out a little), or, if none does, those that leave it least off."""
     b, road, dt = ms.boxes, ms.road, ms.step_length
-    px, py, qx, qy, ax, ay, dl, dw = (b[k] for k in ("px", "py", "qx", "qy", "ax", "ay", "dl", "dw"))
-    ok_a = road.on_road(np.concatenate([px, qx, qx + ax], -1), np.concatenate([py, qy, qy + ay], -1)).all(-1)
+    px, py, dl, dw = b["px"], b["py"], b["dl"], b["dw"]
+    ok_a = road.on_road(*_road_points(ms)).all(-1)
     e0 = ms.off_extent
     off_now = np.flatnonzero(e0 > 0.0)
     if len(off_now):
@@ -231,6 +244,8 @@ def constraint_f(ms: MaskState) -> np.ndarray:
     return ~((side[:, 0:1] & right) | (side[:, 1:2] & left))
 
 
+#: the order in which held_actions_legal checks the constraints (cheapest first)
+_HELD_ORDER = ("b", "c", "d", "a", "f")
 #: constraint letter -> function ``(MaskState) -> legal [L, 23]``
 CONSTRAINT_FNS = {"a": constraint_a, "b": constraint_b, "c": constraint_c, "d": constraint_d, "f": constraint_f}
 
@@ -297,16 +312,23 @@ def held_actions_legal(ms: MaskState, live: np.ndarray, actions: np.ndarray, n_a
         >>> held(1), held(6)  # at standstill accelerating is legal, braking is not (b)
         (True, False)
     """
-    dead = np.ones(n_av, dtype=bool)
-    dead[live] = False
-    if (actions[dead] != HOLD).any():
-        return False
-    if not len(live):
-        return True
-    if "a" in constraints and (ms.off_extent > 0.0).any():
-        return False
-    for c in constraints:
-        if not CONSTRAINT_FNS[c](ms).all():
+    if len(live) < n_av:
+        dead = np.ones(n_av, dtype=bool)
+        dead[live] = False
+        if (actions[dead] != HOLD).any():
+            return False
+        if not len(live):
+            return True
+    # the cheap constraints first: an illegal action fails early
+    for c in [c for c in _HELD_ORDER if c in constraints] + [c for c in constraints if c not in _HELD_ORDER]:
+        if c == "a":
+            # (a) and the current box on the road in one test (a corner on the road is exactly a corner 0 m off,
+            # Road.off_road_distance; so True here implies off_extent == 0: no recovery rule applies)
+            px, py = _road_points(ms)
+            cx, cy = ms.corners_now
+            if not ms.road.on_road(np.concatenate([px, cx[:, None]], -1), np.concatenate([py, cy[:, None]], -1)).all():
+                return False
+        elif not CONSTRAINT_FNS[c](ms).all():
             return False
     return True
 

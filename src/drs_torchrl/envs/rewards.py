@@ -138,8 +138,7 @@ def task_terms(speed, v_des, front_gap, lon_accel, lat_accel, *, kind: str = "pa
         return {"velocity": r_vel, "distance": r_dist, "comfort": r_comf}
     if lane_offset is None or heading_dev is None:
         raise ValueError("the kit task reward needs lane_offset and heading_dev (the lane-keeping term)")
-    with np.errstate(divide="ignore", invalid="ignore"):
-        headway = np.where(v > 1e-3, d / np.maximum(v, 1e-3), np.inf)
+    headway = np.where(v > 1e-3, d / np.maximum(v, 1e-3), np.inf)  # d >= 1e-3 (or inf): no 0 / 0
     r_head = -_clip(1.0 - headway / T_HEADWAY, 0.0, 1.0)
     r_lane = -np.minimum(np.abs(np.asarray(lane_offset, dtype=np.float64))
                          + np.abs(np.asarray(heading_dev, dtype=np.float64)) / HEADING_REF, 1.0)
