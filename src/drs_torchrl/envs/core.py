@@ -33,7 +33,7 @@ Examples:
 from __future__ import annotations
 
 import pathlib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -311,13 +311,18 @@ class MASCSSimulation:
             return self._advance(act)
         # only the state the decision ends in is observed: the sub-steps keep the mask and the safety reward's
         # conflict (_decide) but skip the graph views (_graph), built once at the end
-        res = repeat_action(lambda a: self._advance(a, observe=False), act, self.decision_interval, lambda: self._mask,
+        last, subs = self.decision_interval - 1, iter(range(self.decision_interval))
+        # the last sub-step computes the full neighbour features the graph reads (an early end computes them there)
+        res = repeat_action(lambda a: self._advance(a, observe=False, full=next(subs) == last), act,
+                            self.decision_interval, lambda: self._mask,
                             lambda: self.alive, lambda: not self.alive.any() or self.t >= self.horizon,
                             self._held_legal)
-        return replace(res, obs=self._graph())
+        res.obs = self._graph()  # res is the repeat's own new result
+        return res
 
-    def _advance(self, act: np.ndarray, observe: bool = True) -> StepResult:
-        """One simulation step with already validated actions (``observe=False``: no graph views in ``obs``)."""
+    def _advance(self, act: np.ndarray, observe: bool = True, full: bool = False) -> StepResult:
+        """One simulation step with already validated actions (``observe=False``: no graph views in ``obs``; then
+        only the live AVs' front gaps and obstacles of the neighbour features unless ``full``)."""
         A, sc, avs, dt = self.n_av, self.scenario, self.avs, self.step_length
         live = np.flatnonzero(self.alive)
         sumo_driven = self.av_driver == "sumo"
@@ -355,7 +360,7 @@ class MASCSSimulation:
         col = detect_collisions(world, A)
         arrived = self.alive & ~col.collided & (s[:, 0] >= sc.goal_x)
         # the rewards and the next sub-step read only the live AVs' rows; the decision's graph the full features
-        nb = neighbour_features(world.w, self.lane_width) if observe else neighbour_features(
+        nb = neighbour_features(world.w, self.lane_width) if observe or full else neighbour_features(
             world.w, self.lane_width, world.n_live, slots=False)
         task, safe = self._rewards(world, nb, col, off_road, lon_acc, lat_acc, acc, steer, live, was_alive)
         done = col.collided | arrived
