@@ -15,7 +15,8 @@ Times are ``time.process_time`` of the measuring process (CPU, far steadier than
 Each tree runs in its own subprocess (libsumo allows one simulation per process, and two copies of the package
 cannot share one interpreter) with ``PYTHONPATH=<tree>/src``; the old tree is ``git archive <--old-ref> src`` of
 this repository unpacked under ``/tmp``. The rounds alternate old/new (and which goes first), and the table reports
-the median over rounds and the ratio new/old of the medians.
+the median and the minimum over rounds, the median of the per-round ratios new/old and the ratio of the minima
+(load from other jobs only adds CPU time, so the minima are the least disturbed figures).
 
 Usage::
 
@@ -179,12 +180,17 @@ def main(argv: list[str] | None = None) -> dict:
             runs[side].append(res)
             print(f"round {r + 1} {side}: core {res['core']:.3f} ms, env {res['env']:.3f} ms", flush=True)
     med = {s: {k: statistics.median(x[k] for x in runs[s]) for k in ("core", "env")} for s in runs}
+    best = {s: {k: min(x[k] for x in runs[s]) for k in ("core", "env")} for s in runs}
+    # rounds pair an old and a new run back to back: the median of the per-round ratios is the least disturbed by
+    # load that changes between rounds
+    paired = {k: statistics.median(n[k] / o[k] for o, n in zip(runs["old"], runs["new"])) for k in ("core", "env")}
     print(f"\nold = {a.old_ref} ({sha}), new = {head}{' + uncommitted src changes' if dirty else ''}; "
-          f"CPU ms per decision, median of {a.rounds} rounds of {a.decisions} decisions")
-    print("| measure | old ms | new ms | new / old |")
-    print("|---|---|---|---|")
+          f"CPU ms per decision over {a.rounds} rounds of {a.decisions} decisions")
+    print("| measure | old ms (median / min) | new ms (median / min) | new / old (paired median) | new / old (min) |")
+    print("|---|---|---|---|---|")
     for k, name in (("core", "core step (MASCSSimulation.step)"), ("env", "native env + DCZ + alpha transforms")):
-        print(f"| {name} | {med['old'][k]:.3f} | {med['new'][k]:.3f} | {med['new'][k] / med['old'][k]:.3f} |")
+        print(f"| {name} | {med['old'][k]:.3f} / {best['old'][k]:.3f} | {med['new'][k]:.3f} / {best['new'][k]:.3f} | "
+              f"{paired[k]:.3f} | {best['new'][k] / best['old'][k]:.3f} |")
     return med
 
 

@@ -98,6 +98,8 @@ class _Decision:
     live: np.ndarray
     mask_args: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     mask: np.ndarray | None = None
+    #: the MaskState of the last held-action check of this state (its action-independent parts serve the full mask)
+    held_state: MaskState | None = None
 
 
 class MASCSSimulation:
@@ -459,11 +461,14 @@ class MASCSSimulation:
         :meth:`_decide` (from the copies it kept)."""
         if decided:
             d = self._decision
-            live, args, world = d.live, d.mask_args, d.world
+            live = d.live
+            ms = d.held_state.with_actions() if d.held_state is not None else self._mask_state(live, d.mask_args,
+                                                                                                d.world)
         else:
-            live, avs, world = np.flatnonzero(self.alive), self.avs, self.world
-            args = (avs.pose[live], avs.length[live], avs.width[live], avs.lc_timer[live])
-        mask = action_mask(self._mask_state(live, args, world), live, self.n_av, self.constraints)
+            live, avs = np.flatnonzero(self.alive), self.avs
+            ms = self._mask_state(live, (avs.pose[live], avs.length[live], avs.width[live], avs.lc_timer[live]),
+                                  self.world)
+        mask = action_mask(ms, live, self.n_av, self.constraints)
         if self.action_set == "longitudinal":
             mask[:, STEER_ACTIONS] = False
             mask[~mask.any(1), HOLD] = True
@@ -477,8 +482,8 @@ class MASCSSimulation:
             return bool(d.mask[np.arange(self.n_av), act].all())
         if self.action_set == "longitudinal" and np.isin(act[d.live], STEER_ACTIONS).any():
             return False
-        return held_actions_legal(self._mask_state(d.live, d.mask_args, d.world, act[d.live]), d.live, act, self.n_av,
-                                  self.constraints)
+        ms = d.held_state = self._mask_state(d.live, d.mask_args, d.world, act[d.live])
+        return held_actions_legal(ms, d.live, act, self.n_av, self.constraints)
 
     def _side_occupancy(self, live: np.ndarray) -> np.ndarray:
         """Constraint (f)'s side occupancy ``[L, 2]`` (see :func:`~drs_torchrl.envs.masks.side_occupancy`)."""

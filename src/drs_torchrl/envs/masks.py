@@ -75,6 +75,10 @@ _PER_ACTION = tuple(_PER_ACTION_ARRAY)
 TURN_RADIUS = float(1.0 / _YAW_GAIN.max())
 
 
+#: the action-independent cached properties of a MaskState (MaskState.with_actions keeps them)
+_STATE_CACHES = ("side", "corners_now", "off_extent")
+
+
 @dataclass
 class MaskState:
     """The live AVs (``L`` rows) and what the constraints read; the one-step prediction of every action (the bicycle
@@ -132,6 +136,29 @@ class MaskState:
         self.dev_s = wrap(self.pn - self.road_heading)
         self.dev_now = np.abs(self.dev_s0)
         self.dev_new = np.abs(self.dev_s)
+
+    def with_actions(self, actions: np.ndarray | None = None) -> "MaskState":
+        """The same state with another action set (``None``: all 23 actions), keeping the action-independent parts
+        already computed here (:attr:`side`, :attr:`corners_now`, :attr:`off_extent`).
+
+        Examples:
+            >>> import numpy as np
+            >>> from drs_torchrl.envs.road import Road
+            >>> from drs_torchrl.envs.world import World
+            >>> road = Road(np.array([[50.0, 0.0, 0.0, 200.0, 6.4]]), lane_y=np.array([-1.6, 1.6]), lane_width=3.2)
+            >>> held = MaskState(np.array([[20.0, -1.6, 0.0, 10.0]]), np.array([4.5]), np.array([1.8]),
+            ...                  np.array([1e9]), World.empty(), road, 20.0, 0.0, 0.1, actions=np.array([0]))
+            >>> extent = held.off_extent
+            >>> full = held.with_actions()
+            >>> full.xn.shape, full.off_extent is extent
+            ((1, 23), True)
+        """
+        other = MaskState(self.pose, self.length, self.width, self.lc_timer, self.world, self.road, self.v_max,
+                          self.road_heading, self.step_length, actions)
+        for k in _STATE_CACHES:
+            if k in self.__dict__:
+                other.__dict__[k] = self.__dict__[k]
+        return other
 
     @cached_property
     def side(self) -> np.ndarray:
