@@ -8,20 +8,21 @@ legal play on fixed seeds (so both trees play the same episodes as long as their
   reset with seeds 0, 1, 2, ... and only the ``step`` calls are timed (not the resets, not the action draws).
 * **env**: what the DRS-PPO recipe collects from, ``make_env_factory(cfg, "drs_ppo", training=True)()`` (native
   env + ``DCZRiskAnnotator`` + ``AlphaScheduler`` + ``ActionMask``) with ``cfg`` composed from
-  ``recipes/config/drs_ppo.yaml``, stepped by ``env.rollout`` with ``MaskedRandomPolicy(seed=0)`` (resets included,
-  as in collection), after a 20-step warm-up.
+  ``recipes/config/drs_ppo.yaml``, stepped as ``env.rollout`` steps it (``step_and_maybe_reset`` with
+  ``MaskedRandomPolicy(seed=0)``), resets and the policy's draws included.
 
 Times are ``time.process_time`` of the measuring process (CPU, far steadier than wall time on a shared machine).
-Each tree runs in its own subprocess (libsumo allows one simulation per process, and two copies of the package
+Each tree runs in its own child process (libsumo allows one simulation per process, and two copies of the package
 cannot share one interpreter) with ``PYTHONPATH=<tree>/src``; the old tree is ``git archive <--old-ref> src`` of
-this repository unpacked under ``/tmp``. The rounds alternate old/new (and which goes first), and the table reports
-the median and the minimum over rounds, the median of the per-round ratios new/old and the ratio of the minima
-(load from other jobs only adds CPU time, so the minima are the least disturbed figures).
+this repository unpacked under ``/tmp``. The old and the new child of a measure run in lockstep: chunk after chunk
+of ``--chunk`` decisions, alternating which goes first, the idle one waiting on its pipe; so load from other jobs,
+which changes from one minute to the next on this machine, falls on both alike. The table reports the CPU ms per
+decision of each tree over all chunks, their ratio new / old and the median of the per-chunk ratios.
 
 Usage::
 
-    python benchmarks/core_step.py                         # old = main, new = this checkout, 3 rounds
-    python benchmarks/core_step.py --old-ref ecbaa8e --rounds 5 --decisions 400
+    python benchmarks/core_step.py                         # old = main, new = this checkout, 20 chunks of 20
+    python benchmarks/core_step.py --old-ref ecbaa8e --chunks 30 --measures core
     python benchmarks/core_step.py --profile               # cProfile of the core, this checkout only
 """
 
@@ -61,58 +62,75 @@ def make_core(cfg):
                            crash_penalty=e.crash_penalty, reward=e.reward, horizon=int(e.train_horizon))
 
 
-def core_cpu_ms(cfg, decisions: int, warmup: int = 20) -> float:
-    """CPU ms per ``MASCSSimulation.step`` over ``decisions`` timed decisions (seeded masked random play)."""
-    import numpy as np
+class CoreRunner:
+    """Masked random play of the core on seeds 0, 1, 2, ...; :meth:`run` times only the ``step`` calls."""
 
-    sim = make_core(cfg)
-    rng = np.random.default_rng(0)
-    cpu, n, ep = 0.0, 0, 0
-    try:
-        while n < decisions + warmup:
-            obs = sim.reset(seed=ep)
-            ep += 1
-            while n < decisions + warmup:
-                act = np.array([rng.choice(np.flatnonzero(m)) for m in obs["action_mask"]], dtype=np.int64)
-                c0 = time.process_time()
-                res = sim.step(act)
-                c1 = time.process_time()
-                if n >= warmup:
-                    cpu += c1 - c0
-                n += 1
-                obs = res.obs
-                if (res.terminated | res.truncated).all():
-                    break
-    finally:
-        sim.close()
-    return 1e3 * cpu / decisions
+    def __init__(self, cfg) -> None:
+        import numpy as np
+
+        self.np, self.sim = np, make_core(cfg)
+        self.rng, self.ep, self.obs = np.random.default_rng(0), 0, None
+
+    def run(self, decisions: int) -> float:
+        """CPU seconds of ``decisions`` more decisions (resets and action draws untimed)."""
+        np, sim, cpu = self.np, self.sim, 0.0
+        for _ in range(decisions):
+            if self.obs is None:
+                self.obs = sim.reset(seed=self.ep)
+                self.ep += 1
+            act = np.array([self.rng.choice(np.flatnonzero(m)) for m in self.obs["action_mask"]], dtype=np.int64)
+            c0 = time.process_time()
+            res = sim.step(act)
+            cpu += time.process_time() - c0
+            self.obs = None if (res.terminated | res.truncated).all() else res.obs
+        return cpu
+
+    def close(self) -> None:
+        self.sim.close()
 
 
-def env_cpu_ms(cfg, frames: int) -> float:
-    """CPU ms per frame of the recipe's transformed env stepped alone (``env.rollout``, masked random policy)."""
-    from drs_torchrl.envs import MaskedRandomPolicy
-    from drs_torchrl.training import make_env_factory
+class EnvRunner:
+    """The recipe's transformed env stepped as ``env.rollout`` steps it (``step_and_maybe_reset`` with
+    ``MaskedRandomPolicy(seed=0)``); :meth:`run` times everything, resets and the policy's draws included."""
 
-    env = make_env_factory(cfg, "drs_ppo", training=True)()
-    try:
-        env.set_seed(int(cfg.seed))
-        policy = MaskedRandomPolicy(seed=0)
-        env.rollout(20, policy, break_when_any_done=False)  # warm-up
+    def __init__(self, cfg) -> None:
+        from drs_torchrl.envs import MaskedRandomPolicy
+        from drs_torchrl.training import make_env_factory
+
+        self.env = make_env_factory(cfg, "drs_ppo", training=True)()
+        self.env.set_seed(int(cfg.seed))
+        self.policy = MaskedRandomPolicy(seed=0)
+        self.td = self.env.reset()
+
+    def run(self, frames: int) -> float:
         c0 = time.process_time()
-        env.rollout(frames, policy, break_when_any_done=False)
-        return 1e3 * (time.process_time() - c0) / frames
-    finally:
-        env.close()
+        td, env, policy = self.td, self.env, self.policy
+        for _ in range(frames):
+            _, td = env.step_and_maybe_reset(policy(td))
+        self.td = td
+        return time.process_time() - c0
+
+    def close(self) -> None:
+        self.env.close()
 
 
-def child(decisions: int) -> None:
-    """Measure both in this process (the tree on ``PYTHONPATH``) and print one JSON line."""
+RUNNERS = {"core": CoreRunner, "env": EnvRunner}
+
+
+def serve(measure: str) -> None:
+    """Child: build one runner of the tree on ``PYTHONPATH``, then run the chunks the parent asks for on stdin
+    (``"<n>"``; an empty line ends), answering the CPU seconds of each on stdout."""
     import drs_torchrl
 
-    cfg = load_cfg()
-    out = {"src": str(Path(drs_torchrl.__file__).parents[1]), "core": core_cpu_ms(cfg, decisions),
-           "env": env_cpu_ms(cfg, decisions)}
-    print(json.dumps(out))
+    runner = RUNNERS[measure](load_cfg())
+    print(json.dumps({"src": str(Path(drs_torchrl.__file__).parents[1])}), flush=True)
+    try:
+        for line in sys.stdin:
+            if not line.strip():
+                break
+            print(json.dumps({"cpu": runner.run(int(line))}), flush=True)
+    finally:
+        runner.close()
 
 
 def old_tree(ref: str) -> tuple[Path, str]:
@@ -129,23 +147,58 @@ def old_tree(ref: str) -> tuple[Path, str]:
     return dest / "src", sha
 
 
-def run_child(src: Path, decisions: int) -> dict:
-    env = {**os.environ, "PYTHONPATH": str(src)}
-    p = subprocess.run([sys.executable, __file__, "--child", "--decisions", str(decisions)], env=env, check=True,
-                       capture_output=True, text=True)
-    res = json.loads(p.stdout.strip().splitlines()[-1])
-    if Path(res["src"]).resolve() != src.resolve():
-        raise RuntimeError(f"the child imported {res['src']}, not {src}")
-    return res
+class Child:
+    """One serving child process of a tree."""
+
+    def __init__(self, src: Path, measure: str) -> None:
+        self.p = subprocess.Popen([sys.executable, __file__, "--serve", measure], env={**os.environ, "PYTHONPATH": str(src)},
+                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        got = json.loads(self.p.stdout.readline())
+        if Path(got["src"]).resolve() != src.resolve():
+            raise RuntimeError(f"the child imported {got['src']}, not {src}")
+
+    def run(self, n: int) -> float:
+        self.p.stdin.write(f"{n}\n")
+        self.p.stdin.flush()
+        return json.loads(self.p.stdout.readline())["cpu"]
+
+    def close(self) -> None:
+        self.p.stdin.write("\n")
+        self.p.stdin.flush()
+        self.p.wait(timeout=60)
+
+
+def compare(measure: str, srcs: dict[str, Path], chunks: int, chunk: int, warmup: int) -> dict:
+    """Old and new children of one measure in lockstep: chunk after chunk, alternating which goes first."""
+    kids = {side: Child(src, measure) for side, src in srcs.items()}
+    try:
+        for k in kids.values():
+            k.run(warmup)
+        cpu = {side: [] for side in kids}
+        for c in range(chunks):
+            for side in (("old", "new") if c % 2 == 0 else ("new", "old")):
+                cpu[side].append(kids[side].run(chunk))
+    finally:
+        for k in kids.values():
+            k.close()
+    total = {side: 1e3 * sum(v) / (chunks * chunk) for side, v in cpu.items()}
+    ratios = [n / o for o, n in zip(cpu["old"], cpu["new"]) if o > 0]
+    return {"old": total["old"], "new": total["new"], "ratio": total["new"] / total["old"],
+            "chunk_ratio_median": statistics.median(ratios)}
 
 
 def profile(decisions: int) -> None:
     """cProfile of the core's steps (this checkout), tottime order."""
     cfg = load_cfg()
     pr = cProfile.Profile()
-    pr.enable()
-    core_cpu_ms(cfg, decisions)
-    pr.disable()
+    runner = CoreRunner(cfg)
+    try:
+        runner.run(20)
+        pr.enable()
+        runner.run(decisions)
+        pr.disable()
+    finally:
+        runner.close()
     s = io.StringIO()
     pstats.Stats(pr, stream=s).sort_stats("tottime").print_stats(35)
     print(s.getvalue())
@@ -154,44 +207,34 @@ def profile(decisions: int) -> None:
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--old-ref", default="main", help="git ref of the old tree (default main)")
-    ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--decisions", type=int, default=300, help="timed decisions per measure and round")
+    ap.add_argument("--chunks", type=int, default=20, help="timed chunks per tree and measure")
+    ap.add_argument("--chunk", type=int, default=20, help="decisions per chunk")
+    ap.add_argument("--warmup", type=int, default=20, help="untimed decisions first")
+    ap.add_argument("--measures", nargs="+", default=["core", "env"], choices=sorted(RUNNERS))
     ap.add_argument("--profile", action="store_true", help="cProfile the core of this checkout and exit")
-    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--serve", choices=sorted(RUNNERS), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
-    if a.child:
-        child(a.decisions)
+    if a.serve:
+        serve(a.serve)
         return {}
     if a.profile:
         sys.path.insert(0, str(REPO / "src"))
-        profile(a.decisions)
+        profile(a.chunks * a.chunk)
         return {}
     old_src, sha = old_tree(a.old_ref)
-    new_src = REPO / "src"
     head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
                           text=True).stdout.strip()
     dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "src"], capture_output=True,
                            text=True).stdout.strip()
-    runs: dict[str, list[dict]] = {"old": [], "new": []}
-    for r in range(a.rounds):
-        order = ("old", "new") if r % 2 == 0 else ("new", "old")
-        for side in order:
-            res = run_child(old_src if side == "old" else new_src, a.decisions)
-            runs[side].append(res)
-            print(f"round {r + 1} {side}: core {res['core']:.3f} ms, env {res['env']:.3f} ms", flush=True)
-    med = {s: {k: statistics.median(x[k] for x in runs[s]) for k in ("core", "env")} for s in runs}
-    best = {s: {k: min(x[k] for x in runs[s]) for k in ("core", "env")} for s in runs}
-    # rounds pair an old and a new run back to back: the median of the per-round ratios is the least disturbed by
-    # load that changes between rounds
-    paired = {k: statistics.median(n[k] / o[k] for o, n in zip(runs["old"], runs["new"])) for k in ("core", "env")}
-    print(f"\nold = {a.old_ref} ({sha}), new = {head}{' + uncommitted src changes' if dirty else ''}; "
-          f"CPU ms per decision over {a.rounds} rounds of {a.decisions} decisions")
-    print("| measure | old ms (median / min) | new ms (median / min) | new / old (paired median) | new / old (min) |")
+    out = {m: compare(m, {"old": old_src, "new": REPO / "src"}, a.chunks, a.chunk, a.warmup) for m in a.measures}
+    print(f"old = {a.old_ref} ({sha}), new = {head}{' + uncommitted src changes' if dirty else ''}; CPU ms per "
+          f"decision, {a.chunks} chunks of {a.chunk} decisions per tree, old and new in lockstep")
+    print("| measure | old ms | new ms | new / old | median chunk new / old |")
     print("|---|---|---|---|---|")
-    for k, name in (("core", "core step (MASCSSimulation.step)"), ("env", "native env + DCZ + alpha transforms")):
-        print(f"| {name} | {med['old'][k]:.3f} / {best['old'][k]:.3f} | {med['new'][k]:.3f} / {best['new'][k]:.3f} | "
-              f"{paired[k]:.3f} | {best['new'][k] / best['old'][k]:.3f} |")
-    return med
+    names = {"core": "core step (MASCSSimulation.step)", "env": "native env + DCZ + alpha transforms"}
+    for m, r in out.items():
+        print(f"| {names[m]} | {r['old']:.3f} | {r['new']:.3f} | {r['ratio']:.3f} | {r['chunk_ratio_median']:.3f} |")
+    return out
 
 
 if __name__ == "__main__":
