@@ -207,6 +207,7 @@ def profile(decisions: int) -> None:
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--old-ref", default="main", help="git ref of the old tree (default main)")
+    ap.add_argument("--old-src", type=Path, help="a src/ folder to use as the old tree instead of --old-ref")
     ap.add_argument("--chunks", type=int, default=20, help="timed chunks per tree and measure")
     ap.add_argument("--chunk", type=int, default=20, help="decisions per chunk")
     ap.add_argument("--warmup", type=int, default=20, help="untimed decisions first")
@@ -221,7 +222,7 @@ def main(argv: list[str] | None = None) -> dict:
         sys.path.insert(0, str(REPO / "src"))
         profile(a.chunks * a.chunk)
         return {}
-    old_src, sha = old_tree(a.old_ref)
+    old_src, sha = (a.old_src, str(a.old_src)) if a.old_src else old_tree(a.old_ref)
     head = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
                           text=True).stdout.strip()
     dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "src"], capture_output=True,

@@ -45,7 +45,7 @@ from drs_torchrl.envs.backends import BACKENDS, SumoBackend
 from drs_torchrl.envs.driver import configure_av, move_avs, read_sumo_driven, remove_vehicle, sumo_args
 from drs_torchrl.envs.masks import (  # noqa: F401 - the constraint constants are re-exported (they lived here)
     LANE_CHANGE_COOLDOWN, LATERAL_HORIZON, LATERAL_MARGIN, MAX_HEADING_DEV, RECOVERY_STEPS, ROAD_LOOKAHEAD, MaskState,
-    action_mask, held_actions_legal, side_occupancy,
+    action_mask, side_occupancy,
 )
 from drs_torchrl.envs.masks import nearest_legal as _nearest_legal  # noqa: F401 - re-exported
 from drs_torchrl.envs.observation import (
@@ -85,21 +85,15 @@ PAPER_CONSTRAINTS = ("a", "b", "c", "d")
 
 @dataclass
 class _Decision:
-    """What the env keeps of the state an action is chosen in: the safety reward's conflict (the TTC search of the
-    braking reward runs lazily in the step, only when an AV brakes), that state's world, its neighbour features (the
-    graph views of the state are built from them; between the sub-steps of a decision only the live AVs' rows), the
-    live AVs and their poses, lengths, widths and lane-change timers (copies: what the mask is computed from) and the
-    action mask, built on first use (``MASCSSimulation._mask``: the sub-steps of a decision only check the held
-    actions, :func:`~drs_torchrl.envs.masks.held_actions_legal`)."""
+    """What the env keeps of the state an action is chosen in: its mask, the safety reward's conflict (the TTC search
+    of the braking reward runs lazily in the step, only when an AV brakes), that state's world and its neighbour
+    features (the graph views of the state are built from them; between the sub-steps of a decision only the live
+    AVs' front gaps and obstacles, ``features`` ``None``)."""
 
+    mask: np.ndarray
     conflict: dict[str, np.ndarray]
     world: World
     neighbours: Neighbours
-    live: np.ndarray
-    mask_args: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-    mask: np.ndarray | None = None
-    #: the MaskState of the last held-action check of this state (its action-independent parts serve the full mask)
-    held_state: MaskState | None = None
 
 
 class MASCSSimulation:
@@ -317,8 +311,7 @@ class MASCSSimulation:
         # the last sub-step computes the full neighbour features the graph reads (an early end computes them there)
         res = repeat_action(lambda a: self._advance(a, observe=False, full=next(subs) == last), act,
                             self.decision_interval, lambda: self._mask,
-                            lambda: self.alive, lambda: not self.alive.any() or self.t >= self.horizon,
-                            self._held_legal)
+                            lambda: self.alive, lambda: not self.alive.any() or self.t >= self.horizon)
         res.obs = self._graph()  # res is the repeat's own new result
         return res
 
@@ -428,13 +421,12 @@ class MASCSSimulation:
 
     def _decide(self, nb=None) -> None:
         """Keeps the action mask and the safety reward's conflict of the current world for the next (sub-)step."""
-        world, avs = self.world, self.avs
+        world = self.world
         w, na, live = world.w, world.n_live, world.live
         if nb is None:
             nb = neighbour_features(w, self.lane_width, na, slots=False)
-        alive = np.flatnonzero(self.alive)
-        self._decision = _Decision(conflicts(w, na, live, self.n_av, self._safety_terms[0], nb.obstacle), world, nb,
-                                   alive, (avs.pose[alive], avs.length[alive], avs.width[alive], avs.lc_timer[alive]))
+        self._decision = _Decision(self._action_mask(), conflicts(w, na, live, self.n_av, self._safety_terms[0],
+                                                                  nb.obstacle), world, nb)
 
     def _graph(self) -> dict[str, np.ndarray]:
         """The graph views and action mask of the current world (after :meth:`_decide` on it)."""
@@ -447,43 +439,18 @@ class MASCSSimulation:
         lane_c = self.road.lane_centre(avs.lane[live])
         base = node_features(w, world.lane, na, nb.features, (w[:na, Kin.Y] - lane_c) / self.lane_width)
         obs = graph_views(w, base, dist, adj, vis, live, self.n_av, self.max_nodes, lane_c)
-        obs["action_mask"] = self._mask.copy()
+        obs["action_mask"] = self._decision.mask.copy()
         return obs
 
-    def _mask_state(self, live: np.ndarray, args: tuple, world: World, actions: np.ndarray | None = None) -> MaskState:
-        """The :class:`~drs_torchrl.envs.masks.MaskState` of the live AVs ``live`` (their pose, length, width and
-        lane-change timer ``args``) in ``world`` (``actions``: one per live AV)."""
-        sc = self.scenario
-        return MaskState(*args, world, self.road, sc.v_max, sc.road_heading, self.step_length, actions)
-
-    def _action_mask(self, decided: bool = False) -> np.ndarray:
-        """The action mask ``[n_av, 23]`` of the current state, or (``decided``) of the state of the last
-        :meth:`_decide` (from the copies it kept)."""
-        if decided:
-            d = self._decision
-            live = d.live
-            ms = d.held_state.with_actions() if d.held_state is not None else self._mask_state(live, d.mask_args,
-                                                                                                d.world)
-        else:
-            live, avs = np.flatnonzero(self.alive), self.avs
-            ms = self._mask_state(live, (avs.pose[live], avs.length[live], avs.width[live], avs.lc_timer[live]),
-                                  self.world)
+    def _action_mask(self) -> np.ndarray:
+        live, avs, sc = np.flatnonzero(self.alive), self.avs, self.scenario
+        ms = MaskState(avs.pose[live], avs.length[live], avs.width[live], avs.lc_timer[live], self.world, self.road,
+                       sc.v_max, sc.road_heading, self.step_length)
         mask = action_mask(ms, live, self.n_av, self.constraints)
         if self.action_set == "longitudinal":
             mask[:, STEER_ACTIONS] = False
             mask[~mask.any(1), HOLD] = True
         return mask
-
-    def _held_legal(self, act: np.ndarray) -> bool:
-        """Whether every ``act[i]`` is legal in the decided state, without building the mask where that is exact
-        (:func:`~drs_torchrl.envs.masks.held_actions_legal`; ``False``: unsure, the caller builds the mask)."""
-        d = self._decision
-        if d.mask is not None:
-            return bool(d.mask[np.arange(self.n_av), act].all())
-        if self.action_set == "longitudinal" and np.isin(act[d.live], STEER_ACTIONS).any():
-            return False
-        ms = d.held_state = self._mask_state(d.live, d.mask_args, d.world, act[d.live])
-        return held_actions_legal(ms, d.live, act, self.n_av, self.constraints)
 
     def _side_occupancy(self, live: np.ndarray) -> np.ndarray:
         """Constraint (f)'s side occupancy ``[L, 2]`` (see :func:`~drs_torchrl.envs.masks.side_occupancy`)."""
@@ -493,13 +460,7 @@ class MASCSSimulation:
     _av = property(lambda self: self.avs.pose)
     _av_len = property(lambda self: self.avs.length)
     _av_wid = property(lambda self: self.avs.width)
-    @property
-    def _mask(self) -> np.ndarray:
-        """The action mask of the decided state (built on first use)."""
-        d = self._decision
-        if d.mask is None:
-            d.mask = self._action_mask(decided=True)
-        return d.mask
+    _mask = property(lambda self: self._decision.mask)
     _parked = property(lambda self: self.reader.parked)
 
     # ------------------------------------------------------------------ misc

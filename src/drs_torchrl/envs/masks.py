@@ -48,7 +48,7 @@ from drs_torchrl.envs.world import World
 __all__ = [
     "LANE_CHANGE_COOLDOWN", "LATERAL_HORIZON", "LATERAL_MARGIN", "ROAD_LOOKAHEAD", "RECOVERY_STEPS", "MAX_HEADING_DEV",
     "TURN_RADIUS", "MaskState", "constraint_a", "constraint_b", "constraint_c", "constraint_d", "constraint_f",
-    "CONSTRAINT_FNS", "action_mask", "held_actions_legal", "side_occupancy", "nearest_legal",
+    "CONSTRAINT_FNS", "action_mask", "side_occupancy", "nearest_legal",
 ]
 
 #: lane-change cool-down (s) of constraint (d) (the authors' 5 s)
@@ -67,16 +67,8 @@ _ACC, _STEER = ACTION_TABLE[:, 0].copy(), ACTION_TABLE[:, 1].copy()
 _BETA = np.arctan(0.5 * np.tan(_STEER))
 _COS_B, _SIN_B = np.cos(_BETA), np.sin(_BETA)
 _YAW_GAIN = np.cos(_BETA) * np.tan(_STEER) / WHEELBASE
-#: the per-action constants of the one-step prediction (acceleration, steering, cos / sin of the slip angle, yaw
-#: gain, slip angle), one row each ``[6, 23]``
-_PER_ACTION_ARRAY = np.stack([_ACC, _STEER, _COS_B, _SIN_B, _YAW_GAIN, _BETA])
-_PER_ACTION = tuple(_PER_ACTION_ARRAY)
 #: turning radius of the box centre at full steering lock (m)
 TURN_RADIUS = float(1.0 / _YAW_GAIN.max())
-
-
-#: the action-independent cached properties of a MaskState (MaskState.with_actions keeps them)
-_STATE_CACHES = ("side", "corners_now", "off_extent")
 
 
 @dataclass
@@ -88,9 +80,6 @@ class MaskState:
         pose: ``[L, 4]`` box centre x, y, heading, speed. length, width, lc_timer: ``[L]``.
         world: the ground-truth world (constraint (f)); road: the drivable area (constraint (a)).
         v_max, road_heading, step_length: the scenario's speed cap (m/s), road direction (rad) and step (s).
-        actions: ``None`` (default): the prediction of all 23 actions, the constraints return ``[L, 23]``; or one
-            action per row ``[L]``: the prediction of that action alone, the constraints return ``[L, 1]`` (what
-            :func:`held_actions_legal` checks; the recovery rule of (a) then only compares the given actions).
 
     Examples:
         >>> import numpy as np
@@ -101,10 +90,6 @@ class MaskState:
         ...                World.empty(), road, v_max=20.0, road_heading=0.0, step_length=0.1)
         >>> ms.xn.shape, round(float(ms.xn[0, 0]), 3)  # one step at 10 m/s moves the box 1 m
         ((1, 23), 21.0)
-        >>> one = MaskState(ms.pose, ms.length, ms.width, ms.lc_timer, ms.world, road, 20.0, 0.0, 0.1,
-        ...                 actions=np.array([3]))
-        >>> one.xn.shape, bool(one.xn[0, 0] == ms.xn[0, 3])  # the same prediction, of action 3 alone
-        ((1, 1), True)
     """
 
     pose: np.ndarray
@@ -116,67 +101,21 @@ class MaskState:
     v_max: float
     road_heading: float
     step_length: float
-    actions: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        p = self.pose
-        self.x, self.y, self.psi, self.v = x, y, psi, v = p[:, 0:1], p[:, 1:2], p[:, 2:3], p[:, 3:4]
-        if self.actions is None:  # every action: the per-action constants broadcast against the rows
-            self.acc, self.steer, cb, sb, gain, self.beta = _PER_ACTION
-        else:  # one action per row
-            self.acc, self.steer, cb, sb, gain, self.beta = _PER_ACTION_ARRAY[:, np.asarray(self.actions)[:, None]]
-        self.yaw_gain = gain
-        self.cp, self.sp = cp, sp = np.cos(psi), np.sin(psi)
+        x, y, psi, v = (self.pose[:, i : i + 1] for i in range(4))
+        self.x, self.y, self.psi, self.v = x, y, psi, v
+        cp, sp = np.cos(psi), np.sin(psi)
         self.vdt = vdt = v * self.step_length
-        self.xn = x + vdt * (cp * cb - sp * sb)
-        self.yn = y + vdt * (sp * cb + cp * sb)
-        self.pn = psi + vdt * gain
+        self.xn = x + vdt * (cp * _COS_B - sp * _SIN_B)
+        self.yn = y + vdt * (sp * _COS_B + cp * _SIN_B)
+        self.pn = psi + vdt * _YAW_GAIN
+        self.cp, self.sp = cp, sp
         #: signed heading deviation from the road direction now / after the step (left positive)
         self.dev_s0 = wrap(psi - self.road_heading)
         self.dev_s = wrap(self.pn - self.road_heading)
         self.dev_now = np.abs(self.dev_s0)
         self.dev_new = np.abs(self.dev_s)
-
-    def with_actions(self, actions: np.ndarray | None = None) -> "MaskState":
-        """The same state with another action set (``None``: all 23 actions), keeping the action-independent parts
-        already computed here (:attr:`side`, :attr:`corners_now`, :attr:`off_extent`).
-
-        Examples:
-            >>> import numpy as np
-            >>> from drs_torchrl.envs.road import Road
-            >>> from drs_torchrl.envs.world import World
-            >>> road = Road(np.array([[50.0, 0.0, 0.0, 200.0, 6.4]]), lane_y=np.array([-1.6, 1.6]), lane_width=3.2)
-            >>> held = MaskState(np.array([[20.0, -1.6, 0.0, 10.0]]), np.array([4.5]), np.array([1.8]),
-            ...                  np.array([1e9]), World.empty(), road, 20.0, 0.0, 0.1, actions=np.array([0]))
-            >>> extent = held.off_extent
-            >>> full = held.with_actions()
-            >>> full.xn.shape, full.off_extent is extent
-            ((1, 23), True)
-        """
-        other = MaskState(self.pose, self.length, self.width, self.lc_timer, self.world, self.road, self.v_max,
-                          self.road_heading, self.step_length, actions)
-        for k in _STATE_CACHES:
-            if k in self.__dict__:
-                other.__dict__[k] = self.__dict__[k]
-        return other
-
-    @cached_property
-    def side(self) -> np.ndarray:
-        """Constraint (f)'s :func:`side_occupancy` of the rows ``[L, 2]`` (right, left); action-independent."""
-        return side_occupancy(self.world, len(self.pose), self.road_heading, self.road.lane_width)
-
-    @cached_property
-    def corners_now(self) -> tuple[np.ndarray, np.ndarray]:
-        """Corners ``x, y [L, 4]`` of the current boxes; action-independent."""
-        dl0, dw0 = _CORNERS[:, 0] * self.length[:, None], _CORNERS[:, 1] * self.width[:, None]  # [L, 4]
-        cc, cs = self.cp, self.sp
-        return self.x + dl0 * cc - dw0 * cs, self.y + dl0 * cs + dw0 * cc
-
-    @cached_property
-    def off_extent(self) -> np.ndarray:
-        """Constraint (a)'s off-road extent of the current boxes ``[L]`` (summed corner distances to the drivable
-        area; 0 when the whole box is on it); action-independent."""
-        return self.road.off_road_distance(*self.corners_now).sum(-1)
 
     @cached_property
     def boxes(self) -> dict[str, np.ndarray]:
@@ -202,14 +141,6 @@ class MaskState:
         return {"px": px, "py": py, "qx": px + sx, "qy": py + sy, "ax": ax, "ay": ay, "dl": dl, "dw": dw}
 
 
-def _road_points(ms: MaskState) -> tuple[np.ndarray, np.ndarray]:
-    """The points constraint (a) keeps on the drivable area ``[L, A, 12]`` (x, y): the corners of the predicted box,
-    of the straightened box and of that box ``ROAD_LOOKAHEAD`` m ahead."""
-    b = ms.boxes
-    qx, qy = b["qx"], b["qy"]
-    return np.concatenate([b["px"], qx, qx + b["ax"]], -1), np.concatenate([b["py"], qy, qy + b["ay"]], -1)
-
-
 def constraint_a(ms: MaskState) -> np.ndarray:
     """(a) off-road: the whole predicted box stays on the drivable area, and it can still straighten out (the
     straightened box fits, also ``ROAD_LOOKAHEAD`` m further along the road direction, where the drivable area may
@@ -219,20 +150,19 @@ def constraint_a(ms: MaskState) -> np.ndarray:
     most 2 cm, one whose extent is smaller after ``RECOVERY_STEPS`` steps of holding it: a turn back first swings the
     rear corner out a little), or, if none does, those that leave it least off."""
     b, road, dt = ms.boxes, ms.road, ms.step_length
-    px, py, dl, dw = b["px"], b["py"], b["dl"], b["dw"]
-    ok_a = road.on_road(*_road_points(ms)).all(-1)
-    e0 = ms.off_extent
+    px, py, qx, qy, ax, ay, dl, dw = (b[k] for k in ("px", "py", "qx", "qy", "ax", "ay", "dl", "dw"))
+    ok_a = road.on_road(np.concatenate([px, qx, qx + ax], -1), np.concatenate([py, qy, qy + ay], -1)).all(-1)
+    cc, cs = ms.cp, ms.sp  # cos, sin of the current headings
+    dl0, dw0 = dl[:, 0], dw[:, 0]  # [L, 4]
+    e0 = road.off_road_distance(ms.x + dl0 * cc - dw0 * cs, ms.y + dl0 * cs + dw0 * cc).sum(-1)
     off_now = np.flatnonzero(e0 > 0.0)
     if len(off_now):
         e1 = road.off_road_distance(px[off_now], py[off_now]).sum(-1)  # [k, 23]
         ex, ey, ep, ev = (a_[off_now] for a_ in (ms.xn, ms.yn, ms.pn, ms.v))
-        acc, beta, gain = ms.acc, ms.beta, ms.yaw_gain
-        if ms.actions is not None:
-            acc, beta, gain = acc[off_now], beta[off_now], gain[off_now]
         for _ in range(RECOVERY_STEPS - 1):
-            ev = clip(ev + acc * dt, 0.0, ms.v_max)
-            ex, ey = ex + ev * dt * np.cos(ep + beta), ey + ev * dt * np.sin(ep + beta)
-            ep = ep + ev * dt * gain
+            ev = clip(ev + _ACC * dt, 0.0, ms.v_max)
+            ex, ey = ex + ev * dt * np.cos(ep + _BETA), ey + ev * dt * np.sin(ep + _BETA)
+            ep = ep + ev * dt * _YAW_GAIN
         ce, se = np.cos(ep)[..., None], np.sin(ep)[..., None]
         dlk, dwk = dl[off_now], dw[off_now]
         ek = road.off_road_distance(ex[..., None] + dlk * ce - dwk * se, ey[..., None] + dlk * se + dwk * ce).sum(-1)
@@ -244,8 +174,8 @@ def constraint_a(ms: MaskState) -> np.ndarray:
 
 def constraint_b(ms: MaskState) -> np.ndarray:
     """(b) no reversing: no braking at standstill; no accelerating beyond ``v_max``."""
-    v, acc = ms.v, ms.acc
-    return ~((acc < 0) & (v <= 1e-3)) & ~((acc > 0) & (v >= ms.v_max - 1e-6))
+    v = ms.v
+    return ~((_ACC[None] < 0) & (v <= 1e-3)) & ~((_ACC[None] > 0) & (v >= ms.v_max - 1e-6))
 
 
 def constraint_c(ms: MaskState) -> np.ndarray:
@@ -256,23 +186,19 @@ def constraint_c(ms: MaskState) -> np.ndarray:
 def constraint_d(ms: MaskState) -> np.ndarray:
     """(d) lane-change cool-down: within ``LANE_CHANGE_COOLDOWN`` s of a lane change only straightening steering."""
     cool = (ms.lc_timer < LANE_CHANGE_COOLDOWN)[:, None]
-    return ~(cool & (ms.steer != 0) & (ms.dev_new > ms.dev_now + 1e-9))
+    return ~(cool & (_STEER[None] != 0) & (ms.dev_new > ms.dev_now + 1e-9))
 
 
 def constraint_f(ms: MaskState) -> np.ndarray:
     """(f) lateral safety: no heading towards a vehicle beside (now or soon, :func:`side_occupancy`) unless turning
-    away from it (beyond the paper). The side occupancy is only computed when some action heads towards a side."""
+    away from it (beyond the paper)."""
+    side = side_occupancy(ms.world, len(ms.pose), ms.road_heading, ms.road.lane_width)  # [L, 2] (right, left)
     dev_s, dev_s0 = ms.dev_s, ms.dev_s0  # signed, left positive
     right = (-dev_s > 1e-9) & (-dev_s >= -dev_s0 - 1e-9)
     left = (dev_s > 1e-9) & (dev_s >= dev_s0 - 1e-9)
-    if not (right.any() or left.any()):
-        return np.ones(dev_s.shape, dtype=bool)
-    side = ms.side  # [L, 2] (right, left)
     return ~((side[:, 0:1] & right) | (side[:, 1:2] & left))
 
 
-#: the order in which held_actions_legal checks the constraints (cheapest first)
-_HELD_ORDER = ("b", "c", "d", "a", "f")
 #: constraint letter -> function ``(MaskState) -> legal [L, 23]``
 CONSTRAINT_FNS = {"a": constraint_a, "b": constraint_b, "c": constraint_c, "d": constraint_d, "f": constraint_f}
 
@@ -314,50 +240,6 @@ def action_mask(ms: MaskState, live: np.ndarray, n_av: int, constraints) -> np.n
         ok[rows] = cand & (d <= d.min(1, keepdims=True) + 1e-9)
     mask[live] = ok
     return mask
-
-
-def held_actions_legal(ms: MaskState, live: np.ndarray, actions: np.ndarray, n_av: int, constraints) -> bool:
-    """Whether every AV's ``actions[i]`` is legal under :func:`action_mask`, decided from those actions alone where
-    that is exact; ``False`` means "build the full mask" (the action may still be legal there).
-
-    ``ms`` is the :class:`MaskState` of the live AVs with ``actions=actions[live]``. ``True`` is returned only when
-    each finished AV holds :data:`~drs_torchrl.envs.actions.HOLD` and each live AV's action passes every enabled
-    constraint with its box on the road now: such a row is not stuck, so :func:`action_mask` keeps the action legal.
-    A box already off the road (the recovery rule of (a) compares all actions) or an action failing a constraint (the
-    fallback of :func:`action_mask` reads the whole row) gives ``False``. This is what the action repeat checks at
-    every sub-step (:func:`~drs_torchrl.envs.stepping.repeat_action`) instead of building the whole mask.
-
-    Examples:
-        >>> import numpy as np
-        >>> from drs_torchrl.envs.road import Road
-        >>> from drs_torchrl.envs.world import World
-        >>> road = Road(np.array([[50.0, 0.0, 0.0, 200.0, 6.4]]), lane_y=np.array([-1.6, 1.6]), lane_width=3.2)
-        >>> def held(a):
-        ...     ms = MaskState(np.array([[20.0, -1.6, 0.0, 0.0]]), np.array([4.5]), np.array([1.8]),
-        ...                    np.array([1e9]), World.empty(), road, 20.0, 0.0, 0.1, actions=np.array([a]))
-        ...     return held_actions_legal(ms, np.array([0]), np.array([a]), 1, ("a", "b", "c", "d", "f"))
-        >>> held(1), held(6)  # at standstill accelerating is legal, braking is not (b)
-        (True, False)
-    """
-    if len(live) < n_av:
-        dead = np.ones(n_av, dtype=bool)
-        dead[live] = False
-        if (actions[dead] != HOLD).any():
-            return False
-        if not len(live):
-            return True
-    # the cheap constraints first: an illegal action fails early
-    for c in [c for c in _HELD_ORDER if c in constraints] + [c for c in constraints if c not in _HELD_ORDER]:
-        if c == "a":
-            # (a) and the current box on the road in one test (a corner on the road is exactly a corner 0 m off,
-            # Road.off_road_distance; so True here implies off_extent == 0: no recovery rule applies)
-            px, py = _road_points(ms)
-            cx, cy = ms.corners_now
-            if not ms.road.on_road(np.concatenate([px, cx[:, None]], -1), np.concatenate([py, cy[:, None]], -1)).all():
-                return False
-        elif not CONSTRAINT_FNS[c](ms).all():
-            return False
-    return True
 
 
 def side_occupancy(world: World, n_rows: int, road_heading: float, lane_width: float) -> np.ndarray:

@@ -35,8 +35,7 @@ class StepResult:
 
 
 def repeat_action(advance: Callable[[np.ndarray], StepResult], act: np.ndarray, k: int,
-                  mask: Callable[[], np.ndarray], alive: Callable[[], np.ndarray], over: Callable[[], bool],
-                  held_legal: Callable[[np.ndarray], bool] | None = None) -> StepResult:
+                  mask: Callable[[], np.ndarray], alive: Callable[[], np.ndarray], over: Callable[[], bool]) -> StepResult:
     """Hold each AV's action for ``k`` simulation steps (``advance`` runs one).
 
     Every sub-step re-checks the mask of the state it starts from (``mask()``): an action that became illegal (e.g.
@@ -44,11 +43,6 @@ def repeat_action(advance: Callable[[np.ndarray], StepResult], act: np.ndarray, 
     nearest in (acceleration, steering). Rewards of both kinds are summed over the sub-steps; collision, off-road and
     arrival flags are OR-ed (``collided_with`` keeps the first contact); speed and accelerations are means over the
     sub-steps each AV was alive; the repeat ends at the first sub-step after which ``over()`` holds.
-
-    ``held_legal(a)`` (optional) is a cheap check that every ``a[i]`` is legal under the mask ``mask()`` would return
-    (it may answer ``False`` when unsure, never ``True`` for an illegal action, e.g.
-    :func:`~drs_torchrl.envs.masks.held_actions_legal`): when it holds, the sub-step keeps ``a`` without building the
-    mask, which gives the same actions as the re-check.
     """
     A = len(act)
     task, safe = np.zeros(A, dtype=np.float32), np.zeros(A, dtype=np.float32)
@@ -59,7 +53,7 @@ def repeat_action(advance: Callable[[np.ndarray], StepResult], act: np.ndarray, 
     alive_steps = np.zeros(A)
     a = act.copy()
     for sub in range(k):
-        if sub and (held_legal is None or not held_legal(a)):
+        if sub:
             a = nearest_legal(a, mask())
         alive0 = alive().copy()
         res = advance(a)
