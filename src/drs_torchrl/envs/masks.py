@@ -67,6 +67,8 @@ _ACC, _STEER = ACTION_TABLE[:, 0].copy(), ACTION_TABLE[:, 1].copy()
 _BETA = np.arctan(0.5 * np.tan(_STEER))
 _COS_B, _SIN_B = np.cos(_BETA), np.sin(_BETA)
 _YAW_GAIN = np.cos(_BETA) * np.tan(_STEER) / WHEELBASE
+#: which actions brake / accelerate / steer ``[1, 23]`` (constraints (b), (d))
+_BRAKES, _ACCELERATES, _STEERS = (_ACC < 0)[None], (_ACC > 0)[None], (_STEER != 0)[None]
 #: turning radius of the box centre at full steering lock (m)
 TURN_RADIUS = float(1.0 / _YAW_GAIN.max())
 
@@ -151,12 +153,18 @@ def constraint_a(ms: MaskState) -> np.ndarray:
     rear corner out a little), or, if none does, those that leave it least off."""
     b, road, dt = ms.boxes, ms.road, ms.step_length
     px, py, qx, qy, ax, ay, dl, dw = (b[k] for k in ("px", "py", "qx", "qy", "ax", "ay", "dl", "dw"))
-    ok_a = road.on_road(np.concatenate([px, qx, qx + ax], -1), np.concatenate([py, qy, qy + ay], -1)).all(-1)
     cc, cs = ms.cp, ms.sp  # cos, sin of the current headings
     dl0, dw0 = dl[:, 0], dw[:, 0]  # [L, 4]
-    e0 = road.off_road_distance(ms.x + dl0 * cc - dw0 * cs, ms.y + dl0 * cs + dw0 * cc).sum(-1)
-    off_now = np.flatnonzero(e0 > 0.0)
+    cx, cy = ms.x + dl0 * cc - dw0 * cs, ms.y + dl0 * cs + dw0 * cc  # the current box's corners
+    # one on-road test of every predicted, straightened and look-ahead corner [L, A, 12] and the 4 current corners
+    # (a corner on the road is exactly a corner 0 m off it, Road.off_road_distance)
+    qxa, qya = np.concatenate([px, qx, qx + ax], -1), np.concatenate([py, qy, qy + ay], -1)
+    n = len(cx)
+    on = road.on_road(np.concatenate([qxa.reshape(n, -1), cx], -1), np.concatenate([qya.reshape(n, -1), cy], -1))
+    ok_a = on[:, :-4].reshape(qxa.shape).all(-1)
+    off_now = np.flatnonzero(~on[:, -4:].all(-1))
     if len(off_now):
+        e0 = road.off_road_distance(cx[off_now], cy[off_now]).sum(-1)  # [k] the off-road extent now
         e1 = road.off_road_distance(px[off_now], py[off_now]).sum(-1)  # [k, 23]
         ex, ey, ep, ev = (a_[off_now] for a_ in (ms.xn, ms.yn, ms.pn, ms.v))
         for _ in range(RECOVERY_STEPS - 1):
@@ -166,7 +174,7 @@ def constraint_a(ms: MaskState) -> np.ndarray:
         ce, se = np.cos(ep)[..., None], np.sin(ep)[..., None]
         dlk, dwk = dl[off_now], dw[off_now]
         ek = road.off_road_distance(ex[..., None] + dlk * ce - dwk * se, ey[..., None] + dlk * se + dwk * ce).sum(-1)
-        back = (e1 < e0[off_now, None] - 1e-6) | ((ek < e0[off_now, None] - 1e-6) & (e1 <= e0[off_now, None] + 0.02))
+        back = (e1 < e0[:, None] - 1e-6) | ((ek < e0[:, None] - 1e-6) & (e1 <= e0[:, None] + 0.02))
         least = e1 <= e1.min(1, keepdims=True) + 1e-9
         ok_a[off_now] = np.where(back.any(1, keepdims=True), back, least)
     return ok_a
@@ -175,7 +183,7 @@ def constraint_a(ms: MaskState) -> np.ndarray:
 def constraint_b(ms: MaskState) -> np.ndarray:
     """(b) no reversing: no braking at standstill; no accelerating beyond ``v_max``."""
     v = ms.v
-    return ~((_ACC[None] < 0) & (v <= 1e-3)) & ~((_ACC[None] > 0) & (v >= ms.v_max - 1e-6))
+    return ~(_BRAKES & (v <= 1e-3)) & ~(_ACCELERATES & (v >= ms.v_max - 1e-6))
 
 
 def constraint_c(ms: MaskState) -> np.ndarray:
@@ -186,7 +194,7 @@ def constraint_c(ms: MaskState) -> np.ndarray:
 def constraint_d(ms: MaskState) -> np.ndarray:
     """(d) lane-change cool-down: within ``LANE_CHANGE_COOLDOWN`` s of a lane change only straightening steering."""
     cool = (ms.lc_timer < LANE_CHANGE_COOLDOWN)[:, None]
-    return ~(cool & (_STEER[None] != 0) & (ms.dev_new > ms.dev_now + 1e-9))
+    return ~(cool & _STEERS & (ms.dev_new > ms.dev_now + 1e-9))
 
 
 def constraint_f(ms: MaskState) -> np.ndarray:
