@@ -23,6 +23,7 @@ Usage::
 
     python benchmarks/core_step.py                         # old = main, new = this checkout, 20 chunks of 20
     python benchmarks/core_step.py --old-ref ecbaa8e --chunks 30 --measures core
+    python benchmarks/core_step.py --old-src /tmp/other/src --measures core   # any src/ tree as the old one
     python benchmarks/core_step.py --profile               # cProfile of the core, this checkout only
 """
 
