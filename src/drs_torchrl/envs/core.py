@@ -33,7 +33,7 @@ Examples:
 from __future__ import annotations
 
 import pathlib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -87,7 +87,8 @@ PAPER_CONSTRAINTS = ("a", "b", "c", "d")
 class _Decision:
     """What the env keeps of the state an action is chosen in: its mask, the safety reward's conflict (the TTC search
     of the braking reward runs lazily in the step, only when an AV brakes), that state's world and its neighbour
-    features (the graph views of the state are built from them)."""
+    features (the graph views of the state are built from them; between the sub-steps of a decision only the live
+    AVs' front gaps and obstacles, ``features`` ``None``)."""
 
     mask: np.ndarray
     conflict: dict[str, np.ndarray]
@@ -306,19 +307,25 @@ class MASCSSimulation:
             return self._advance(act)
         # only the state the decision ends in is observed: the sub-steps keep the mask and the safety reward's
         # conflict (_decide) but skip the graph views (_graph), built once at the end
-        res = repeat_action(lambda a: self._advance(a, observe=False), act, self.decision_interval, lambda: self._mask,
+        last, subs = self.decision_interval - 1, iter(range(self.decision_interval))
+        # the last sub-step computes the full neighbour features the graph reads (an early end computes them there)
+        res = repeat_action(lambda a: self._advance(a, observe=False, full=next(subs) == last), act,
+                            self.decision_interval, lambda: self._mask,
                             lambda: self.alive, lambda: not self.alive.any() or self.t >= self.horizon)
-        return replace(res, obs=self._graph())
+        res.obs = self._graph()  # res is the repeat's own new result
+        return res
 
-    def _advance(self, act: np.ndarray, observe: bool = True) -> StepResult:
-        """One simulation step with already validated actions (``observe=False``: no graph views in ``obs``)."""
+    def _advance(self, act: np.ndarray, observe: bool = True, full: bool = False) -> StepResult:
+        """One simulation step with already validated actions (``observe=False``: no graph views in ``obs``; then
+        only the live AVs' front gaps and obstacles of the neighbour features unless ``full``)."""
         A, sc, avs, dt = self.n_av, self.scenario, self.avs, self.step_length
         live = np.flatnonzero(self.alive)
         sumo_driven = self.av_driver == "sumo"
         was_alive = self.alive.copy()
-        acc, steer = np.zeros(A), np.zeros(A)
-        if not sumo_driven:
-            acc[live], steer[live] = ACTION_TABLE[act[live], 0], ACTION_TABLE[act[live], 1]
+        if sumo_driven:
+            acc, steer = np.zeros(A), np.zeros(A)
+        else:  # the live AVs' (acceleration, steering); 0 for the finished ones
+            acc, steer = np.where(was_alive, ACTION_TABLE[act].T, 0.0)
         s = avs.pose
         v0 = s[:, 3].copy()
         xn, yn, pn, vn = bicycle_step(s[:, 0], s[:, 1], s[:, 2], s[:, 3], acc, steer, dt, sc.v_max)
@@ -330,7 +337,7 @@ class MASCSSimulation:
             off_road[live] = ~self.on_road(xn[live], yn[live])
             on = live[~off_road[live]]
             off_road[move_avs(self.api.vehicle, self.agents, on, xn, yn, pn, vn, avs.length, self.backend.error)] = True
-            s[live, 0], s[live, 1], s[live, 2], s[live, 3] = xn[live], yn[live], wrap(pn[live]), vn[live]
+            s[live] = np.stack((xn, yn, wrap(pn), vn), 1)[live]
             avs.accel[live], avs.yaw_rate[live] = lon_acc[live], yaw[live]
             avs.update_lanes(self.av_lane_index, dt)
         for i in np.flatnonzero(off_road):
@@ -347,7 +354,9 @@ class MASCSSimulation:
         world = self._read_world()
         col = detect_collisions(world, A)
         arrived = self.alive & ~col.collided & (s[:, 0] >= sc.goal_x)
-        nb = neighbour_features(world.w, self.lane_width)
+        # the rewards and the next sub-step read only the live AVs' rows; the decision's graph the full features
+        nb = neighbour_features(world.w, self.lane_width) if observe or full else neighbour_features(
+            world.w, self.lane_width, world.n_live, slots=False)
         task, safe = self._rewards(world, nb, col, off_road, lon_acc, lat_acc, acc, steer, live, was_alive)
         done = col.collided | arrived
         for i in np.flatnonzero(done):
@@ -356,10 +365,11 @@ class MASCSSimulation:
             self._read_world()
             nb = None
         obs = self._observe(nb) if observe else self._decide(nb)
+        speed, lat_a, lon_a = np.where(was_alive, np.stack((s[:, 3], lat_acc, lon_acc)), 0.0).astype(np.float32)
         info = {
-            "speed": np.where(was_alive, s[:, 3], 0.0).astype(np.float32),
-            "lat_accel": np.where(was_alive, lat_acc, 0.0).astype(np.float32),
-            "lon_accel": np.where(was_alive, lon_acc, 0.0).astype(np.float32),
+            "speed": speed,
+            "lat_accel": lat_a,
+            "lon_accel": lon_a,
             "collided": col.collided,
             "collided_with": col.collided_with,
             "collided_ahead": col.collided_ahead,
@@ -378,7 +388,8 @@ class MASCSSimulation:
         pose = self.avs.pose
         lane_off = heading_dev = None
         if self.reward_kind == "kit":
-            lane_off = (pose[:, 1] - self.road.lane_centre(self.av_lane_index(pose[:, 1]))) / (0.5 * self.lane_width)
+            # avs.lane is the lane index of these poses (update_lanes after the move / the read)
+            lane_off = (pose[:, 1] - self.road.lane_centre(self.avs.lane)) / (0.5 * self.lane_width)
             heading_dev = wrap(pose[:, 2] - sc.road_heading)
         task = R.task_reward(col.collided | off_road, pose[:, 3], sc.v_des, front_gap, lon_acc, lat_acc,
                              impact_speed=col.impact_speed if self.crash_penalty == "severity" else None,
@@ -405,7 +416,7 @@ class MASCSSimulation:
     def _observe(self, nb=None) -> dict[str, np.ndarray]:
         """The observation of the current world (``nb``: its neighbour features when already computed); keeps the
         mask and the safety reward's conflict of this state for the next step."""
-        self._decide(nb)
+        self._decide(neighbour_features(self.world.w, self.lane_width) if nb is None else nb)
         return self._graph()
 
     def _decide(self, nb=None) -> None:
@@ -413,14 +424,17 @@ class MASCSSimulation:
         world = self.world
         w, na, live = world.w, world.n_live, world.live
         if nb is None:
-            nb = neighbour_features(w, self.lane_width)
+            nb = neighbour_features(w, self.lane_width, na, slots=False)
         self._decision = _Decision(self._action_mask(), conflicts(w, na, live, self.n_av, self._safety_terms[0],
                                                                   nb.obstacle), world, nb)
 
     def _graph(self) -> dict[str, np.ndarray]:
         """The graph views and action mask of the current world (after :meth:`_decide` on it)."""
-        world, avs, nb = self.world, self.avs, self._decision.neighbours
+        world, avs, d = self.world, self.avs, self._decision
         w, na, live = world.w, world.n_live, world.live
+        nb = d.neighbours
+        if nb.features is None:  # the sub-steps' front gaps and obstacles only
+            nb = d.neighbours = neighbour_features(w, self.lane_width)
         dist, adj, vis = perception(w, na, world.parked, self.obs_mode)
         lane_c = self.road.lane_centre(avs.lane[live])
         base = node_features(w, world.lane, na, nb.features, (w[:na, Kin.Y] - lane_c) / self.lane_width)

@@ -67,6 +67,8 @@ _ACC, _STEER = ACTION_TABLE[:, 0].copy(), ACTION_TABLE[:, 1].copy()
 _BETA = np.arctan(0.5 * np.tan(_STEER))
 _COS_B, _SIN_B = np.cos(_BETA), np.sin(_BETA)
 _YAW_GAIN = np.cos(_BETA) * np.tan(_STEER) / WHEELBASE
+#: which actions brake / accelerate / steer ``[1, 23]`` (constraints (b), (d))
+_BRAKES, _ACCELERATES, _STEERS = (_ACC < 0)[None], (_ACC > 0)[None], (_STEER != 0)[None]
 #: turning radius of the box centre at full steering lock (m)
 TURN_RADIUS = float(1.0 / _YAW_GAIN.max())
 
@@ -110,8 +112,12 @@ class MaskState:
         self.xn = x + vdt * (cp * _COS_B - sp * _SIN_B)
         self.yn = y + vdt * (sp * _COS_B + cp * _SIN_B)
         self.pn = psi + vdt * _YAW_GAIN
-        self.dev_now = np.abs(wrap(psi - self.road_heading))
-        self.dev_new = np.abs(wrap(self.pn - self.road_heading))
+        self.cp, self.sp = cp, sp
+        #: signed heading deviation from the road direction now / after the step (left positive)
+        self.dev_s0 = wrap(psi - self.road_heading)
+        self.dev_s = wrap(self.pn - self.road_heading)
+        self.dev_now = np.abs(self.dev_s0)
+        self.dev_new = np.abs(self.dev_s)
 
     @cached_property
     def boxes(self) -> dict[str, np.ndarray]:
@@ -127,9 +133,10 @@ class MaskState:
         # forwards (R the turning radius at full lock), + one step of drift along the old heading per step of turning
         # lag, and 5 cm
         rh = self.road_heading
-        dev = wrap(self.pn - rh)[..., None]
-        side = (TURN_RADIUS * (1.0 - np.cos(dev)) + self.vdt[..., None] * np.abs(np.sin(dev)) + 0.05) * np.sign(dev)
-        fwd = TURN_RADIUS * np.abs(np.sin(dev))
+        dev = self.dev_s[..., None]
+        asin = np.abs(np.sin(dev))
+        side = (TURN_RADIUS * (1.0 - np.cos(dev)) + self.vdt[..., None] * asin + 0.05) * np.sign(dev)
+        fwd = TURN_RADIUS * asin
         sx = fwd * math.cos(rh) - side * math.sin(rh)
         sy = fwd * math.sin(rh) + side * math.cos(rh)
         ax, ay = ROAD_LOOKAHEAD * math.cos(rh), ROAD_LOOKAHEAD * math.sin(rh)
@@ -146,13 +153,18 @@ def constraint_a(ms: MaskState) -> np.ndarray:
     rear corner out a little), or, if none does, those that leave it least off."""
     b, road, dt = ms.boxes, ms.road, ms.step_length
     px, py, qx, qy, ax, ay, dl, dw = (b[k] for k in ("px", "py", "qx", "qy", "ax", "ay", "dl", "dw"))
-    ok_a = road.on_road(np.concatenate([px, qx, qx + ax], -1), np.concatenate([py, qy, qy + ay], -1)).all(-1)
-    cur = ms.pose
-    cc, cs = np.cos(cur[:, 2:3]), np.sin(cur[:, 2:3])
+    cc, cs = ms.cp, ms.sp  # cos, sin of the current headings
     dl0, dw0 = dl[:, 0], dw[:, 0]  # [L, 4]
-    e0 = road.off_road_distance(cur[:, :1] + dl0 * cc - dw0 * cs, cur[:, 1:2] + dl0 * cs + dw0 * cc).sum(-1)
-    off_now = np.flatnonzero(e0 > 0.0)
+    cx, cy = ms.x + dl0 * cc - dw0 * cs, ms.y + dl0 * cs + dw0 * cc  # the current box's corners
+    # one on-road test of every predicted, straightened and look-ahead corner [L, A, 12] and the 4 current corners
+    # (a corner on the road is exactly a corner 0 m off it, Road.off_road_distance)
+    qxa, qya = np.concatenate([px, qx, qx + ax], -1), np.concatenate([py, qy, qy + ay], -1)
+    n = len(cx)
+    on = road.on_road(np.concatenate([qxa.reshape(n, -1), cx], -1), np.concatenate([qya.reshape(n, -1), cy], -1))
+    ok_a = on[:, :-4].reshape(qxa.shape).all(-1)
+    off_now = np.flatnonzero(~on[:, -4:].all(-1))
     if len(off_now):
+        e0 = road.off_road_distance(cx[off_now], cy[off_now]).sum(-1)  # [k] the off-road extent now
         e1 = road.off_road_distance(px[off_now], py[off_now]).sum(-1)  # [k, 23]
         ex, ey, ep, ev = (a_[off_now] for a_ in (ms.xn, ms.yn, ms.pn, ms.v))
         for _ in range(RECOVERY_STEPS - 1):
@@ -162,7 +174,7 @@ def constraint_a(ms: MaskState) -> np.ndarray:
         ce, se = np.cos(ep)[..., None], np.sin(ep)[..., None]
         dlk, dwk = dl[off_now], dw[off_now]
         ek = road.off_road_distance(ex[..., None] + dlk * ce - dwk * se, ey[..., None] + dlk * se + dwk * ce).sum(-1)
-        back = (e1 < e0[off_now, None] - 1e-6) | ((ek < e0[off_now, None] - 1e-6) & (e1 <= e0[off_now, None] + 0.02))
+        back = (e1 < e0[:, None] - 1e-6) | ((ek < e0[:, None] - 1e-6) & (e1 <= e0[:, None] + 0.02))
         least = e1 <= e1.min(1, keepdims=True) + 1e-9
         ok_a[off_now] = np.where(back.any(1, keepdims=True), back, least)
     return ok_a
@@ -171,7 +183,7 @@ def constraint_a(ms: MaskState) -> np.ndarray:
 def constraint_b(ms: MaskState) -> np.ndarray:
     """(b) no reversing: no braking at standstill; no accelerating beyond ``v_max``."""
     v = ms.v
-    return ~((_ACC[None] < 0) & (v <= 1e-3)) & ~((_ACC[None] > 0) & (v >= ms.v_max - 1e-6))
+    return ~(_BRAKES & (v <= 1e-3)) & ~(_ACCELERATES & (v >= ms.v_max - 1e-6))
 
 
 def constraint_c(ms: MaskState) -> np.ndarray:
@@ -182,20 +194,17 @@ def constraint_c(ms: MaskState) -> np.ndarray:
 def constraint_d(ms: MaskState) -> np.ndarray:
     """(d) lane-change cool-down: within ``LANE_CHANGE_COOLDOWN`` s of a lane change only straightening steering."""
     cool = (ms.lc_timer < LANE_CHANGE_COOLDOWN)[:, None]
-    return ~(cool & (_STEER[None] != 0) & (ms.dev_new > ms.dev_now + 1e-9))
+    return ~(cool & _STEERS & (ms.dev_new > ms.dev_now + 1e-9))
 
 
 def constraint_f(ms: MaskState) -> np.ndarray:
     """(f) lateral safety: no heading towards a vehicle beside (now or soon, :func:`side_occupancy`) unless turning
     away from it (beyond the paper)."""
     side = side_occupancy(ms.world, len(ms.pose), ms.road_heading, ms.road.lane_width)  # [L, 2] (right, left)
-    dev_s = wrap(ms.pn - ms.road_heading)  # signed, left positive
-    dev_s0 = wrap(ms.psi - ms.road_heading)
-    ok = np.ones((len(ms.pose), N_ACTIONS), dtype=bool)
-    for k, sgn in ((0, -1.0), (1, 1.0)):
-        towards = (sgn * dev_s > 1e-9) & (sgn * dev_s >= sgn * dev_s0 - 1e-9)
-        ok &= ~(side[:, k : k + 1] & towards)
-    return ok
+    dev_s, dev_s0 = ms.dev_s, ms.dev_s0  # signed, left positive
+    right = (-dev_s > 1e-9) & (-dev_s >= -dev_s0 - 1e-9)
+    left = (dev_s > 1e-9) & (dev_s >= dev_s0 - 1e-9)
+    return ~((side[:, 0:1] & right) | (side[:, 1:2] & left))
 
 
 #: constraint letter -> function ``(MaskState) -> legal [L, 23]``
@@ -250,15 +259,16 @@ def side_occupancy(world: World, n_rows: int, road_heading: float, lane_width: f
         return out
     rh = road_heading
     cr, sr = math.cos(rh), math.sin(rh)
-    veh = w[:, Kin.KIND] != NodeKind.PED
-    dx, dy = w[None, :, Kin.X] - w[:na, None, Kin.X], w[None, :, Kin.Y] - w[:na, None, Kin.Y]
+    x, y, ln = w[:, Kin.X], w[:, Kin.Y], w[:, Kin.LENGTH]
+    dx, dy = x[None, :] - x[:na, None], y[None, :] - y[:na, None]
     lon, lat = dx * cr + dy * sr, -dx * sr + dy * cr
     vlon = w[:, Kin.SPEED] * np.cos(w[:, Kin.HEADING] - rh)
     end = lon + (vlon[None, :] - vlon[:na, None]) * LATERAL_HORIZON
     closest = np.where(np.sign(lon) != np.sign(end), 0.0, np.minimum(np.abs(lon), np.abs(end)))
-    overlap = closest < 0.5 * (w[:na, None, Kin.LENGTH] + w[None, :, Kin.LENGTH]) + LATERAL_MARGIN
+    alat = np.abs(lat)
     lw = lane_width
-    beside = veh[None, :] & overlap & (np.abs(lat) >= 0.25 * lw) & (np.abs(lat) < 1.5 * lw)
+    beside = ((closest < 0.5 * (ln[:na, None] + ln[None, :]) + LATERAL_MARGIN) & (alat >= 0.25 * lw) & (alat < 1.5 * lw)
+              & (w[:, Kin.KIND] != NodeKind.PED)[None, :])
     beside[np.arange(na), np.arange(na)] = False
     out[:, 0] = (beside & (lat < 0)).any(1)
     out[:, 1] = (beside & (lat > 0)).any(1)
