@@ -143,9 +143,9 @@ def solved(algorithm, iterations, seeds, **kwargs):
     return out
 
 
-#: seeds of the rate tests in the suite (the suite's time budget); benchmarks/ladder_rates.py runs 5 (CPPO 5 / 5, DRS-PPO 5 / 5 at 55
-#: iterations in both ratio modes; docs/learner.md has the table)
-CPPO_SEEDS, DRS_SEEDS = (0,), (0, 1)
+#: seeds of the rate tests in the suite, one each (the suite's time budget); benchmarks/ladder_rates.py runs 5 (CPPO 5 / 5,
+#: DRS-PPO 5 / 5 at 55 iterations in both ratio modes; docs/learner.md has the table)
+CPPO_SEEDS, DRS_SEEDS = (0,), (0,)
 #: DRS-PPO's ladder budget: CPPO's (at the earlier 25 iterations DRS-PPO solved 2 of 5 seeds, the rest still crashing
 #: or standing still: a budget shortfall, not a broken learner)
 DRS_ITERATIONS = 55
