@@ -181,3 +181,37 @@ def test_shipped_specs_match_their_nets(name):
     assert math.isclose(s.road_heading, 0.0) and s.step_length == 0.1
     assert s.eval_offset == 10_000 * SCENARIOS.index(name) and EVAL_SEEDS[name][0] == 1_000_000 + s.eval_offset
     assert s.scenario.horizon == s.horizon and dict(s.scenario.defaults) == dict(s.defaults)
+
+
+def test_annotator_reads_the_road_of_its_parent_env(spec):
+    """``make_env(scen, transforms=[DCZRiskAnnotator()])`` measures lanes in the scenario's 3.5 m, not the 3.2 m
+    default: the lead-braking event of a node 1.7 m off the ego lane centre fires (inside 3.5 / 2) only then."""
+    import torch
+    from tensordict import TensorDict
+
+    from drs_torchrl.contract import KIN_FEATURES, NodeKind
+    from drs_torchrl.envs import make_env
+    from drs_torchrl.transforms import DCZRiskAnnotator
+
+    kin = torch.zeros(1, 2, KIN_FEATURES)  # a hard-braking car 20 m ahead, 1.7 m off the ego lane centre
+    kin[..., Kin.LENGTH], kin[..., Kin.WIDTH], kin[..., Kin.KIND] = 4.5, 1.8, NodeKind.AV
+    kin[0, 0, Kin.SPEED], kin[0, 1, Kin.SPEED] = 10.0, 10.0
+    kin[0, 1, Kin.X], kin[0, 1, Kin.Y], kin[0, 1, Kin.LAT_OFFSET], kin[0, 1, Kin.ACCEL] = 20.0, 1.7, 1.7, -6.0
+    td = TensorDict({"agents": {"observation": {"kinematics": kin, "node_mask": kin[..., Kin.KIND] > 0}}})
+
+    def lead_braking(ann):
+        return bool(ann(td.clone())["agents", "events"][0, 0])
+
+    loose = DCZRiskAnnotator()
+    assert (loose.lane_width, loose.road_heading) == (3.2, 0.0) and not lead_braking(loose)  # no env: the default
+    env = make_env(NAME, n_av=2, horizon=10, transforms=[DCZRiskAnnotator(), DCZRiskAnnotator(lane_width=3.0)])
+    try:
+        followed, explicit = env.transform[0], env.transform[1]
+        assert (followed.lane_width, followed.road_heading) == (spec.lane_width, spec.road_heading)
+        assert followed.events[0].bounds["abs_lat"][1] == pytest.approx(0.5 * spec.lane_width)
+        assert explicit.lane_width == 3.0  # an explicit value wins, even one the env disagrees with
+        assert lead_braking(followed) and not lead_braking(explicit)
+        out = env.reset(seed=eval_seeds(NAME, 1)[0])
+        assert out["agents", "risk"].shape == (2, 1) and followed.lane_width == spec.lane_width
+    finally:
+        env.close()

@@ -139,19 +139,16 @@ def reward_ranking(scenario: str, seeds: Sequence[int], *, policies: Sequence[st
     """
     from drs_torchrl.envs import make_env
     from drs_torchrl.envs.reference import HoldPolicy, LookAheadDriver
-    from drs_torchrl.envs.scenarios import scenario_spec
     from drs_torchrl.evaluation.runner import env_step_length
     from drs_torchrl.transforms import DCZRiskAnnotator
 
     bad = [p for p in policies if p not in RANKING_POLICIES]
     if bad:
         raise ValueError(f"unknown ranking policies {bad}; choose from {RANKING_POLICIES}")
-    spec = scenario_spec(scenario)
-    ann = dict(lane_width=spec.lane_width, road_heading=spec.road_heading)
 
-    def build(**extra):
+    def build(**extra):  # the annotator reads the scenario's lane width and road heading from the env
         return make_env(scenario, n_av=n_av, decision_interval=decision_interval,
-                        transforms=[DCZRiskAnnotator(**ann)], **{**env_kwargs, **extra})
+                        transforms=[DCZRiskAnnotator()], **{**env_kwargs, **extra})
 
     env = build()  # libsumo holds one simulation per process: SUMO's driver gets its own env afterwards
     dt = env_step_length(env)  # the decision step (s)

@@ -157,9 +157,9 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None, train
         env_kw["constraints"] = tuple(str(c) for c in _plain(constraints))
     env_kw.update(cfg_kwargs(cfg_get(cfg, "env.kwargs")))
     scenario = str(cfg_get(cfg, "env.scenario", "lveb"))
-    spec = scenario_spec(scenario)  # the road the annotator measures lanes in (unless cfg.risk sets it)
-    road = {"lane_width": spec.lane_width, "road_heading": spec.road_heading}
-    transforms = [functools.partial(DCZRiskAnnotator, **{**road, **cfg_kwargs(cfg_get(cfg, "risk"))})]
+    scenario_spec(scenario)  # an unknown scenario fails here, before any SUMO starts
+    # the annotator reads the scenario's lane width and road heading from its env (unless cfg.risk sets them)
+    transforms = [functools.partial(DCZRiskAnnotator, **cfg_kwargs(cfg_get(cfg, "risk")))]
     if get_algorithm(algorithm).uses_alpha:
         transforms.append(functools.partial(AlphaScheduler, **cfg_kwargs(cfg_get(cfg, "alpha"))))
     return EnvFactory(
