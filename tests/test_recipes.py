@@ -6,6 +6,7 @@ a short LVEB horizon. Resume: 4 iterations in one go, or 2 + resume for 2, give 
 
 import json
 import os
+import struct
 import subprocess
 import sys
 from pathlib import Path
@@ -26,7 +27,9 @@ PPO_TINY = ["optim.epochs=1", "optim.minibatch_size=40"]
 
 
 def run(script, run_dir, *overrides, check=True):
-    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "PYTHONWARNINGS": "ignore"}
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "PYTHONWARNINGS": "ignore",
+           # the recipes import the package of this source tree (as the tests do), not whichever one is installed
+           "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), *filter(None, [os.environ.get("PYTHONPATH")])])}
     cmd = [sys.executable, str(RECIPES / script), f"hydra.run.dir={run_dir}", *overrides]
     proc = subprocess.run(cmd, cwd=run_dir.parent, env=env, capture_output=True, text=True, timeout=300)
     if check and proc.returncode != 0:
@@ -80,11 +83,77 @@ def test_drs_ppo_end_to_end(trained):
     assert len(list((run_dir / "wandb").glob("offline-run-*"))) == 1
 
 
+def wandb_history(run_file):
+    """The history rows of an offline ``run-*.wandb`` file, read with wandb's own record schema (the file is a
+    LevelDB-style log of 32 KiB blocks of ``wandb_internal_pb2.Record`` chunks after a 7-byte header)."""
+    from wandb.proto import wandb_internal_pb2 as pb
+
+    data, block, pos, chunks, buf = run_file.read_bytes(), 32768, 7, [], b""
+    assert data[:4] == b":W&B"
+    while pos + 7 <= len(data):
+        if block - pos % block < 7:  # block trailer
+            pos += block - pos % block
+            continue
+        _, length, kind = struct.unpack("<IHB", data[pos:pos + 7])
+        chunk, pos = data[pos + 7:pos + 7 + length], pos + 7 + length
+        if kind == 1:  # full
+            chunks.append(chunk)
+        elif kind in (2, 3):  # first, middle
+            buf = (buf if kind == 3 else b"") + chunk
+        elif kind == 4:  # last
+            chunks.append(buf + chunk)
+    rows = []
+    for raw in chunks:
+        rec = pb.Record()
+        rec.ParseFromString(raw)
+        if rec.WhichOneof("record_type") == "history":
+            rows.append({item.key or "/".join(item.nested_key): json.loads(item.value_json) for item in rec.history.item})
+    return rows
+
+
+def test_drs_ppo_logs_evaluation_media_to_the_offline_wandb_run(trained):
+    """The final evaluation's table, GIF and collision-type shares are in the offline W&B run (its .wandb file
+    and files/media/), and the run's end names them and the command that evaluates the checkpoint."""
+    from PIL import Image
+
+    _, runs = trained
+    run_dir, proc = runs["drs_ppo"]
+    (wb,) = (run_dir / "wandb").glob("offline-run-*")
+    rows = wandb_history(next(wb.glob("run-*.wandb")))
+    media = next(r for r in rows if "eval/summary/_type" in r)  # the media are logged in one row
+    logged = {k: v for r in rows for k, v in r.items()}  # TorchRL logs each scalar in a row of its own
+    assert media["eval/summary/_type"] == "table-file" and media["eval/collision_types/_type"] == "table-file"
+    assert media["eval/episode/_type"] == "video-file" and media["eval/episode/path"].endswith(".gif")
+    ev = json.loads((run_dir / "eval.json").read_text())
+    table = json.loads((wb / "files" / media["eval/summary/path"]).read_text())
+    assert table["columns"] == ["metric", "label", "value"]
+    values = {row[0]: row[2] for row in table["data"]}
+    assert values["cr"] == pytest.approx(ev["summary"]["cr"]) and values["episodes"] == 2
+    gif = Image.open(wb / "files" / media["eval/episode/path"])
+    assert gif.format == "GIF" and gif.size == (480, 160) and 2 <= gif.n_frames <= 60
+    assert (run_dir / "media" / "eval_000160.gif").read_bytes() == (wb / "files" / media["eval/episode/path"]).read_bytes()
+    # collision-type shares: scalars in the W&B history and in history.jsonl, a table, and eval.json
+    kinds = ("av_av", "bv_ahead", "bv_side", "ped")
+    shares = {k: logged[f"eval/collision_share/{k}"] for k in kinds}
+    assert shares == pytest.approx(ev["collision_shares"]) and history(run_dir)[-1]["eval/collision_share/ped"] == shares["ped"]
+    counts = json.loads((wb / "files" / media["eval/collision_types/path"]).read_text())
+    assert [row[0] for row in counts["data"]] == list(kinds)
+    total = sum(row[1] for row in counts["data"])
+    assert sum(shares.values()) == pytest.approx(1.0 if total else 0.0)
+    assert all(row[2] == pytest.approx(row[1] / total if total else 0.0) for row in counts["data"])
+    # the end of the run: checkpoint, W&B run, GIF and the evaluation command
+    last = run_dir / "checkpoints" / "last.pt"
+    assert f"W&B run:    {wb}" in proc.stdout and f"GIF:        {run_dir / 'media' / 'eval_000160.gif'}" in proc.stdout
+    assert f"evaluate:   python recipes/evaluate.py 'checkpoints=[{last}]' episodes=200" in proc.stdout
+
+
 def test_cppo_end_to_end(trained):
     _, runs = trained
     run_dir, proc = runs["cppo"]
     _check_run(run_dir, proc, "cppo")
     assert (run_dir / "cppo_lveb_s0" / "scalars" / "train" / "task_return.csv").is_file()
+    assert (run_dir / "media" / "eval_000160.gif").is_file()  # the GIF whatever the backend
+    assert (run_dir / "cppo_lveb_s0" / "scalars" / "eval" / "collision_share" / "bv_ahead.csv").is_file()
 
 
 def test_evaluate_reads_checkpoints(trained):
@@ -145,8 +214,9 @@ def test_resume_gives_identical_parameters(tmp_path):
 
 
 def test_ppo_lag_end_to_end(tmp_path):
-    proc = run("ppo_lag.py", tmp_path / "lag", *TINY, *PPO_TINY)
+    proc = run("ppo_lag.py", tmp_path / "lag", *TINY, *PPO_TINY, "eval.gif=false")
     _check_run(tmp_path / "lag", proc, "ppo_lag")
+    assert not (tmp_path / "lag" / "media").exists() and "GIF:        none" in proc.stdout  # eval.gif=false
     row = history(tmp_path / "lag")[-2]
     assert row["train/lagrange_multiplier"] >= 0.0 and row["train/mean_cost"] >= 0.0
 

@@ -38,6 +38,10 @@ resume: null            # path of a ckpt_*.pt of this algorithm to continue
 eval:
   episodes: 20          # evaluation episodes at the end of training (0 = skip); recipes/evaluate.py defaults to 200
   deterministic: true
+  gif: true             # the first evaluation episode as <run>/media/eval_<frames>.gif (and W&B eval/episode); false = off
+  gif_size: [480, 160]  # GIF pixels (width, height): downsampled, a few hundred kB
+  gif_fps: 4            # frames per second (a frame per 0.5 s decision: twice real time)
+  gif_max_frames: 60    # longer episodes keep this many evenly spaced frames
 progress: true          # tqdm bars
 torch_threads: 1
 hydra:

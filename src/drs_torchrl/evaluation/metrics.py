@@ -34,9 +34,10 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 
-from drs_torchrl.contract import Keys
+from drs_torchrl.contract import Keys, NodeKind
 
-__all__ = ["METRICS", "METRIC_LABELS", "EpisodeMetrics", "summarize"]
+__all__ = ["COLLISION_TYPES", "METRICS", "METRIC_LABELS", "EpisodeMetrics", "collision_counts", "collision_shares",
+           "summarize"]
 
 #: Metric names in table order (the paper's Table I, plus per-AV collision rate and end causes).
 #: the step length (s) the Reward metric is normalised to: the paper's (and the simulation's) 0.1 s step
@@ -220,3 +221,59 @@ def summarize(episodes: TensorDictBase | Iterable[Mapping[str, float]]) -> dict[
     out = {k: float(torch.nanmean(v)) if torch.isfinite(v).any() else float("nan") for k, v in columns.items()}
     out["episodes"] = n
     return out
+
+
+#: AV collisions by first contact (the env's ``collided_with`` / ``collided_ahead`` info): with another AV, with a
+#: background vehicle ahead of the AV (rear-end), beside or behind it (side-swipe, being hit), with a pedestrian.
+COLLISION_TYPES = ("av_av", "bv_ahead", "bv_side", "ped")
+
+
+def collision_counts(td: TensorDictBase, alive: torch.Tensor, info_key: NestedKey = ("next", *Keys.info)) -> dict[str, float]:
+    """AV collisions of a batch by type (:data:`COLLISION_TYPES`) and off-road exits, counted over ``alive`` AV-steps.
+
+    Args:
+        td: steps ``[..., A]``-shaped info under ``info_key`` (``collided``, ``collided_with``, optionally
+            ``collided_ahead`` and ``off_road``).
+        alive: bool ``[..., A]``: the AV-steps that count (alive and not padding).
+        info_key: where the per-step info lives.
+
+    Returns:
+        ``{type: count}`` for every collision type, plus ``"off_road"`` when the info has it; ``{}`` when the info
+        has no ``collided`` / ``collided_with`` entry.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from drs_torchrl.evaluation.metrics import collision_counts
+        >>> info = {"collided": torch.tensor([[True, True]]), "collided_with": torch.tensor([[2, 3]]),
+        ...         "collided_ahead": torch.tensor([[True, False]])}
+        >>> collision_counts(TensorDict({"next": {"agents": {"info": info}}}, [1]), torch.ones(1, 2, dtype=torch.bool))
+        {'av_av': 0.0, 'bv_ahead': 1.0, 'bv_side': 0.0, 'ped': 1.0}
+    """
+    got = {n: td.get((*info_key, n), None) for n in ("collided", "collided_with", "collided_ahead", "off_road")}
+    if got["collided"] is None or got["collided_with"] is None:
+        return {}
+    hit = got["collided"].reshape(alive.shape).bool() & alive
+    kind = got["collided_with"].reshape(alive.shape)
+    ahead = got["collided_ahead"].reshape(alive.shape).bool() if got["collided_ahead"] is not None else hit
+    out = {
+        "av_av": float((hit & (kind == NodeKind.AV)).sum()),
+        "bv_ahead": float((hit & (kind == NodeKind.BV) & ahead).sum()),
+        "bv_side": float((hit & (kind == NodeKind.BV) & ~ahead).sum()),
+        "ped": float((hit & (kind == NodeKind.PED)).sum()),
+    }
+    if got["off_road"] is not None:
+        out["off_road"] = float((got["off_road"].reshape(alive.shape).bool() & alive).sum())
+    return out
+
+
+def collision_shares(counts: Mapping[str, float]) -> dict[str, float]:
+    """The share of each collision type among all collisions (0 for every type when there was none).
+
+    Examples:
+        >>> from drs_torchrl.evaluation.metrics import collision_shares
+        >>> collision_shares({"av_av": 1.0, "bv_ahead": 3.0, "bv_side": 0.0, "ped": 0.0, "off_road": 2.0})
+        {'av_av': 0.25, 'bv_ahead': 0.75, 'bv_side': 0.0, 'ped': 0.0}
+    """
+    total = sum(float(counts.get(t, 0.0)) for t in COLLISION_TYPES)
+    return {t: float(counts.get(t, 0.0)) / total if total > 0 else 0.0 for t in COLLISION_TYPES}

@@ -11,7 +11,7 @@ action of a Q-network). The evaluation seeds come from the environment's API
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
@@ -19,7 +19,7 @@ from tensordict import TensorDictBase, pad_sequence
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
-from drs_torchrl.evaluation.metrics import EpisodeMetrics, summarize
+from drs_torchrl.evaluation.metrics import EpisodeMetrics, collision_counts, summarize
 
 __all__ = ["EvaluationResult", "evaluate_policy", "evaluation_seeds", "env_step_length", "play_episode"]
 
@@ -59,12 +59,18 @@ def env_step_length(env: EnvBase, default: float = 0.1) -> float:
 
 @dataclass
 class EvaluationResult:
-    """Per-episode metrics ``[E]``, their means, the seeds and the frames played."""
+    """Per-episode metrics ``[E]``, their means, the seeds, the frames played and the AV collisions by type.
+
+    ``collisions``: ``{type: count}`` over all episodes (:data:`~drs_torchrl.evaluation.metrics.COLLISION_TYPES`
+    plus ``off_road``; :func:`~drs_torchrl.evaluation.metrics.collision_shares` turns it into shares), empty when
+    the trajectories carry no collision info.
+    """
 
     episodes: TensorDictBase
     summary: dict[str, float]
     seeds: list[int]
     frames: int
+    collisions: dict[str, float] = field(default_factory=dict)
 
 
 def play_episode(env: EnvBase, policy: Callable, seed: int, max_steps: int = 100_000) -> TensorDictBase:
@@ -159,4 +165,9 @@ def evaluate_policy(
     per_episode = metrics(stacked)
     per_episode.set("seed", torch.tensor(seeds, dtype=torch.int64))
     summary = summarize(per_episode.exclude("seed"))
-    return EvaluationResult(per_episode, summary, seeds, frames)
+    alive = stacked.get(metrics.mask_key).bool().reshape(*stacked.batch_size, -1)
+    if (valid := stacked.get(_VALID, None)) is not None:
+        alive = alive & valid.bool().unsqueeze(-1)
+    info_key = metrics.collided_key[:-1] if isinstance(metrics.collided_key, tuple) else ()
+    collisions = collision_counts(stacked, alive, info_key) if info_key else {}
+    return EvaluationResult(per_episode, summary, seeds, frames, collisions)

@@ -14,9 +14,10 @@ import numpy as np
 import torch
 
 from drs_torchrl.evaluation import EvaluationResult, evaluate_policy, summary_markdown
-from drs_torchrl.training.algorithms import build_policy
+from drs_torchrl.training.algorithms import ALGORITHMS, build_policy
 from drs_torchrl.training.builders import cfg_get, make_env_factory
 from drs_torchrl.training.checkpoint import load_checkpoint, save_checkpoint
+from drs_torchrl.training.media import _gif_options, evaluation_gif, log_evaluation
 
 __all__ = ["seed_everything", "hydra_run_dir", "Checkpointer", "final_evaluation", "evaluate_checkpoint", "ReplayContents"]
 
@@ -92,25 +93,39 @@ def _print_summary(title: str, summary: Mapping[str, float]) -> str:
 
 def final_evaluation(cfg: Any, algorithm: str, actor: Any, run_dir: str | Path, run_logger: Any = None,
                      step: int = 0) -> EvaluationResult | None:
-    """Evaluates ``actor`` on ``cfg.eval.episodes`` evaluation seeds (0 skips), prints and writes the summary."""
+    """Evaluates ``actor`` on ``cfg.eval.episodes`` evaluation seeds (0 skips), prints and writes the summary.
+
+    Writes ``eval.md`` and ``eval.json`` (summary, seeds, collision types, media) in ``run_dir`` and logs the
+    summary (``eval/<metric>``) at ``step``; then the media of :mod:`drs_torchrl.training.media`: the collision-type
+    counts and shares, the first episode as ``media/eval_<step>.gif`` (unless ``cfg.eval.gif`` is false) and, with
+    W&B, the summary and collision tables and the GIF. Every recipe's evaluation goes through here.
+    """
     episodes = int(cfg_get(cfg, "eval.episodes", 0))
     if episodes <= 0:
         return None
+    gif_opts = _gif_options(cfg_get(cfg, "eval"))
+    run_dir = Path(run_dir)
+    label = ALGORITHMS[algorithm].label if algorithm in ALGORITHMS else algorithm
+    gif = None
     env = make_env_factory(cfg, algorithm)()
     try:
         res = evaluate_policy(env, actor, episodes=episodes, deterministic=bool(cfg_get(cfg, "eval.deterministic", True)),
                               progress=bool(cfg_get(cfg, "progress", True)))
+        if gif_opts["gif"]:  # the first evaluation episode again (deterministic), drawn
+            gif = evaluation_gif(env, actor, res.seeds[0], run_dir / "media" / f"eval_{int(step):06d}.gif",
+                                 title=f"{label} {cfg_get(cfg, 'env.scenario')}", size=gif_opts["size"],
+                                 fps=gif_opts["fps"], max_frames=gif_opts["max_frames"])
     finally:
         env.close()
     title = f"{algorithm} on {cfg_get(cfg, 'env.scenario')} (seed {cfg_get(cfg, 'seed')}), {len(res.seeds)} evaluation episodes"
     table = _print_summary(title, res.summary)
-    run_dir = Path(run_dir)
     (run_dir / "eval.md").write_text(table + "\n")
+    media = log_evaluation(run_logger, res, step=step, gif=gif)  # eval/<metric>, collision types, W&B media
     (run_dir / "eval.json").write_text(json.dumps({"algorithm": algorithm, "scenario": cfg_get(cfg, "env.scenario"),
-                                                   "seed": cfg_get(cfg, "seed"), "summary": res.summary,
-                                                   "seeds": res.seeds}, indent=2) + "\n")
-    if run_logger is not None:
-        run_logger.log({f"eval/{k}": v for k, v in res.summary.items()}, step=step)
+                                                   "seed": cfg_get(cfg, "seed"), "step": step, "summary": res.summary,
+                                                   "seeds": res.seeds, "collisions": media["collisions"],
+                                                   "collision_shares": media["collision_shares"],
+                                                   "media": {"gif": str(gif) if gif else None}}, indent=2) + "\n")
     return res
 
 

@@ -88,6 +88,9 @@ def validate_run_config(cfg: Any) -> None:
             raise ValueError(f"env.{exc}") from None
     if cfg_get(cfg, "optim.max_bad_steps") is not None:
         _int(cfg, "optim.max_bad_steps", minimum=1, fix="it is the number of non-finite steps in a row tolerated, e.g. 3.")
+    from drs_torchrl.training.media import _gif_options
+
+    _gif_options(cfg_get(cfg, "eval"))  # eval.gif* (the evaluation GIF): refused now, not after training
 
 
 def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:

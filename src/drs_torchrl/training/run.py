@@ -24,6 +24,7 @@ from drs_torchrl.training.algorithms import ALGORITHMS, AlgorithmSpec, get_algor
 from drs_torchrl.training.builders import _plain, cfg_get, cfg_kwargs
 from drs_torchrl.training.checkpoint import load_checkpoint
 from drs_torchrl.training.collector import make_collector, seed_iteration
+from drs_torchrl.training.media import run_summary
 from drs_torchrl.training.recipe import Checkpointer, final_evaluation, hydra_run_dir, seed_everything
 from drs_torchrl.training.reliability import INTERRUPT, check_resume, continue_history, validate_run_config
 from drs_torchrl.training.stats import parameter_norms
@@ -49,7 +50,9 @@ class Run:
     * :meth:`batches` yields ``(iteration, batch)``, seeding every batch from ``(cfg.seed, iteration)``.
     * :meth:`end_iteration` logs (adding parameter norms, frames and frame rates), checkpoints at the interval,
       advances the progress bar, and after a signal checkpoints and exits with the resume command.
-    * :meth:`finish` writes ``last.pt``, runs the final evaluation (``cfg.eval``) and closes the logger.
+    * :meth:`finish` writes ``last.pt``, runs the final evaluation (``cfg.eval``, with its media: GIF, tables,
+      collision types), closes the logger and prints where the checkpoint, the W&B run and the GIF are and the
+      command that evaluates the checkpoint (:func:`~drs_torchrl.training.media.run_summary`).
 
     Attributes:
         cfg: the run config.
@@ -76,6 +79,11 @@ class Run:
         (2, 20, ['ckpt_000001.pt', 'ckpt_000002.pt'])
         >>> last = run.finish(actor)  # doctest: +ELLIPSIS
         checkpoint: .../checkpoints/last.pt
+        run finished (cppo): ...
+          checkpoint: .../checkpoints/last.pt
+          W&B run:    none (logger.backend is not wandb)
+          GIF:        none (no final evaluation, or eval.gif=false)
+          evaluate:   python recipes/evaluate.py 'checkpoints=[.../checkpoints/last.pt]' episodes=200
     """
 
     def __init__(self, cfg: Any, algorithm: AlgorithmSpec, run_dir: Path, logger: Any, start_iter: int,
@@ -205,5 +213,7 @@ class Run:
         last = self.checkpointer.save(self.n_iters, self.frames, name="last.pt")
         print(f"checkpoint: {last}", flush=True)
         final_evaluation(self.cfg, self.algorithm.name, actor, self.dir, self.logger, step=self.frames)
+        summary = run_summary(self.dir, last, self.logger, algorithm=self.algorithm.name)  # before W&B closes
         self.logger.close()
+        print(summary, flush=True)
         return last

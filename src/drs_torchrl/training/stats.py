@@ -17,8 +17,8 @@ from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.collectors.utils import split_trajectories
 
-from drs_torchrl.contract import Keys, NodeKind
-from drs_torchrl.evaluation.metrics import EpisodeMetrics
+from drs_torchrl.contract import Keys
+from drs_torchrl.evaluation.metrics import EpisodeMetrics, collision_counts
 from drs_torchrl.training.guard import StepGuard
 
 __all__ = ["LossAverager", "TrainingStats", "optimise_epochs", "parameter_norms"]
@@ -108,22 +108,8 @@ class TrainingStats:
     def _collision_types(self, batch: TensorDictBase, alive: torch.Tensor) -> dict[str, float]:
         """Counts of this batch's AV collisions by contact (AV-AV, AV-BV ahead, AV-BV beside/behind, AV-pedestrian)
         and of off-road exits, from the env's ``collided_with`` / ``collided_ahead`` / ``off_road`` info."""
-        info = self.speed_key[:-1]
-        got = {n: batch.get((*info, n), None) for n in ("collided", "collided_with", "collided_ahead", "off_road")}
-        if got["collided"] is None or got["collided_with"] is None:
-            return {}
-        hit = got["collided"].reshape(alive.shape).bool() & alive
-        kind = got["collided_with"].reshape(alive.shape)
-        ahead = got["collided_ahead"].reshape(alive.shape).bool() if got["collided_ahead"] is not None else hit
-        out = {
-            "train/coll_av_av": float((hit & (kind == NodeKind.AV)).sum()),
-            "train/coll_bv_ahead": float((hit & (kind == NodeKind.BV) & ahead).sum()),
-            "train/coll_bv_side": float((hit & (kind == NodeKind.BV) & ~ahead).sum()),
-            "train/coll_ped": float((hit & (kind == NodeKind.PED)).sum()),
-        }
-        if got["off_road"] is not None:
-            out["train/off_road"] = float((got["off_road"].reshape(alive.shape).bool() & alive).sum())
-        return out
+        counts = collision_counts(batch, alive, self.speed_key[:-1])
+        return {(f"train/{k}" if k == "off_road" else f"train/coll_{k}"): v for k, v in counts.items()}
 
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """Statistics of one collected batch (also feeds the recent-episode window)."""
