@@ -33,6 +33,7 @@ def main():
     ap.add_argument("--seeds", nargs="+", type=int, default=list(range(5)))
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results" / "ladder_rates.jsonl")
     ap.add_argument("--summary-only", action="store_true")
+    ap.add_argument("--no-progress", action="store_true", help="no overall progress bar")
     a = ap.parse_args()
     torch.set_num_threads(1)
     a.out.parent.mkdir(parents=True, exist_ok=True)
@@ -41,22 +42,25 @@ def main():
         for line in a.out.read_text().splitlines():
             r = json.loads(line); done[(r["variant"], r["seed"])] = r
     if not a.summary_only:
-        for v in a.variants:
+        from drs_torchrl.evaluation import progress_bar
+
+        todo = [(v, s) for v in a.variants for s in a.seeds if (v, s) not in done]
+        bar = progress_bar(len(todo), "ladder rates", unit="seed", enabled=not a.no_progress)  # one bar, with ETA
+        for v, s in todo:
             alg, iters, over = VARIANTS[v]
-            for s in a.seeds:
-                if (v, s) in done:
-                    continue
-                t = time.time()
-                patch = L.break_safety_stream if "BREAK_SAFETY" in over else None
-                actor, logs = L.train(alg, iters, seed=s, overrides=[o for o in over if o != "BREAK_SAFETY"],
-                                      patch_loss=patch)
-                res = L.score(alg, actor)
-                r = {"variant": v, "seed": s, "iterations": iters, "overrides": over, **res,
-                     "entropy": logs[-1].get("loss/entropy"), "wall_s": round(time.time() - t, 1)}
-                done[(v, s)] = r
-                with open(a.out, "a") as f:
-                    f.write(json.dumps(r) + "\n")
-                print(json.dumps(r), flush=True)
+            t = time.time()
+            patch = L.break_safety_stream if "BREAK_SAFETY" in over else None
+            actor, logs = L.train(alg, iters, seed=s, overrides=[o for o in over if o != "BREAK_SAFETY"],
+                                  patch_loss=patch)
+            res = L.score(alg, actor)
+            r = {"variant": v, "seed": s, "iterations": iters, "overrides": over, **res,
+                 "entropy": logs[-1].get("loss/entropy"), "wall_s": round(time.time() - t, 1)}
+            done[(v, s)] = r
+            with open(a.out, "a") as f:
+                f.write(json.dumps(r) + "\n")
+            bar.write(json.dumps(r))
+            bar.update(1)
+        bar.close()
     by = {}
     for (v, s), r in sorted(done.items()):
         by.setdefault(v, []).append(r)

@@ -158,18 +158,24 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "learnability")
     ap.add_argument("--summary-only", action="store_true")
+    ap.add_argument("--no-progress", action="store_true", help="no overall progress bar")
     ap.add_argument("--eval", nargs=2, metavar=("CKPT", "EPISODES"), help=argparse.SUPPRESS)
     ap.add_argument("extra", nargs="*", help="further recipe overrides for every cell, e.g. loss.ratio_mode=hybrid")
     a = ap.parse_args()
     if a.eval:
         return evaluate(a.eval[0], int(a.eval[1]))
     if not a.summary_only:
+        from drs_torchrl.evaluation import progress_bar
+
         cells = [(r, al, s) for r in a.rungs for al in a.algorithms for s in a.seeds]
+        bar = progress_bar(len(cells), "learnability", unit="cell", enabled=not a.no_progress)  # one bar, with ETA
         with ThreadPoolExecutor(max(1, a.jobs)) as pool:
             for res in pool.map(lambda c: run_cell(a.out, *c, a.frames, a.episodes, a.extra), cells):
                 v = res["validation"]
-                print(f"{res['rung']} {res['algorithm']} s{res['seed']}: greedy CR {v['cr']:.1f} % AS {v['as']:.1f} "
-                      f"({res['wall_s']:.0f} s)", flush=True)
+                bar.write(f"{res['rung']} {res['algorithm']} s{res['seed']}: greedy CR {v['cr']:.1f} % AS "
+                          f"{v['as']:.1f} ({res['wall_s']:.0f} s)")
+                bar.update(1)
+        bar.close()
     summarize(a.out)
 
 

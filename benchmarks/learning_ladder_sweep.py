@@ -2,7 +2,8 @@
 
 Usage: python benchmarks/learning_ladder_sweep.py '{"alg": "cppo", "iters": 55, "seed": 1, "old": true, "env": {...}}'
 (alg: cppo | drs_ppo; gamma: per-step discount; env: BrakeOrCrashEnv kwargs; every: log stride; overrides: Hydra
-overrides of the recipe config, e.g. ["loss.ratio_mode=hybrid", "loss.head_weights=none"]). It trains through the
+overrides of the recipe config, e.g. ["loss.ratio_mode=hybrid", "loss.head_weights=none"]; progress: false hides
+the progress bar over the iterations). It trains through the
 recipes' own config, Run and update (tests/test_learning_ladder.py's train()).
 Prints per-iteration batch statistics (dead share, live/dead advantages and values, collisions) and the result.
 """
@@ -36,10 +37,20 @@ def hook_stats(rec):
         rec.append(d)
     return hook
 
-def run(alg, iters, seed, env_kwargs, **kw):
+def run(alg, iters, seed, env_kwargs, progress=True, **kw):
+    from drs_torchrl.evaluation import progress_bar
+
     rec = []
+    bar = progress_bar(iters, f"{alg} s{seed}", unit="it", enabled=progress)  # one bar over the iterations, with ETA
+    stats = hook_stats(rec)
+
+    def hook(*args):
+        stats(*args)
+        bar.update(1)
+
     t = time.time()
-    actor, logs = L.train(alg, iters, seed=seed, env_kwargs=env_kwargs, hook=hook_stats(rec), **kw)
+    actor, logs = L.train(alg, iters, seed=seed, env_kwargs=env_kwargs, hook=hook, **kw)
+    bar.close()
     tt = time.time() - t
     res = L.score(alg, actor, env_kwargs)
     return res, tt, rec
@@ -49,7 +60,7 @@ if __name__ == "__main__":
     alg = cfg["alg"]; kw = {}
     if "gamma" in cfg: kw["gamma"] = cfg["gamma"]
     kw["overrides"] = cfg.get("overrides", [])  # recipe-config overrides, e.g. ["loss.ratio_mode=hybrid"]
-    res, tt, rec = run(alg, cfg["iters"], cfg["seed"], cfg.get("env"), **kw)
+    res, tt, rec = run(alg, cfg["iters"], cfg["seed"], cfg.get("env"), progress=cfg.get("progress", True), **kw)
     every = cfg.get("every", 5)
     for i, d in enumerate(rec):
         if i % every == every - 1 or i == 0:

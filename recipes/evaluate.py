@@ -15,7 +15,8 @@ drivers (drs_torchrl.evaluation.evaluate_reference: ``scripted`` = the look-ahea
 SUMO's own driver model moves the AVs, ``keep`` = every AV keeps its speed) as rows on the same evaluation seeds of
 every scenario evaluated (or of ``scenarios`` / ``scenario`` when no checkpoint is given; ``n_av`` AVs,
 ``env_kwargs`` forwarded to make_env). Each driver is one row (one "seed": the drivers are deterministic). Writes
-<stem>.md/.json/.csv and runs.json in the output dir and prints the table.
+<stem>.md/.json/.csv and runs.json in the output dir and prints the table. One overall progress bar counts every
+episode of every checkpoint and reference row, with its ETA (``progress=false`` turns it off).
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ def main(cfg: DictConfig) -> None:
         aggregate_seeds,
         evaluate_reference,
         markdown_table,
+        progress_bar,
         summary_markdown,
         write_results,
     )
@@ -69,28 +71,39 @@ def main(cfg: DictConfig) -> None:
             runs.append(r)
             name = label(r["algorithm"]) if "algorithm" in r else REFERENCE_NAMES[r["reference"]]
             grouped.setdefault(r["scenario"], {}).setdefault(name, []).append(r["summary"])
-    for path in (expand(cfg.checkpoints) if cfg.checkpoints or not (reference or cfg.get("from_runs")) else []):
+    paths = expand(cfg.checkpoints) if cfg.checkpoints or not (reference or cfg.get("from_runs")) else []
+    # one overall bar over every episode to play (the reference rows' scenarios are known up front unless they
+    # come from the checkpoints: then they join the total once the checkpoints are read)
+    ref_scenarios = [] if paths else list(cfg.scenarios) or ([cfg.scenario] if cfg.scenario else [])
+    bar = progress_bar((len(paths) + len(reference) * len(ref_scenarios)) * int(cfg.episodes), "evaluate",
+                       enabled=bool(cfg.progress))
+    for path in paths:
         res, ckpt = evaluate_checkpoint(path, episodes=int(cfg.episodes), scenario=cfg.scenario,
-                                        deterministic=bool(cfg.deterministic), progress=bool(cfg.progress),
+                                        deterministic=bool(cfg.deterministic), progress=bar,
                                         overrides=dict(cfg.overrides))
         c = ckpt["config"] or {}
         scenario = cfg.scenario or c.get("env", {}).get("scenario", "?")
         algo = label(ckpt["algorithm"])
-        print(summary_markdown(res.summary, title=f"{algo} seed {c.get('seed')} ({path})"), flush=True)
+        bar.write(summary_markdown(res.summary, title=f"{algo} seed {c.get('seed')} ({path})"))
         runs.append({"checkpoint": path, "algorithm": ckpt["algorithm"], "scenario": scenario, "seed": c.get("seed"),
                      "frames": ckpt["frames"], "episodes": len(res.seeds), "summary": res.summary})
         grouped.setdefault(scenario, {}).setdefault(algo, []).append(res.summary)
-    for scenario in list(grouped) or list(cfg.scenarios) or ([cfg.scenario] if cfg.scenario else []):
+    scenarios = list(grouped) or list(cfg.scenarios) or ([cfg.scenario] if cfg.scenario else [])
+    if reference and len(scenarios) != len(ref_scenarios):
+        bar.total += len(reference) * (len(scenarios) - len(ref_scenarios)) * int(cfg.episodes)
+        bar.refresh()
+    for scenario in scenarios:
         for d in reference:  # deterministic drivers: one row each, same seeds and metrics
             t = time.perf_counter()
             res = evaluate_reference(str(d), scenario, episodes=int(cfg.episodes), n_av=int(cfg.n_av),
-                                     progress=bool(cfg.progress), env_kwargs=env_kwargs)
+                                     progress=bar, env_kwargs=env_kwargs)
             wall = time.perf_counter() - t
-            print(summary_markdown(res.summary, title=f"{REFERENCE_NAMES[d]} on {scenario} ({len(res.seeds)} "
-                                                      f"episodes, {wall:.0f} s)"), flush=True)
+            bar.write(summary_markdown(res.summary, title=f"{REFERENCE_NAMES[d]} on {scenario} ({len(res.seeds)} "
+                                                          f"episodes, {wall:.0f} s)"))
             runs.append({"reference": str(d), "scenario": scenario, "episodes": len(res.seeds), "wall_s": wall,
                          "summary": res.summary})
             grouped.setdefault(scenario, {})[REFERENCE_NAMES[d]] = [res.summary]
+    bar.close()
     results = {s: {a: aggregate_seeds(v, confidence=float(cfg.confidence)) for a, v in by_a.items()}
                for s, by_a in grouped.items()}
     paths = write_results(results, out_dir, stem=cfg.stem)

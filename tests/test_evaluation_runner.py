@@ -52,3 +52,19 @@ def test_runner_matches_metrics_on_a_manual_rollout(env):
 def test_bad_seed_request():
     with pytest.raises(ValueError, match="n=0"):
         evaluation_seeds("lveb", 0)
+
+
+def test_an_outer_progress_bar_advances_per_episode_and_collisions_are_counted(env):
+    import io
+
+    from drs_torchrl.evaluation import progress_bar
+    from drs_torchrl.evaluation.metrics import COLLISION_TYPES
+
+    bar = progress_bar(5, "overall")
+    bar.fp = io.StringIO()  # tqdm's own stream, away from the test output
+    res = evaluate_policy(env, MaskedRandomPolicy(seed=0), episodes=2, progress=bar)
+    assert bar.n == 2 and bar.total == 5  # the caller's bar, one step per episode; no bar of its own
+    assert set(res.collisions) >= set(COLLISION_TYPES)
+    # a collision of an AV counts once, at its step: the counts of all types add up to the collided AVs (of 2)
+    collided_avs = round(float(res.episodes["cr_av"].sum()) / 100 * 2)
+    assert sum(res.collisions[t] for t in COLLISION_TYPES) == collided_avs

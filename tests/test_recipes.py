@@ -160,8 +160,11 @@ def test_evaluate_reads_checkpoints(trained):
     base, runs = trained
     out = base / "eval"
     ckpts = [str(runs[a][0] / "checkpoints" / "last.pt") for a in ("drs_ppo", "cppo")]
-    proc = run("evaluate.py", out, f"checkpoints=[{','.join(ckpts)}]", "episodes=3", "progress=false")
+    proc = run("evaluate.py", out, f"checkpoints=[{','.join(ckpts)}]", "episodes=3", "progress=true")
     assert "| LVEB | CR |" in proc.stdout
+    # one overall bar over both checkpoints' episodes (6), with its ETA; no bar per checkpoint
+    bar = proc.stderr.replace("\r", "\n")
+    assert "evaluate: 100%" in bar and "| 6/6 [" in bar and "evaluation:" not in bar
     res = json.loads((out / "results.json").read_text())
     assert set(res["lveb"]) == {"DRS-PPO", "CPPO"} and res["lveb"]["CPPO"]["cr"]["n"] == 1
     runs_json = json.loads((out / "runs.json").read_text())

@@ -6,7 +6,14 @@ Above ``objectives``/``data`` and below ``training`` and ``recipes``; nothing he
 from drs_torchrl.evaluation.aggregate import SeedStat, aggregate_seeds, t_interval
 from drs_torchrl.evaluation.figures import load_history, plot_training_curves
 from drs_torchrl.evaluation.metrics import METRIC_LABELS, METRICS, EpisodeMetrics, summarize
-from drs_torchrl.evaluation.runner import EvaluationResult, env_step_length, evaluate_policy, evaluation_seeds, play_episode
+from drs_torchrl.evaluation.runner import (
+    EvaluationResult,
+    env_step_length,
+    evaluate_policy,
+    evaluation_seeds,
+    play_episode,
+    progress_bar,
+)
 from drs_torchrl.evaluation.reference import REFERENCE_NAMES, evaluate_reference
 from drs_torchrl.evaluation.tables import (
     BETTER,
@@ -37,6 +44,7 @@ __all__ = [
     "markdown_table",
     "play_episode",
     "plot_training_curves",
+    "progress_bar",
     "read_results",
     "save_gif",
     "side_by_side",

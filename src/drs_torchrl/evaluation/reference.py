@@ -19,11 +19,11 @@ __all__ = ["REFERENCE_NAMES", "evaluate_reference"]
 REFERENCE_NAMES = {"scripted": "Scripted look-ahead", "sumo": "SUMO driver", "keep": "Keep speed"}
 
 
-def evaluate_reference(driver: str, scenario: str, *, episodes: int = 200, n_av: int = 2, progress: bool = False,
+def evaluate_reference(driver: str, scenario: str, *, episodes: int = 200, n_av: int = 2, progress: bool | Any = False,
                        env_kwargs: Mapping[str, Any] | None = None) -> EvaluationResult:
     """One reference driver on the first ``episodes`` evaluation seeds of ``scenario`` (``env_kwargs`` go to
     ``make_env``, e.g. scenario overrides, ``horizon`` or ``decision_interval``; the scripted rule plans for the
-    env's decision step).
+    env's decision step). ``progress``: as :func:`~drs_torchrl.evaluation.evaluate_policy`'s (a bool or a bar).
 
     Examples:
         >>> from drs_torchrl.evaluation.reference import evaluate_reference

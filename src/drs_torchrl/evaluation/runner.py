@@ -21,7 +21,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from drs_torchrl.evaluation.metrics import EpisodeMetrics, collision_counts, summarize
 
-__all__ = ["EvaluationResult", "evaluate_policy", "evaluation_seeds", "env_step_length", "play_episode"]
+__all__ = ["EvaluationResult", "evaluate_policy", "evaluation_seeds", "env_step_length", "play_episode", "progress_bar"]
 
 _VALID = ("collector", "mask")
 
@@ -44,6 +44,26 @@ def evaluation_seeds(scenario: str, n: int) -> list[int]:
             raise ValueError(f"the {scenario} evaluation set has {len(table)} seeds; asked for n={n}.")
         seeds = list(table[:n])
     return [int(s) for s in seeds]
+
+
+def progress_bar(total: int, desc: str, *, unit: str = "ep", enabled: bool = True) -> Any:
+    """One overall tqdm bar (with its ETA) for long work made of many parts: checkpoints x episodes, sweep cells.
+
+    Pass it as ``progress=`` to :func:`evaluate_policy` (and ``evaluate_checkpoint`` / ``evaluate_reference``) to
+    advance it by one per episode; print beside it with ``bar.write(...)``. ``enabled=False`` (a ``progress=false``
+    switch) gives a silent bar with the same interface.
+
+    Examples:
+        >>> from drs_torchrl.evaluation import progress_bar
+        >>> bar = progress_bar(3, "checkpoints", enabled=False)
+        >>> _ = bar.update(2)
+        >>> bar.n, bar.total
+        (2, 3)
+        >>> bar.close()
+    """
+    from tqdm.auto import tqdm
+
+    return tqdm(total=int(total), desc=desc, unit=unit, disable=not enabled, dynamic_ncols=True, smoothing=0.05)
 
 
 def env_step_length(env: EnvBase, default: float = 0.1) -> float:
@@ -106,7 +126,7 @@ def evaluate_policy(
     deterministic: bool = True,
     max_steps: int = 100_000,
     dt: float | None = None,
-    progress: bool = True,
+    progress: bool | Any = True,
     metrics: EpisodeMetrics | None = None,
     keep_keys: Sequence[Any] | None = None,
 ) -> EvaluationResult:
@@ -121,7 +141,8 @@ def evaluate_policy(
         deterministic: act with ``ExplorationType.DETERMINISTIC`` (else sample).
         max_steps: safety cap on an episode's length.
         dt: step length for TT (default: the env's).
-        progress: a tqdm bar.
+        progress: True: a tqdm bar of its own; False: none; a bar (anything with ``update``, e.g. the overall
+            :func:`~drs_torchrl.evaluation.progress_bar` of ``recipes/evaluate.py``): advanced by one per episode.
         metrics: a configured :class:`EpisodeMetrics` (default: contract keys).
         keep_keys: keys kept in the stacked trajectories before scoring (default: all).
 
@@ -146,8 +167,8 @@ def evaluate_policy(
     if not seeds:
         raise ValueError("evaluate_policy: no evaluation seeds given.")
     metrics = metrics or EpisodeMetrics(dt or env_step_length(env))
-    it = seeds
-    if progress:
+    it, bar = seeds, progress if hasattr(progress, "update") else None
+    if progress is True:
         from tqdm.auto import tqdm
 
         it = tqdm(seeds, desc="evaluation", unit="ep")
@@ -161,6 +182,8 @@ def evaluate_policy(
             traj.set(_VALID, torch.ones(traj.shape, dtype=torch.bool))
             frames += traj.shape[0]
             trajs.append(traj)
+            if bar is not None:
+                bar.update(1)
     stacked = pad_sequence(trajs, pad_dim=0, return_mask=False)
     per_episode = metrics(stacked)
     per_episode.set("seed", torch.tensor(seeds, dtype=torch.int64))

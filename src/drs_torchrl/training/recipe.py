@@ -130,7 +130,7 @@ def final_evaluation(cfg: Any, algorithm: str, actor: Any, run_dir: str | Path, 
 
 
 def evaluate_checkpoint(path: str | Path, *, episodes: int = 200, scenario: str | None = None,
-                        deterministic: bool = True, progress: bool = True, overrides: Mapping[str, Any] | None = None,
+                        deterministic: bool = True, progress: bool | Any = True, overrides: Mapping[str, Any] | None = None,
                         seeds: Sequence[int] | None = None) -> tuple[EvaluationResult, dict[str, Any]]:
     """Rebuilds the env and policy of a checkpoint from its stored config and evaluates it.
 
@@ -139,7 +139,8 @@ def evaluate_checkpoint(path: str | Path, *, episodes: int = 200, scenario: str 
         episodes: evaluation episodes (fixed evaluation seeds of the scenario).
         scenario: evaluate on another scenario than the one trained on.
         deterministic: greedy / arg-max actions.
-        progress: a tqdm bar.
+        progress: a tqdm bar of its own (True), none (False), or a bar to advance by one per episode
+            (:func:`~drs_torchrl.evaluation.progress_bar`).
         overrides: ``{"env.horizon": 50, ...}`` applied to the stored config.
         seeds: explicit episode seeds instead of the evaluation seeds (e.g. training-range validation seeds for
             tuning, so that nothing is ever tuned on the evaluation seeds).
