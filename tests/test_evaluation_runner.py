@@ -60,8 +60,7 @@ def test_an_outer_progress_bar_advances_per_episode_and_collisions_are_counted(e
     from drs_torchrl.evaluation import progress_bar
     from drs_torchrl.evaluation.metrics import COLLISION_TYPES
 
-    bar = progress_bar(5, "overall")
-    bar.fp = io.StringIO()  # tqdm's own stream, away from the test output
+    bar = progress_bar(5, "overall", file=io.StringIO())  # away from the test output
     res = evaluate_policy(env, MaskedRandomPolicy(seed=0), episodes=2, progress=bar)
     assert bar.n == 2 and bar.total == 5  # the caller's bar, one step per episode; no bar of its own
     assert set(res.collisions) >= set(COLLISION_TYPES)

@@ -46,24 +46,29 @@ def evaluation_seeds(scenario: str, n: int) -> list[int]:
     return [int(s) for s in seeds]
 
 
-def progress_bar(total: int, desc: str, *, unit: str = "ep", enabled: bool = True) -> Any:
+def progress_bar(total: int, desc: str, *, unit: str = "ep", enabled: bool = True, file: Any = None) -> Any:
     """One overall tqdm bar (with its ETA) for long work made of many parts: checkpoints x episodes, sweep cells.
 
     Pass it as ``progress=`` to :func:`evaluate_policy` (and ``evaluate_checkpoint`` / ``evaluate_reference``) to
     advance it by one per episode; print beside it with ``bar.write(...)``. ``enabled=False`` (a ``progress=false``
-    switch) gives a silent bar with the same interface.
+    switch) gives a silent bar with the same interface (which counts nothing). ``file``: where it draws (default
+    stderr).
 
     Examples:
+        >>> import io
         >>> from drs_torchrl.evaluation import progress_bar
-        >>> bar = progress_bar(3, "checkpoints", enabled=False)
+        >>> bar = progress_bar(3, "checkpoints", unit="ckpt", file=io.StringIO())
         >>> _ = bar.update(2)
         >>> bar.n, bar.total
         (2, 3)
         >>> bar.close()
+        >>> "checkpoints:  67%" in bar.fp.getvalue() and "2/3 [" in bar.fp.getvalue()  # done / total [elapsed<ETA]
+        True
     """
     from tqdm.auto import tqdm
 
-    return tqdm(total=int(total), desc=desc, unit=unit, disable=not enabled, dynamic_ncols=True, smoothing=0.05)
+    return tqdm(total=int(total), desc=desc, unit=unit, disable=not enabled, dynamic_ncols=True, smoothing=0.05,
+                file=file)
 
 
 def env_step_length(env: EnvBase, default: float = 0.1) -> float:
