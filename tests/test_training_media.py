@@ -9,9 +9,9 @@ import pytest
 from drs_torchrl.training import Run, make_env_factory
 
 
-def _tiny_run(run_dir, **eval_cfg):
+def _tiny_run(run_dir, frames=10, **eval_cfg):
     cfg = {"algorithm": "drs_ppo", "seed": 0, "env": {"n_av": 2, "horizon": 10}, "progress": False,
-           "collector": {"frames_per_batch": 10, "total_frames": 10, "num_workers": 1, "reset_at_each_iter": True},
+           "collector": {"frames_per_batch": 10, "total_frames": frames, "num_workers": 1, "reset_at_each_iter": True},
            "logger": {"backend": "wandb"}, "checkpoint": {"interval": 0},
            "eval": {"episodes": 1, "gif_size": [160, 60], **eval_cfg}}
     run = Run.start(cfg, recipe="drs_ppo", run_dir=run_dir)
@@ -47,3 +47,19 @@ def test_gif_off_and_bad_gif_options(tmp_path, capsys):
     assert not (run.dir / "media").exists()
     with pytest.raises(ValueError, match=r"eval.gif_size=\[10, 10\] must be \[width, height\] in pixels \(>= 16"):
         _tiny_run(tmp_path / "bad", gif_size=[10, 10])
+
+
+def test_periodic_evaluation_logs_the_same_media_at_each_interval(tmp_path, capsys):
+    from test_recipes import wandb_history
+
+    run, _ = _tiny_run(tmp_path / "periodic", frames=30, interval=2)  # 3 iterations: at 2 (periodic) and 3 (final)
+    capsys.readouterr()
+    evals = [r for r in map(json.loads, (run.dir / "history.jsonl").read_text().splitlines()) if "eval/cr" in r]
+    assert [r["step"] for r in evals] == [20, 30] and all("eval/collision_share/ped" in r for r in evals)
+    assert sorted(p.name for p in (run.dir / "media").iterdir()) == ["eval_000020.gif", "eval_000030.gif"]
+    (wb,) = (run.dir / "wandb").glob("offline-run-*")
+    rows = wandb_history(next(wb.glob("run-*.wandb")))
+    assert [r["frames"] for r in rows if "eval/summary/_type" in r] == [20, 30]
+    assert sum("eval/episode/_type" in r for r in rows) == 2
+    with pytest.raises(ValueError, match=r"eval.interval=-1 is invalid: it must be a whole number >= 0"):
+        _tiny_run(tmp_path / "bad", interval=-1)

@@ -38,6 +38,7 @@ resume: null            # path of a ckpt_*.pt of this algorithm to continue
 eval:
   episodes: 20          # evaluation episodes at the end of training (0 = skip); recipes/evaluate.py defaults to 200
   deterministic: true
+  interval: 0           # iterations between evaluations during training (same episodes and media; 0 = final only)
   gif: true             # the first evaluation episode as <run>/media/eval_<frames>.gif (and W&B eval/episode); false = off
   gif_size: [480, 160]  # GIF pixels (width, height): downsampled, a few hundred kB
   gif_fps: 4            # frames per second (a frame per 0.5 s decision: twice real time)

@@ -2,7 +2,9 @@
 and the end-of-run summary (where the checkpoint, the W&B run and the GIF are; the command that evaluates it).
 
 :func:`~drs_torchrl.training.final_evaluation` (what :meth:`Run.finish <drs_torchrl.training.Run.finish>` runs for
-every recipe) calls :func:`log_evaluation` after scoring the policy: the summary (``eval/<metric>``) and the
+every recipe), and every ``cfg.eval.interval`` iterations :func:`periodic_evaluation` (what
+:meth:`Run.end_iteration <drs_torchrl.training.Run.end_iteration>` runs), call :func:`log_evaluation` after scoring
+the policy: the summary (``eval/<metric>``) and the
 collision-type counts and shares (``eval/collisions/<type>``, ``eval/collision_share/<type>``) go to the run's
 history and every logger as scalars, in one history row;
 the first evaluation episode is replayed and drawn by the top-down renderer
@@ -26,7 +28,7 @@ import numpy as np
 from drs_torchrl.evaluation import METRIC_LABELS, EvaluationResult, episode_frames, save_gif
 from drs_torchrl.evaluation.metrics import COLLISION_TYPES, collision_shares
 
-__all__ = ["GIF_DEFAULTS", "evaluation_gif", "log_evaluation", "run_summary"]
+__all__ = ["GIF_DEFAULTS", "evaluation_gif", "log_evaluation", "periodic_evaluation", "run_summary"]
 
 #: ``cfg.eval`` keys of the evaluation GIF and their defaults: on, 480 x 160 px, 4 frames/s, at most 60 frames.
 GIF_DEFAULTS: dict[str, Any] = {"gif": True, "gif_size": (480, 160), "gif_fps": 4.0, "gif_max_frames": 60}
@@ -151,6 +153,31 @@ def log_evaluation(run_logger: Any, result: EvaluationResult, *, step: int, gif:
         exp.log({**payload, "frames": int(step)})
         out["wandb"] = sorted(payload)
     return out
+
+
+def periodic_evaluation(run: Any, policy: Any) -> bool:
+    """The evaluation during training: every ``cfg.eval.interval`` iterations (0 or unset: never; the final one is
+    :meth:`Run.finish <drs_torchrl.training.Run.finish>`'s), ``policy`` is evaluated like the final evaluation, with
+    the same media (``eval/*`` at the current frames, ``media/eval_<frames>.gif``, the W&B tables and GIF).
+
+    ``policy`` is the collection policy (deterministic actions: an e-greedy wrapper acts greedily). libsumo holds
+    one simulation per process, so while the collector's env runs in this process (``collector.num_workers=1``
+    with ``env.backend=libsumo``) the evaluation env runs over TraCI (the same simulation, in a SUMO process of
+    its own). Called by :meth:`Run.end_iteration <drs_torchrl.training.Run.end_iteration>`; returns whether it
+    evaluated.
+    """
+    from drs_torchrl.training.builders import _plain, cfg_get
+    from drs_torchrl.training.recipe import final_evaluation
+
+    interval = int(cfg_get(run.cfg, "eval.interval", 0) or 0)
+    if interval <= 0 or run.iteration % interval or run.iteration >= run.n_iters or policy is None:
+        return False
+    cfg = run.cfg
+    in_process = int(cfg_get(cfg, "collector.num_workers", 1)) == 1 and cfg_get(cfg, "collector.backend", "local") == "local"
+    if in_process and cfg_get(cfg, "env.backend", "libsumo") == "libsumo":
+        cfg = json.loads(json.dumps(_plain(cfg)))
+        cfg.setdefault("env", {})["backend"] = "traci"
+    return final_evaluation(cfg, run.algorithm.name, policy, run.dir, run.logger, step=run.frames) is not None
 
 
 def _wandb_dir(run_logger: Any) -> Path | None:

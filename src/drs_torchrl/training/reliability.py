@@ -91,6 +91,9 @@ def validate_run_config(cfg: Any) -> None:
     from drs_torchrl.training.media import _gif_options
 
     _gif_options(cfg_get(cfg, "eval"))  # eval.gif* (the evaluation GIF): refused now, not after training
+    if cfg_get(cfg, "eval.interval") is not None:
+        _int(cfg, "eval.interval", minimum=0, fix="it is the number of iterations between evaluations during "
+             "training (0: only the final one), e.g. eval.interval=10.")
 
 
 def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:

@@ -24,7 +24,7 @@ from drs_torchrl.training.algorithms import ALGORITHMS, AlgorithmSpec, get_algor
 from drs_torchrl.training.builders import _plain, cfg_get, cfg_kwargs
 from drs_torchrl.training.checkpoint import load_checkpoint
 from drs_torchrl.training.collector import make_collector, seed_iteration
-from drs_torchrl.training.media import run_summary
+from drs_torchrl.training.media import periodic_evaluation, run_summary
 from drs_torchrl.training.recipe import Checkpointer, final_evaluation, hydra_run_dir, seed_everything
 from drs_torchrl.training.reliability import INTERRUPT, check_resume, continue_history, validate_run_config
 from drs_torchrl.training.stats import parameter_norms
@@ -49,6 +49,7 @@ class Run:
       the restored RNG states must win).
     * :meth:`batches` yields ``(iteration, batch)``, seeding every batch from ``(cfg.seed, iteration)``.
     * :meth:`end_iteration` logs (adding parameter norms, frames and frame rates), checkpoints at the interval,
+      evaluates every ``cfg.eval.interval`` iterations (:func:`~drs_torchrl.training.media.periodic_evaluation`),
       advances the progress bar, and after a signal checkpoints and exits with the resume command.
     * :meth:`finish` writes ``last.pt``, runs the final evaluation (``cfg.eval``, with its media: GIF, tables,
       collision types), closes the logger and prints where the checkpoint, the W&B run and the GIF are and the
@@ -92,6 +93,7 @@ class Run:
         self.iteration, self.frames = int(start_iter), int(frames)
         self.n_iters = _n_iters(cfg)
         self.collector: Any = None
+        self._policy: Any = None
         self.checkpointer: Checkpointer | None = None
         self._pbar: Any = None
         self._t0 = self._t_collect = 0.0
@@ -155,6 +157,7 @@ class Run:
             self.checkpointer.resume(resume)
             self.collector.update_policy_weights_()
         INTERRUPT.collector = self.collector  # shut down on SIGINT/SIGTERM (end_iteration)
+        self._policy = policy  # evaluated every cfg.eval.interval iterations (end_iteration)
         return self.collector
 
     def batches(self) -> Iterator[tuple[int, Any]]:
@@ -195,6 +198,7 @@ class Run:
                     "time/collect_fps": self._batch_frames / max(self._t_collect, 1e-9)})
         self.logger.log(log, step=self.frames)
         saved = self.checkpointer.maybe_save(self.iteration, self.frames)
+        periodic_evaluation(self, self._policy)  # every cfg.eval.interval iterations, with its media
         self._pbar.update(self._batch_frames)
         postfix = {"ret": ("train/task_return", "{:.2f}"), "cr": ("train/collision_rate", "{:.0f}%"),
                    **{name: (key, "{:.2f}") for name, key in (show or {}).items()}}
