@@ -169,8 +169,12 @@ def periodic_evaluation(run: Any, policy: Any) -> bool:
     from drs_torchrl.training.builders import _plain, cfg_get
     from drs_torchrl.training.recipe import final_evaluation
 
+    from drs_torchrl.training.reliability import INTERRUPT
+
     interval = int(cfg_get(run.cfg, "eval.interval", 0) or 0)
     if interval <= 0 or run.iteration % interval or run.iteration >= run.n_iters or policy is None:
+        return False
+    if INTERRUPT.requested:  # a SIGINT/SIGTERM is pending: checkpoint and stop first
         return False
     cfg = run.cfg
     in_process = int(cfg_get(cfg, "collector.num_workers", 1)) == 1 and cfg_get(cfg, "collector.backend", "local") == "local"
