@@ -11,7 +11,7 @@ action of a Q-network). The evaluation seeds come from the environment's API
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
@@ -19,9 +19,9 @@ from tensordict import TensorDictBase, pad_sequence
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
-from drs_torchrl.evaluation.metrics import EpisodeMetrics, summarize
+from drs_torchrl.evaluation.metrics import EpisodeMetrics, collision_counts, summarize
 
-__all__ = ["EvaluationResult", "evaluate_policy", "evaluation_seeds", "env_step_length", "play_episode"]
+__all__ = ["EvaluationResult", "evaluate_policy", "evaluation_seeds", "env_step_length", "play_episode", "progress_bar"]
 
 _VALID = ("collector", "mask")
 
@@ -46,6 +46,31 @@ def evaluation_seeds(scenario: str, n: int) -> list[int]:
     return [int(s) for s in seeds]
 
 
+def progress_bar(total: int, desc: str, *, unit: str = "ep", enabled: bool = True, file: Any = None) -> Any:
+    """One overall tqdm bar (with its ETA) for long work made of many parts: checkpoints x episodes, sweep cells.
+
+    Pass it as ``progress=`` to :func:`evaluate_policy` (and ``evaluate_checkpoint`` / ``evaluate_reference``) to
+    advance it by one per episode; print beside it with ``bar.write(...)``. ``enabled=False`` (a ``progress=false``
+    switch) gives a silent bar with the same interface (which counts nothing). ``file``: where it draws (default
+    stderr).
+
+    Examples:
+        >>> import io
+        >>> from drs_torchrl.evaluation import progress_bar
+        >>> bar = progress_bar(3, "checkpoints", unit="ckpt", file=io.StringIO())
+        >>> _ = bar.update(2)
+        >>> bar.n, bar.total
+        (2, 3)
+        >>> bar.close()
+        >>> "checkpoints:  67%" in bar.fp.getvalue() and "2/3 [" in bar.fp.getvalue()  # done / total [elapsed<ETA]
+        True
+    """
+    from tqdm.auto import tqdm
+
+    return tqdm(total=int(total), desc=desc, unit=unit, disable=not enabled, dynamic_ncols=True, smoothing=0.05,
+                file=file)
+
+
 def env_step_length(env: EnvBase, default: float = 0.1) -> float:
     """The simulation step length (s) of a MASCS env (possibly transformed), else ``default``."""
     base = getattr(env, "base_env", env)
@@ -59,12 +84,18 @@ def env_step_length(env: EnvBase, default: float = 0.1) -> float:
 
 @dataclass
 class EvaluationResult:
-    """Per-episode metrics ``[E]``, their means, the seeds and the frames played."""
+    """Per-episode metrics ``[E]``, their means, the seeds, the frames played and the AV collisions by type.
+
+    ``collisions``: ``{type: count}`` over all episodes (:data:`~drs_torchrl.evaluation.metrics.COLLISION_TYPES`
+    plus ``off_road``; :func:`~drs_torchrl.evaluation.metrics.collision_shares` turns it into shares), empty when
+    the trajectories carry no collision info.
+    """
 
     episodes: TensorDictBase
     summary: dict[str, float]
     seeds: list[int]
     frames: int
+    collisions: dict[str, float] = field(default_factory=dict)
 
 
 def play_episode(env: EnvBase, policy: Callable, seed: int, max_steps: int = 100_000) -> TensorDictBase:
@@ -100,7 +131,7 @@ def evaluate_policy(
     deterministic: bool = True,
     max_steps: int = 100_000,
     dt: float | None = None,
-    progress: bool = True,
+    progress: bool | Any = True,
     metrics: EpisodeMetrics | None = None,
     keep_keys: Sequence[Any] | None = None,
 ) -> EvaluationResult:
@@ -115,7 +146,8 @@ def evaluate_policy(
         deterministic: act with ``ExplorationType.DETERMINISTIC`` (else sample).
         max_steps: safety cap on an episode's length.
         dt: step length for TT (default: the env's).
-        progress: a tqdm bar.
+        progress: True: a tqdm bar of its own; False: none; a bar (anything with ``update``, e.g. the overall
+            :func:`~drs_torchrl.evaluation.progress_bar` of ``recipes/evaluate.py``): advanced by one per episode.
         metrics: a configured :class:`EpisodeMetrics` (default: contract keys).
         keep_keys: keys kept in the stacked trajectories before scoring (default: all).
 
@@ -140,8 +172,8 @@ def evaluate_policy(
     if not seeds:
         raise ValueError("evaluate_policy: no evaluation seeds given.")
     metrics = metrics or EpisodeMetrics(dt or env_step_length(env))
-    it = seeds
-    if progress:
+    it, bar = seeds, progress if hasattr(progress, "update") else None
+    if progress is True:
         from tqdm.auto import tqdm
 
         it = tqdm(seeds, desc="evaluation", unit="ep")
@@ -155,8 +187,15 @@ def evaluate_policy(
             traj.set(_VALID, torch.ones(traj.shape, dtype=torch.bool))
             frames += traj.shape[0]
             trajs.append(traj)
+            if bar is not None:
+                bar.update(1)
     stacked = pad_sequence(trajs, pad_dim=0, return_mask=False)
     per_episode = metrics(stacked)
     per_episode.set("seed", torch.tensor(seeds, dtype=torch.int64))
     summary = summarize(per_episode.exclude("seed"))
-    return EvaluationResult(per_episode, summary, seeds, frames)
+    alive = stacked.get(metrics.mask_key).bool().reshape(*stacked.batch_size, -1)
+    if (valid := stacked.get(_VALID, None)) is not None:
+        alive = alive & valid.bool().unsqueeze(-1)
+    info_key = metrics.collided_key[:-1] if isinstance(metrics.collided_key, tuple) else ()
+    collisions = collision_counts(stacked, alive, info_key) if info_key else {}
+    return EvaluationResult(per_episode, summary, seeds, frames, collisions)

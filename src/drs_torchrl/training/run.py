@@ -24,6 +24,7 @@ from drs_torchrl.training.algorithms import ALGORITHMS, AlgorithmSpec, get_algor
 from drs_torchrl.training.builders import _plain, cfg_get, cfg_kwargs
 from drs_torchrl.training.checkpoint import load_checkpoint
 from drs_torchrl.training.collector import make_collector, seed_iteration
+from drs_torchrl.training.media import periodic_evaluation, run_summary
 from drs_torchrl.training.recipe import Checkpointer, final_evaluation, hydra_run_dir, seed_everything
 from drs_torchrl.training.reliability import INTERRUPT, check_resume, continue_history, validate_run_config
 from drs_torchrl.training.stats import parameter_norms
@@ -48,8 +49,11 @@ class Run:
       the restored RNG states must win).
     * :meth:`batches` yields ``(iteration, batch)``, seeding every batch from ``(cfg.seed, iteration)``.
     * :meth:`end_iteration` logs (adding parameter norms, frames and frame rates), checkpoints at the interval,
+      evaluates every ``cfg.eval.interval`` iterations (:func:`~drs_torchrl.training.media.periodic_evaluation`),
       advances the progress bar, and after a signal checkpoints and exits with the resume command.
-    * :meth:`finish` writes ``last.pt``, runs the final evaluation (``cfg.eval``) and closes the logger.
+    * :meth:`finish` writes ``last.pt``, runs the final evaluation (``cfg.eval``, with its media: GIF, tables,
+      collision types), closes the logger and prints where the checkpoint, the W&B run and the GIF are and the
+      command that evaluates the checkpoint (:func:`~drs_torchrl.training.media.run_summary`).
 
     Attributes:
         cfg: the run config.
@@ -76,6 +80,11 @@ class Run:
         (2, 20, ['ckpt_000001.pt', 'ckpt_000002.pt'])
         >>> last = run.finish(actor)  # doctest: +ELLIPSIS
         checkpoint: .../checkpoints/last.pt
+        run finished (cppo): ...
+          checkpoint: .../checkpoints/last.pt
+          W&B run:    none (logger.backend is not wandb)
+          GIF:        none (no final evaluation, or eval.gif=false)
+          evaluate:   python recipes/evaluate.py 'checkpoints=[.../checkpoints/last.pt]' episodes=200
     """
 
     def __init__(self, cfg: Any, algorithm: AlgorithmSpec, run_dir: Path, logger: Any, start_iter: int,
@@ -84,6 +93,7 @@ class Run:
         self.iteration, self.frames = int(start_iter), int(frames)
         self.n_iters = _n_iters(cfg)
         self.collector: Any = None
+        self._policy: Any = None
         self.checkpointer: Checkpointer | None = None
         self._pbar: Any = None
         self._t0 = self._t_collect = 0.0
@@ -147,6 +157,7 @@ class Run:
             self.checkpointer.resume(resume)
             self.collector.update_policy_weights_()
         INTERRUPT.collector = self.collector  # shut down on SIGINT/SIGTERM (end_iteration)
+        self._policy = policy  # evaluated every cfg.eval.interval iterations (end_iteration)
         return self.collector
 
     def batches(self) -> Iterator[tuple[int, Any]]:
@@ -187,6 +198,7 @@ class Run:
                     "time/collect_fps": self._batch_frames / max(self._t_collect, 1e-9)})
         self.logger.log(log, step=self.frames)
         saved = self.checkpointer.maybe_save(self.iteration, self.frames)
+        periodic_evaluation(self, self._policy)  # every cfg.eval.interval iterations, with its media
         self._pbar.update(self._batch_frames)
         postfix = {"ret": ("train/task_return", "{:.2f}"), "cr": ("train/collision_rate", "{:.0f}%"),
                    **{name: (key, "{:.2f}") for name, key in (show or {}).items()}}
@@ -205,5 +217,7 @@ class Run:
         last = self.checkpointer.save(self.n_iters, self.frames, name="last.pt")
         print(f"checkpoint: {last}", flush=True)
         final_evaluation(self.cfg, self.algorithm.name, actor, self.dir, self.logger, step=self.frames)
+        summary = run_summary(self.dir, last, self.logger, algorithm=self.algorithm.name)  # before W&B closes
         self.logger.close()
+        print(summary, flush=True)
         return last
