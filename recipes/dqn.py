@@ -17,16 +17,28 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="dqn", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    from drs_torchrl.training import Run, TrainingInterrupted
+
+    try:
+        # algorithm=cdqn or cd3qn; validate, seed, run folder, logger, resume point;
+        # leaving the block (an error included) restores the signal handlers and torch's thread count
+        with Run.start(cfg, recipe="dqn") as run:
+            train(cfg, run)
+    except TrainingInterrupted as stop:  # SIGINT/SIGTERM: the iteration's checkpoint is written
+        print(stop, flush=True)  # the checkpoint and the resume command
+        raise SystemExit(stop.exit_code) from None  # 128 + signal, the shell's convention
+
+
+def train(cfg: DictConfig, run) -> None:
+    """The recipe's training loop on a started :class:`~drs_torchrl.training.Run`."""
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
     from torchrl.objectives import HardUpdate, SoftUpdate
 
     from drs_torchrl.data import make_risk_replay_buffer
     from drs_torchrl.modules.qnets import make_egreedy_policy
     from drs_torchrl.training import (
-        LossAverager, ReplayContents, Run, TrainingStats, action_spec, decision_dt, make_env_factory,
+        LossAverager, ReplayContents, TrainingStats, action_spec, decision_dt, make_env_factory,
     )
-
-    run = Run.start(cfg, recipe="dqn")  # algorithm=cdqn or cd3qn; validate, seed, run folder, logger, resume point
 
     env_factory = make_env_factory(cfg, cfg.algorithm, training=True)
     actor, modules = run.algorithm.build_policy(cfg)  # greedy QValueActor (evaluation policy)

@@ -20,10 +20,22 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="drs_ppo", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    from drs_torchrl.training import Run, TrainingStats, decision_dt, make_env_factory
-    from drs_torchrl.training.updates import DualPPOUpdate
+    from drs_torchrl.training import Run, TrainingInterrupted
 
-    run = Run.start(cfg, recipe="drs_ppo")  # validate, seed, run folder, logger, resume point
+    try:
+        # validate, seed, run folder, logger, resume point;
+        # leaving the block (an error included) restores the signal handlers and torch's thread count
+        with Run.start(cfg, recipe="drs_ppo") as run:
+            train(cfg, run)
+    except TrainingInterrupted as stop:  # SIGINT/SIGTERM: the iteration's checkpoint is written
+        print(stop, flush=True)  # the checkpoint and the resume command
+        raise SystemExit(stop.exit_code) from None  # 128 + signal, the shell's convention
+
+
+def train(cfg: DictConfig, run) -> None:
+    """The recipe's training loop on a started :class:`~drs_torchrl.training.Run`."""
+    from drs_torchrl.training import TrainingStats, decision_dt, make_env_factory
+    from drs_torchrl.training.updates import DualPPOUpdate
 
     # Environment with risk and alpha (one SUMO per worker), the hybrid actor and both critics
     env_factory = make_env_factory(cfg, cfg.algorithm, training=True)

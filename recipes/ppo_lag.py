@@ -16,12 +16,24 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="ppo_lag", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    from drs_torchrl.training import Run, TrainingInterrupted
+
+    try:
+        # validate, seed, run folder, logger, resume point;
+        # leaving the block (an error included) restores the signal handlers and torch's thread count
+        with Run.start(cfg, recipe="ppo_lag") as run:
+            train(cfg, run)
+    except TrainingInterrupted as stop:  # SIGINT/SIGTERM: the iteration's checkpoint is written
+        print(stop, flush=True)  # the checkpoint and the resume command
+        raise SystemExit(stop.exit_code) from None  # 128 + signal, the shell's convention
+
+
+def train(cfg: DictConfig, run) -> None:
+    """The recipe's training loop on a started :class:`~drs_torchrl.training.Run`."""
     from torchrl.data import LazyTensorStorage, SamplerWithoutReplacement, TensorDictReplayBuffer
 
     from drs_torchrl.contract import Keys
-    from drs_torchrl.training import Run, TrainingStats, decision_dt, make_env_factory, optimise_epochs, scale_rewards_
-
-    run = Run.start(cfg, recipe="ppo_lag")  # validate, seed, run folder, logger, resume point
+    from drs_torchrl.training import TrainingStats, decision_dt, make_env_factory, optimise_epochs, scale_rewards_
 
     env_factory = make_env_factory(cfg, cfg.algorithm, training=True)
     actor, modules = run.algorithm.build_policy(cfg)  # task actor, critic, cost critic

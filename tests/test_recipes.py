@@ -26,7 +26,9 @@ PPO_TINY = ["optim.epochs=1", "optim.minibatch_size=40"]
 
 
 def run(script, run_dir, *overrides, check=True):
-    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "PYTHONWARNINGS": "ignore"}
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "PYTHONWARNINGS": "ignore",
+           # this checkout's package, not whichever one is installed
+           "PYTHONPATH": os.pathsep.join([str(RECIPES.parent / "src"), *filter(None, [os.environ.get("PYTHONPATH")])])}
     cmd = [sys.executable, str(RECIPES / script), f"hydra.run.dir={run_dir}", *overrides]
     proc = subprocess.run(cmd, cwd=run_dir.parent, env=env, capture_output=True, text=True, timeout=300)
     if check and proc.returncode != 0:

@@ -333,13 +333,86 @@ def test_reset_after_close_is_refused():
         pz.reset()
 
 
+# ---------------------------------------------------------------------------------------------- Run leaves no traces
+def _tiny_run_cfg(total_frames=20):
+    return {"algorithm": "cppo", "seed": 0, "env": {"n_av": 2, "horizon": 10}, "progress": False,
+            "collector": {"frames_per_batch": 10, "total_frames": total_frames, "num_workers": 1,
+                          "reset_at_each_iter": True},
+            "logger": {"backend": "none"}, "checkpoint": {"interval": 0}, "eval": {"episodes": 0}}
+
+
+def _start_tiny_run(tmp_path, total_frames=20):
+    from drs_torchrl.training import Run, make_env_factory
+
+    cfg = _tiny_run_cfg(total_frames)
+    run = Run.start(cfg, recipe="ppo", run_dir=tmp_path)
+    actor, modules = run.algorithm.build_policy(cfg)
+    run.make_collector(make_env_factory(cfg, "cppo"), actor, {"model.critic": modules["critic"]})
+    return run, actor
+
+
+@pytest.fixture
+def process_state():
+    """The signal handlers and torch's thread count before the test (set to values Run.start does not use)."""
+    def mine(signum, frame):  # a handler of the caller's, which Run must give back
+        raise AssertionError("not called")
+
+    before = {sig: signal.signal(sig, mine) for sig in (signal.SIGINT, signal.SIGTERM)}
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)  # Run.start sets cfg.torch_threads (1)
+    yield mine
+    for sig, prev in before.items():
+        signal.signal(sig, prev)
+    torch.set_num_threads(threads)
+
+
+def test_finish_restores_signal_handlers_and_threads(tmp_path, process_state):
+    run, actor = _start_tiny_run(tmp_path)
+    assert signal.getsignal(signal.SIGINT) is not process_state and torch.get_num_threads() == 1
+    for _ in run.batches():
+        run.end_iteration({})  # the log needs no particular key
+    run.finish(actor)
+    assert signal.getsignal(signal.SIGINT) is process_state and signal.getsignal(signal.SIGTERM) is process_state
+    assert torch.get_num_threads() == 2
+
+
+def test_an_error_in_the_loop_restores_signal_handlers_and_threads(tmp_path, process_state):
+    from drs_torchrl.training import Run
+
+    with pytest.raises(ZeroDivisionError):
+        with Run.start(_tiny_run_cfg(), recipe="ppo", run_dir=tmp_path):
+            assert signal.getsignal(signal.SIGTERM) is not process_state
+            1 / 0
+    assert signal.getsignal(signal.SIGINT) is process_state and signal.getsignal(signal.SIGTERM) is process_state
+    assert torch.get_num_threads() == 2
+
+
+def test_sigterm_in_process_raises_training_interrupted_not_system_exit(tmp_path, process_state):
+    from drs_torchrl.training import TrainingInterrupted
+
+    run, _ = _start_tiny_run(tmp_path, total_frames=40)
+    with pytest.raises(TrainingInterrupted) as info:
+        for it, _batch in run.batches():
+            if it == 1:
+                os.kill(os.getpid(), signal.SIGTERM)  # caught by Run's handler: stop after this iteration
+            run.end_iteration({})
+    stop = info.value
+    assert stop.exit_code == 128 + signal.SIGTERM and stop.signum == signal.SIGTERM
+    assert stop.checkpoint == tmp_path / "checkpoints" / "ckpt_000002.pt" and stop.checkpoint.is_file()
+    assert f"resume={stop.checkpoint}" in stop.resume and "resume with:" in str(stop)
+    assert torch.load(stop.checkpoint, weights_only=True)["iteration"] == 2
+    assert signal.getsignal(signal.SIGTERM) is process_state and torch.get_num_threads() == 2
+
+
 # ---------------------------------------------------------------------------------------------- recipes (subprocess)
 TINY = ["env.horizon=40", "collector.frames_per_batch=80", "eval.episodes=0", "progress=false",
         "logger.backend=none", "optim.epochs=1", "optim.minibatch_size=40", "checkpoint.interval=100"]
 
 
 def _recipe(run_dir, *overrides, **kw):
-    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "PYTHONWARNINGS": "ignore"}
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "PYTHONWARNINGS": "ignore",
+           # this checkout's package, not whichever one is installed
+           "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), *filter(None, [os.environ.get("PYTHONPATH")])])}
     cmd = [sys.executable, str(ROOT / "recipes" / "drs_ppo.py"), f"hydra.run.dir={run_dir}", *TINY, *overrides]
     return subprocess.Popen(cmd, cwd=run_dir.parent, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, **kw)
@@ -350,21 +423,29 @@ def _rows(run_dir):
     return [json.loads(r) for r in p.read_text().splitlines()] if p.exists() else []
 
 
-def test_sigint_checkpoints_and_resume_is_checked(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_checkpoints_and_resume_is_checked(tmp_path, sig):
     run_dir = tmp_path / "run"
     proc = _recipe(run_dir, "collector.total_frames=8000")
     deadline = time.time() + 240
     while not _rows(run_dir) and time.time() < deadline and proc.poll() is None:
         time.sleep(0.2)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err[-3000:]
-    assert "SIGINT received" in err and "resume with:" in out
+    assert proc.returncode == 128 + sig, err[-3000:]  # 130 for SIGINT, 143 for SIGTERM: the recipe's exit
+    assert f"{sig.name} received" in err and f"stopped by {sig.name}" in out and "resume with:" in out
+    assert "Traceback" not in err  # TrainingInterrupted is handled by the recipe, not printed as a crash
     done = int(_rows(run_dir)[-1]["iteration"])
     ckpt = run_dir / "checkpoints" / f"ckpt_{done:06d}.pt"
     assert ckpt.is_file() and f"resume={ckpt}" in out
     state = torch.load(ckpt, weights_only=True)
     assert state["iteration"] == done
+    if sig == signal.SIGTERM:  # the checks below are about resume, not the signal: once is enough
+        ok = _recipe(tmp_path / "resumed", f"collector.total_frames={80 * (done + 1)}", f"resume={ckpt}")
+        _, err = ok.communicate(timeout=240)
+        assert ok.returncode == 0, err[-3000:]
+        assert [r["iteration"] for r in _rows(tmp_path / "resumed") if "iteration" in r] == list(range(1, done + 2))
+        return
 
     # an incompatible config is refused, naming the key
     bad = _recipe(tmp_path / "bad", "collector.total_frames=8000", "env.n_av=3", f"resume={ckpt}")

@@ -9,7 +9,7 @@
 * :func:`continue_history` makes a resumed run's ``history.jsonl`` hold the whole run (the rows of the checkpoint's
   run up to its frame count, then the new ones), whichever run folder the resume writes to.
 * :data:`INTERRUPT` (a :class:`GracefulInterrupt`) turns SIGINT/SIGTERM into a checkpoint at the end of the current
-  iteration and a printed resume command (see :meth:`~drs_torchrl.training.Run.end_iteration`); a second signal stops
+  iteration and a :class:`TrainingInterrupted` carrying it and the resume command (see :meth:`~drs_torchrl.training.Run.end_iteration`); a second signal stops
   at once.
 """
 
@@ -30,7 +30,7 @@ from drs_torchrl.training.checkpoint import CheckpointError
 
 __all__ = [
     "RESUME_MUST_MATCH", "RESUME_IGNORED", "ResumeError", "validate_run_config", "check_resume", "continue_history",
-    "GracefulInterrupt", "INTERRUPT", "resume_command",
+    "GracefulInterrupt", "INTERRUPT", "TrainingInterrupted", "resume_command",
 ]
 
 #: Config prefixes that must be equal between a checkpoint and the run resuming it (they define the env, the data
@@ -174,6 +174,36 @@ def resume_command(checkpoint: str | Path, argv: list[str] | None = None) -> str
     return shlex.join(["python", argv[0] if argv else "recipes/<recipe>.py", *args, f"resume={checkpoint}"])
 
 
+class TrainingInterrupted(Exception):
+    """Raised by :meth:`~drs_torchrl.training.Run.end_iteration` after a SIGINT/SIGTERM, once the checkpoint of the
+    iteration is written, the collector shut down and the logger closed. The recipe decides how to exit (the
+    recipes print the message and exit with :attr:`exit_code`); a notebook or a test simply catches it.
+
+    Attributes:
+        checkpoint (Path): the checkpoint written for the interrupted iteration.
+        signum (int): the signal received.
+        exit_code (int): ``128 + signum``, the shell's convention for a process ended by a signal.
+        resume (str): the command line that resumes the run from :attr:`checkpoint`.
+
+    Examples:
+        >>> import signal
+        >>> stop = TrainingInterrupted("run/checkpoints/ckpt_000003.pt", signal.SIGTERM, argv=["recipes/ppo.py"])
+        >>> stop.exit_code, stop.checkpoint.name
+        (143, 'ckpt_000003.pt')
+        >>> print(stop)
+        stopped by SIGTERM; checkpoint: run/checkpoints/ckpt_000003.pt
+        resume with:
+          python recipes/ppo.py resume=run/checkpoints/ckpt_000003.pt
+    """
+
+    def __init__(self, checkpoint: str | Path, signum: int, argv: list[str] | None = None) -> None:
+        self.checkpoint, self.signum = Path(checkpoint), int(signum)
+        self.exit_code = 128 + self.signum
+        self.resume = resume_command(checkpoint, argv)
+        super().__init__(f"stopped by {signal.Signals(self.signum).name}; checkpoint: {checkpoint}\nresume with:\n  "
+                         f"{self.resume}")
+
+
 class GracefulInterrupt:
     """SIGINT/SIGTERM handler of the training loop: the first signal asks for a checkpoint at the end of the current
     iteration (:meth:`requested`), the second raises ``KeyboardInterrupt`` at once."""
@@ -199,8 +229,10 @@ class GracefulInterrupt:
         if threading.current_thread() is not threading.main_thread():
             return
         for sig, prev in self._previous.items():
-            signal.signal(sig, prev)
+            # None: a handler not installed from Python (signal.signal cannot reinstall it); the default is the closest
+            signal.signal(sig, signal.SIG_DFL if prev is None else prev)
         self._previous.clear()
+        self.collector = None
 
     def _handle(self, signum: int, frame: Any) -> None:
         if self.signum is not None:
@@ -216,7 +248,12 @@ class GracefulInterrupt:
         return self.signum is not None
 
     def stop(self, checkpoint: Path, run_logger: Any = None) -> None:
-        """Shuts the collector down, closes the logger, prints the resume command and exits (128 + signal)."""
+        """Shuts the collector down, closes the logger, restores the previous handlers and raises
+        :class:`TrainingInterrupted` (which carries ``checkpoint``, the signal and the resume command).
+
+        Raises:
+            TrainingInterrupted: always.
+        """
         signum = int(self.signum or signal.SIGINT)
         if self.collector is not None:
             try:
@@ -225,10 +262,8 @@ class GracefulInterrupt:
                 pass
         if run_logger is not None:
             run_logger.close()
-        print(f"stopped by {signal.Signals(signum).name}; checkpoint: {checkpoint}\nresume with:\n  "
-              f"{resume_command(checkpoint)}", flush=True)
         self.uninstall()
-        raise SystemExit(128 + signum)
+        raise TrainingInterrupted(checkpoint, signum)
 
 
 #: The process-wide handler the recipes use (installed by :meth:`~drs_torchrl.training.Run.start`).

@@ -9,6 +9,10 @@ A recipe builds its env factory, networks, loss and optimiser, then hands the bo
         ...                                       # the algorithm's update
         run.end_iteration(log)                    # log, checkpoint, progress bar, graceful interrupt
     run.finish(actor)                             # last.pt, final evaluation, close
+
+``Run`` changes process state while it runs (the SIGINT/SIGTERM handlers, ``torch.set_num_threads``) and gives it
+back in :meth:`Run.close` (called by :meth:`Run.finish`, by ``with Run.start(...) as run:`` on any exit, and after a
+signal before :class:`~drs_torchrl.training.TrainingInterrupted` is raised).
 """
 
 from __future__ import annotations
@@ -41,15 +45,19 @@ class Run:
     * :meth:`start` validates the config (:func:`~drs_torchrl.training.validate_run_config`), seeds, opens the run
       folder and the logger, and with ``cfg.resume`` checks the checkpoint
       (:func:`~drs_torchrl.training.check_resume`) and continues its iteration / frame count and history; it
-      installs the SIGINT/SIGTERM handlers (:data:`~drs_torchrl.training.INTERRUPT`).
+      installs the SIGINT/SIGTERM handlers (:data:`~drs_torchrl.training.INTERRUPT`) and sets
+      ``torch.set_num_threads(cfg.torch_threads)``; :meth:`close` restores both.
     * :meth:`make_collector` builds the collector (``cfg.collector`` goes to
       :func:`~drs_torchrl.training.make_collector`) and the :class:`~drs_torchrl.training.Checkpointer` of the
       components, then loads ``cfg.resume`` into them (after the collector: building it draws random numbers, and
       the restored RNG states must win).
     * :meth:`batches` yields ``(iteration, batch)``, seeding every batch from ``(cfg.seed, iteration)``.
     * :meth:`end_iteration` logs (adding parameter norms, frames and frame rates), checkpoints at the interval,
-      advances the progress bar, and after a signal checkpoints and exits with the resume command.
-    * :meth:`finish` writes ``last.pt``, runs the final evaluation (``cfg.eval``) and closes the logger.
+      advances the progress bar, and after a signal checkpoints and raises
+      :class:`~drs_torchrl.training.TrainingInterrupted` (the recipe decides how to exit).
+    * :meth:`finish` writes ``last.pt``, runs the final evaluation (``cfg.eval``) and closes the run (:meth:`close`).
+    * :meth:`close` (idempotent; also ``with Run.start(...) as run:``) shuts the collector down, closes the logger,
+      restores the previous signal handlers and torch's thread count.
 
     Attributes:
         cfg: the run config.
@@ -88,6 +96,15 @@ class Run:
         self._pbar: Any = None
         self._t0 = self._t_collect = 0.0
         self._batch_frames = 0
+        self._threads_before: int | None = None
+        self._closed = False
+        self._collector_down = False
+
+    def __enter__(self) -> Run:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
 
     @classmethod
     def start(cls, cfg: Any, recipe: str | None = None, run_dir: str | Path | None = None) -> Run:
@@ -109,6 +126,7 @@ class Run:
             raise ValueError(f"recipes/{recipe}.py trains algorithm={' or algorithm='.join(ours)}, got "
                              f"algorithm={algorithm.name!r} (trained by recipes/{algorithm.config_name}.py).")
         validate_run_config(cfg)
+        threads_before = torch.get_num_threads()
         torch.set_num_threads(int(cfg_get(cfg, "torch_threads", 1)))
         seed_everything(int(cfg_get(cfg, "seed")))
         run_dir = hydra_run_dir() if run_dir is None else Path(run_dir)
@@ -126,7 +144,9 @@ class Run:
         if start:
             continue_history(run_logger.history_path, resume, frames)
         INTERRUPT.install()
-        return cls(cfg, algorithm, run_dir, run_logger, start, frames)
+        run = cls(cfg, algorithm, run_dir, run_logger, start, frames)
+        run._threads_before = threads_before
+        return run
 
     def make_collector(self, env_factory: Any, policy: Any, components: Mapping[str, Any]) -> Any:
         """The run's collector, for the iterations left; ``components`` are checkpointed and resumed.
@@ -177,7 +197,10 @@ class Run:
         (``time/fps`` of the whole iteration, ``time/collect_fps`` of its collection) to ``log``. The bar's postfix
         shows the task return, the collision rate and ``show`` (postfix name -> log key), those that ``log`` holds.
         After a SIGINT/SIGTERM it writes a checkpoint of this iteration (if the interval did not just write one),
-        prints the resume command and exits with status 128 + the signal number.
+        closes the run (:meth:`close`) and raises :class:`~drs_torchrl.training.TrainingInterrupted`.
+
+        Raises:
+            TrainingInterrupted: after a SIGINT/SIGTERM; it carries the checkpoint, the signal and the resume command.
         """
         self.iteration += 1
         dt_iter = time.perf_counter() - self._t0
@@ -193,7 +216,11 @@ class Run:
         self._pbar.set_postfix({name: fmt.format(log[key]) for name, (key, fmt) in postfix.items() if key in log})
         if INTERRUPT.requested:
             self._pbar.close()
-            INTERRUPT.stop(saved or self.checkpointer.save(self.iteration, self.frames), self.logger)
+            self._collector_down = True  # INTERRUPT.stop shuts it down
+            try:
+                INTERRUPT.stop(saved or self.checkpointer.save(self.iteration, self.frames), self.logger)
+            finally:
+                self.close()
 
     def finish(self, actor: Any) -> Path:
         """Shuts the collector down, writes ``last.pt``, evaluates ``actor`` (``cfg.eval``), closes the logger.
@@ -201,9 +228,36 @@ class Run:
         Returns:
             The path of ``last.pt``.
         """
-        self.collector.shutdown()
-        last = self.checkpointer.save(self.n_iters, self.frames, name="last.pt")
-        print(f"checkpoint: {last}", flush=True)
-        final_evaluation(self.cfg, self.algorithm.name, actor, self.dir, self.logger, step=self.frames)
-        self.logger.close()
+        self._shutdown_collector()
+        try:
+            last = self.checkpointer.save(self.n_iters, self.frames, name="last.pt")
+            print(f"checkpoint: {last}", flush=True)
+            final_evaluation(self.cfg, self.algorithm.name, actor, self.dir, self.logger, step=self.frames)
+        finally:
+            self.close()
         return last
+
+    def _shutdown_collector(self) -> None:
+        if self.collector is not None and not self._collector_down:
+            self._collector_down = True
+            self.collector.shutdown()
+
+    def close(self) -> None:
+        """Gives back what :meth:`start` took: shuts the collector down, closes the progress bar and the logger,
+        restores the SIGINT/SIGTERM handlers and torch's thread count as they were before :meth:`start`.
+
+        Idempotent; :meth:`finish` calls it, and so does leaving ``with Run.start(...) as run:`` (an exception
+        included).
+        """
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self._pbar is not None:
+                self._pbar.close()
+            self._shutdown_collector()
+            self.logger.close()
+        finally:
+            INTERRUPT.uninstall()
+            if self._threads_before is not None:
+                torch.set_num_threads(self._threads_before)
