@@ -66,7 +66,7 @@ def test_priorities_at_extend_equal_reduced_risk(reduction):
     n = 64
     td = _batch(n, seed=2, dead_frac=0.5)
     td.get(Keys.mask)[:3] = False  # items with no alive agent get the floor
-    rb = make_risk_replay_buffer(128, reduction=reduction, kappa=1.0)
+    rb = make_risk_replay_buffer(128, agent_reduction=reduction, kappa=1.0)
     index = rb.extend(td)
     got = rb.sampler.priorities(index).double()
     torch.testing.assert_close(got, _expected_reduced(td, reduction, 1e-3), rtol=1e-6, atol=1e-7)
@@ -191,7 +191,9 @@ def test_dumps_loads_reproduces_next_samples(tmp_path, without_replacement):
         a, b = rb.sample(), rb_loaded.sample()
         assert torch.equal(a["index"], b["index"])
         torch.testing.assert_close(a["priority_weight"], b["priority_weight"])
-    assert rb_loaded.sampler.kappa == pytest.approx(0.8) and rb_loaded.sampler.beta == pytest.approx(0.7)
+    assert rb_loaded.sampler.kappa == pytest.approx(0.8)
+    if not without_replacement:  # the permutation sampler has no beta (its weights are 1)
+        assert rb_loaded.sampler.beta == pytest.approx(0.7)
 
     # state_dict round trip too
     rb_sd = build()
@@ -221,8 +223,8 @@ def test_missing_risk_raises_at_sample():
 def test_bad_inputs_raise_clear_errors():
     with pytest.raises(ValueError, match="floor"):
         RiskPrioritizedSampler(10, floor=0.0)
-    with pytest.raises(ValueError, match="reduction"):
-        RiskPrioritizedSampler(10, reduction="median")
+    with pytest.raises(ValueError, match=r"agent_reduction must be one of .*agent_reduction='median'"):
+        RiskPrioritizedSampler(10, agent_reduction="median")
     with pytest.raises(ValueError, match="kappa"):
         RiskPrioritizedSampler(10, kappa=-1.0)
     rb = make_risk_replay_buffer(10)
@@ -332,3 +334,113 @@ def test_floor_and_is_weights_are_the_papers(without_replacement):
     assert stats.chisquare(counts, p.numpy() * counts.sum()).pvalue > 1e-3
     wrong = risk.double().clamp_min(1e-3) / risk.double().clamp_min(1e-3).sum()  # a floor of 1e-3 is rejected
     assert stats.chisquare(counts, wrong.numpy() * counts.sum()).pvalue < 1e-3
+
+
+# ---------------------------------------------------------------------------------------------- review (issue 18)
+@pytest.mark.parametrize("without_replacement", [False, True], ids=["prioritized", "permutation"])
+@pytest.mark.parametrize("agent_reduction", ["max", "mean", "sum"])
+def test_extend_and_update_tensordict_priority_give_the_same_priorities(agent_reduction, without_replacement):
+    """The issue's case: risk [0.1, 0.9] with AV 1 finished is 0.1 through extend; TorchRL's
+    update_tensordict_priority reduced over both agents (0.9 for max) before the sampler saw the data."""
+    n = 64
+    td = _batch(n, seed=21)
+    td.get(Keys.risk)[0] = torch.tensor([[0.1], [0.9], [0.5]])
+    td.get(Keys.mask)[0] = torch.tensor([True, False, False])
+    rb = make_risk_replay_buffer(n, agent_reduction=agent_reduction, batch_size=n,
+                                 without_replacement=without_replacement)
+    rb.extend(td)
+    at_extend = rb.sampler.priorities(torch.arange(n)).clone()
+    torch.testing.assert_close(at_extend.double(), _expected_reduced(td, agent_reduction, 1e-3), rtol=1e-6,
+                               atol=1e-7)
+    assert at_extend[0] == pytest.approx(0.1)
+    rb.sampler.update_priority(torch.arange(n), torch.full((n,), 0.5))  # something else in between
+    batch = rb.storage[torch.arange(n)]
+    batch["index"] = torch.arange(n)
+    rb.update_tensordict_priority(batch)
+    torch.testing.assert_close(rb.sampler.priorities(torch.arange(n)), at_extend)
+    # add() goes through the same path, one item at a time
+    one = td[0].clone()
+    one["index"] = torch.tensor(0)
+    rb.sampler.update_priority(torch.tensor([0]), torch.tensor([0.5]))
+    rb.update_tensordict_priority(one)
+    assert rb.sampler.priorities([0])[0] == pytest.approx(0.1)
+
+
+def test_a_plain_buffer_cannot_bypass_the_agent_mask():
+    """A plain TensorDictReplayBuffer reduces over every agent with sampler.reduction: refused, naming the fix."""
+    sampler = RiskPrioritizedSampler(10)
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10), sampler=sampler, priority_key=Keys.risk, batch_size=2)
+    td = TensorDict({"agents": {"risk": torch.tensor([[0.1, 0.9]]).unsqueeze(-1),
+                                "mask": torch.tensor([[True, False]])}}, [1])
+    rb.extend(td)  # extend hands the per-agent risk over: fine
+    assert sampler.priorities([0])[0] == pytest.approx(0.1)
+    with pytest.raises(RuntimeError, match="RiskReplayBuffer"):
+        rb.update_tensordict_priority(rb.sample())
+    assert sampler.priorities([0])[0] == pytest.approx(0.1)  # not 0.9
+
+
+def test_agent_reduction_is_not_torchrls_reduction():
+    from drs_torchrl.data import RiskPermutationSampler
+
+    for build in (lambda **kw: RiskPrioritizedSampler(10, **kw), lambda **kw: RiskPermutationSampler(10, **kw),
+                  lambda **kw: make_risk_replay_buffer(10, **kw), lambda **kw: RiskRolloutMinibatcher(8, **kw)):
+        with pytest.raises(TypeError, match=r"reduction='sum'.*pass agent_reduction='sum'"):
+            build(reduction="sum")
+        with pytest.raises(ValueError, match=r"agent_reduction='median'"):
+            build(agent_reduction="median")
+    s = RiskPrioritizedSampler(10, agent_reduction="sum")
+    assert s.agent_reduction == "sum" and "agent_reduction='sum'" in repr(s)
+
+
+def test_permutation_sampler_has_no_beta():
+    from drs_torchrl.data import RiskPermutationSampler
+
+    with pytest.raises(TypeError, match=r"no beta \(got beta=0.5\).*IS weights are 1"):
+        RiskPermutationSampler(10, beta=0.5)
+    assert not hasattr(RiskPermutationSampler(10), "beta")
+    assert "beta" not in RiskPermutationSampler(10).state_dict()
+
+
+def test_old_sampler_state_with_reduction_key_loads():
+    s = RiskPrioritizedSampler(10)
+    state = s.state_dict()
+    state["_risk"] = {"floor": 0.01, "reduction": "mean", "awaiting_risk": False}  # as written before issue 18
+    s.load_state_dict(state)
+    assert s.agent_reduction == "mean" and s.floor == 0.01
+
+
+# TorchRL internals the samplers touch (no public API): each pinned, so a TorchRL change fails here, not silently.
+def test_priorities_read_torchrls_sum_tree():
+    rb = make_risk_replay_buffer(40, kappa=0.5, generator=torch.Generator().manual_seed(0))
+    td = _batch(40, seed=3)
+    rb.extend(td)
+    tree = rb.sampler.state_dict()["_sum_tree"]
+    got = rb.sampler.priorities(torch.arange(40))
+    torch.testing.assert_close(got, torch.as_tensor([tree[i] for i in range(40)]))
+    torch.testing.assert_close(got.double(), _expected_reduced(td, "max", 1e-3) ** 0.5, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("without_replacement", [False, True], ids=["prioritized", "permutation"])
+def test_sampler_rng_is_the_buffers_generator(without_replacement):
+    def draws(seed):
+        g = torch.Generator().manual_seed(seed)
+        rb = make_risk_replay_buffer(50, batch_size=10, generator=g, without_replacement=without_replacement)
+        assert rb.sampler._rng is g  # ReplayBuffer.set_rng puts the buffer's generator there; the sampler reads it
+        rb.extend(_batch(50, seed=4))
+        torch.manual_seed(99)  # the global generator must not matter when the buffer has one
+        first = rb.sample()["index"]
+        torch.manual_seed(7)
+        return torch.cat([first, rb.sample()["index"]])
+
+    assert torch.equal(draws(4), draws(4)) and not torch.equal(draws(4), draws(5))
+
+
+@pytest.mark.parametrize("without_replacement", [False, True], ids=["prioritized", "permutation"])
+def test_empty_buffer_resets_the_risk_state(without_replacement):
+    rb = make_risk_replay_buffer(20, batch_size=4, without_replacement=without_replacement)
+    rb.extend(_batch(20, seed=5))
+    assert bool((rb.sampler.priorities(torch.arange(20)) > 0).all())
+    rb.empty()  # TorchRL calls the sampler's _empty hook
+    assert bool((rb.sampler.priorities(torch.arange(20)) == 0).all()) and not rb.sampler._awaiting_risk
+    with pytest.raises(RuntimeError, match="empty storage"):
+        rb.sampler.sample(rb.storage, 4)
