@@ -63,11 +63,19 @@ def test_a_recipe_refuses_another_recipes_algorithm(tmp_path):
 
 
 def test_a_registered_algorithm_is_built_by_name():
+    from conftest import registered_algorithm
+
+    from drs_torchrl.training import unregister_algorithm
+
     cppo = get_algorithm("cppo")
     spec = AlgorithmSpec("test_twin_ppo", "Twin", "ppo", cppo.build_policy, cppo.build_loss)
-    register_algorithm(spec, replace=True)
-    _, modules = build_policy("test_twin_ppo", SMALL)
-    assert sorted(modules) == ["critic", "task_actor"]
+    with registered_algorithm(spec):
+        _, modules = build_policy("test_twin_ppo", SMALL)
+        assert sorted(modules) == ["critic", "task_actor"]
+    assert "test_twin_ppo" not in ALGORITHMS
+    with pytest.raises(ValueError, match="unknown algorithm 'test_twin_ppo'"):
+        get_algorithm("test_twin_ppo")
+    assert unregister_algorithm("test_twin_ppo") is None  # twice: a no-op
 
 
 @pytest.mark.parametrize("decision_interval", [1, 5])

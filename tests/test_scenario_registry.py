@@ -21,6 +21,8 @@ from drs_torchrl.envs.scenarios import (
 from drs_torchrl.sumo_nets import NETS_DIR
 from drs_torchrl.sumo_nets.build import SCENARIO_NETS, build_net
 
+from conftest import registered_scenario, registry_state
+
 NAME = "straight2"
 
 
@@ -81,10 +83,9 @@ def spec(tmp_path_factory):
                      additional_files=(NETS_DIR / "vtypes.add.xml", d / f"{NAME}.add.xml"), lane_width=3.5,
                      horizon=120, eval_offset=900_000, net_sources=d,
                      defaults={"speed": (10.0, 12.0), "gap": (20.0, 30.0), "brake_time": (1.0, 2.0)})
-    register_scenario(s)
-    build_net(NAME)
-    yield s
-    unregister_scenario(NAME)
+    with registered_scenario(s):
+        build_net(NAME)
+        yield s
 
 
 def test_new_scenario_registers_and_builds(spec):
@@ -93,8 +94,9 @@ def test_new_scenario_registers_and_builds(spec):
     assert BrakingLead.spec is spec and BrakingLead.horizon == 120 and BrakingLead.name == NAME
     assert spec.net_file.is_file()
     assert eval_seeds(NAME, 3) == (1_900_000, 1_900_001, 1_900_002)
-    # the shipped set stays the four MASCS scenarios
-    assert SCENARIOS == ("lveb", "opi", "rpc", "ij") and NAME not in EVAL_SEEDS and NAME not in SCENARIO_NETS
+    # the derived views are live: the new scenario is in every one of them while it is registered
+    assert SCENARIOS == ("lveb", "opi", "rpc", "ij", NAME) and SCENARIOS.index(NAME) == 4
+    assert EVAL_SEEDS[NAME][:3] == eval_seeds(NAME, 3) and SCENARIO_NETS[NAME] == ()
     road = Road.from_net(spec.net_file, "AB")
     assert road.lane_width == spec.lane_width and len(road.lane_y) == 2
 
@@ -135,20 +137,27 @@ def test_new_scenario_through_the_torchrl_face(spec):
 
 
 def test_run_builders_read_the_road_from_the_registry(spec):
-    """The recipes' env factory gives the DCZ annotator the scenario's 3.5 m lanes (not the shipped 3.2 m) and the
-    decision step comes from the spec's step length, without starting SUMO."""
+    """The recipes' env factory gives the DCZ annotator the scenario's 3.5 m lanes (not the shipped 3.2 m) and its
+    road heading (a non-zero one, unlike every shipped scenario's and the annotator's default 0), and the decision
+    step comes from the spec's step length, without starting SUMO."""
     from drs_torchrl.training import decision_dt, make_env_factory
 
+    class TiltedLead(BrakingLead):  # the same road, registered with a heading (one class per registered scenario)
+        pass
+
     assert decision_dt({"env": {"scenario": NAME, "decision_interval": 3}}) == pytest.approx(3 * spec.step_length)
-    env = make_env_factory({"env": {"scenario": NAME, "n_av": 2, "horizon": 10}}, "drs_ppo")()
-    try:
-        ann = env.transform[0]
-        assert type(ann).__name__ == "DCZRiskAnnotator"
-        assert ann.lane_width == 3.5 and ann.road_heading == spec.road_heading
-        td = env.rollout(5, break_when_any_done=False)
-        assert td["next", "agents", "risk"].isfinite().all()
-    finally:
-        env.close()
+    tilted = dataclasses.replace(spec, name=NAME + "_tilted", scenario=TiltedLead, road_heading=0.25,
+                                 eval_offset=920_000)
+    with registered_scenario(tilted):
+        env = make_env_factory({"env": {"scenario": tilted.name, "n_av": 2, "horizon": 10}}, "drs_ppo")()
+        try:
+            ann = env.transform[0]
+            assert type(ann).__name__ == "DCZRiskAnnotator"
+            assert ann.lane_width == 3.5 and ann.road_heading == 0.25
+            td = env.rollout(5, break_when_any_done=False)
+            assert td["next", "agents", "risk"].isfinite().all()
+        finally:
+            env.close()
     # an explicit cfg.risk value still wins
     env = make_env_factory({"env": {"scenario": NAME, "n_av": 2, "horizon": 10}, "risk": {"lane_width": 3.0}}, "cppo")()
     try:
@@ -181,3 +190,23 @@ def test_shipped_specs_match_their_nets(name):
     assert math.isclose(s.road_heading, 0.0) and s.step_length == 0.1
     assert s.eval_offset == 10_000 * SCENARIOS.index(name) and EVAL_SEEDS[name][0] == 1_000_000 + s.eval_offset
     assert s.scenario.horizon == s.horizon and dict(s.scenario.defaults) == dict(s.defaults)
+
+
+def test_unregister_gives_the_class_its_attributes_back(spec):
+    """register_scenario binds spec, name, horizon, road_heading and defaults on the class; unregister undoes it."""
+
+    class Probe(BrakingLead):
+        horizon = 77  # the class's own value comes back; the others fall back to BrakingLead's again
+
+    before = registry_state()
+    probe = dataclasses.replace(spec, name="probe", scenario=Probe, horizon=33, road_heading=0.5, eval_offset=930_000)
+    register_scenario(probe)
+    assert (Probe.spec, Probe.name, Probe.horizon, Probe.road_heading) == (probe, "probe", 33, 0.5)
+    assert "probe" in SCENARIOS and "probe" in EVAL_SEEDS and "probe" in SCENARIO_CLASSES and "probe" in SCENARIO_NETS
+    unregister_scenario("probe")
+    assert Probe.horizon == 77 and Probe.spec is spec and Probe.name == NAME and Probe.road_heading == 0.0
+    assert not {"spec", "name", "road_heading", "defaults"} & set(Probe.__dict__)
+    assert "probe" not in SCENARIOS and "probe" not in EVAL_SEEDS and "probe" not in SCENARIO_CLASSES
+    assert "probe" not in SCENARIO_NETS and registry_state() == before
+    with pytest.raises(KeyError):
+        EVAL_SEEDS["probe"]

@@ -20,16 +20,19 @@ import pathlib
 import subprocess
 import sys
 
-from drs_torchrl.envs.scenarios import SCENARIOS, get_scenario, scenario_names
+from collections.abc import Mapping
+
+from drs_torchrl.envs.scenarios import get_scenario, scenario_names
+from drs_torchrl.envs.scenarios.registry import _LiveMapping
 from drs_torchrl.sumo_nets import NETS_DIR, net_path
 
 __all__ = ["NETS_DIR", "SCENARIO_NETS", "netconvert_binary", "netconvert_command", "build_net", "net_path", "main"]
 
 # netconvert options common to every net: keep the source coordinates (no shift), no U-turn connections.
 _COMMON = ("--offset.disable-normalization", "true", "--no-turnarounds", "true", "--no-internal-links", "false")
-#: shipped scenario -> extra netconvert options (walking areas wherever pedestrians use sidewalks and crossings),
-#: from the scenario specs
-SCENARIO_NETS: dict[str, tuple[str, ...]] = {s: get_scenario(s).netconvert_options for s in SCENARIOS}
+#: ``{scenario: its extra netconvert options}`` (walking areas wherever pedestrians use sidewalks and crossings) of
+#: every registered scenario, live (a read-only view of the registry)
+SCENARIO_NETS: Mapping[str, tuple[str, ...]] = _LiveMapping(lambda s: get_scenario(s).netconvert_options)
 
 
 def netconvert_binary() -> pathlib.Path:

@@ -4,7 +4,14 @@ factory and per-iteration statistics for the recipes.
 Above ``evaluation`` (it scores training episodes with the one metrics module) and below ``recipes``.
 """
 
-from drs_torchrl.training.algorithms import ALGORITHMS, AlgorithmSpec, build_policy, get_algorithm, register_algorithm
+from drs_torchrl.training.algorithms import (
+    ALGORITHMS,
+    AlgorithmSpec,
+    build_policy,
+    get_algorithm,
+    register_algorithm,
+    unregister_algorithm,
+)
 from drs_torchrl.training.builders import action_spec, cfg_get, cfg_kwargs, decision_dt, make_env_factory
 from drs_torchrl.training.checkpoint import (
     CHECKPOINT_FORMAT,
@@ -57,6 +64,7 @@ __all__ = [
     "hydra_run_dir",
     "make_env_factory",
     "register_algorithm",
+    "unregister_algorithm",
     "seed_everything",
     "BACKENDS",
     "CHECKPOINT_FORMAT",

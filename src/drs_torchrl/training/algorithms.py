@@ -33,7 +33,7 @@ from torch import nn
 from drs_torchrl.training.builders import action_spec as _action_spec
 from drs_torchrl.training.builders import cfg_get, cfg_kwargs, decision_dt
 
-__all__ = ["ALGORITHMS", "AlgorithmSpec", "build_policy", "get_algorithm", "register_algorithm"]
+__all__ = ["ALGORITHMS", "AlgorithmSpec", "build_policy", "get_algorithm", "register_algorithm", "unregister_algorithm"]
 
 PolicyBuilder = Callable[..., "tuple[nn.Module, dict[str, nn.Module]]"]
 LossBuilder = Callable[[Any, nn.Module, Mapping[str, nn.Module]], nn.Module]
@@ -87,15 +87,33 @@ def register_algorithm(spec: AlgorithmSpec, *, replace: bool = False) -> Algorit
 
     Examples:
         >>> from drs_torchrl.training import ALGORITHMS, AlgorithmSpec, get_algorithm, register_algorithm
+        >>> from drs_torchrl.training import unregister_algorithm
         >>> cppo = get_algorithm("cppo")
         >>> _ = register_algorithm(AlgorithmSpec("my_ppo", "My-PPO", "ppo", cppo.build_policy, cppo.build_loss))
         >>> "my_ppo" in ALGORITHMS
         True
+        >>> _ = unregister_algorithm("my_ppo"); "my_ppo" in ALGORITHMS
+        False
     """
     if spec.name in _REGISTRY and not replace:
         raise ValueError(f"algorithm {spec.name!r} is already registered; pass replace=True to override it.")
     _REGISTRY[spec.name] = spec
     return spec
+
+
+def unregister_algorithm(name: str) -> AlgorithmSpec | None:
+    """Removes ``name`` from the registry (e.g. an algorithm a test or a notebook registered); returns its spec,
+    ``None`` for a name that is not registered.
+
+    Examples:
+        >>> from drs_torchrl.training import ALGORITHMS, AlgorithmSpec, get_algorithm, register_algorithm
+        >>> from drs_torchrl.training import unregister_algorithm
+        >>> cppo = get_algorithm("cppo")
+        >>> spec = register_algorithm(AlgorithmSpec("tmp_ppo", "Tmp", "ppo", cppo.build_policy, cppo.build_loss))
+        >>> unregister_algorithm("tmp_ppo") is spec, "tmp_ppo" in ALGORITHMS, unregister_algorithm("tmp_ppo")
+        (True, False, None)
+    """
+    return _REGISTRY.pop(str(name), None)
 
 
 def get_algorithm(name: str) -> AlgorithmSpec:

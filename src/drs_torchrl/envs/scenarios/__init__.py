@@ -11,8 +11,8 @@
 
 A fifth scenario is a ``Scenario`` subclass plus ``register_scenario(ScenarioSpec(...))``: from then on
 ``MASCSSimulation(name)``, :func:`eval_seeds` and the net builder know it (see ``tests/test_scenario_registry.py``).
-:data:`SCENARIOS`, :data:`EVAL_SEEDS` and ``sumo_nets.build.SCENARIO_NETS`` are the four shipped MASCS scenarios;
-:data:`SCENARIO_CLASSES` is a live read-only view of every registered scenario's class.
+:data:`SCENARIOS`, :data:`EVAL_SEEDS`, :data:`SCENARIO_CLASSES` and ``sumo_nets.build.SCENARIO_NETS`` are live
+read-only views of the registry: the four shipped MASCS scenarios, plus any registered later (until unregistered).
 
 Examples:
     >>> import numpy as np
@@ -27,13 +27,13 @@ Examples:
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 from drs_torchrl.envs.scenarios.base import (
     CAR_LEN, Placement, Scenario, ScenarioAPI, Variant, add_parked, formation, parked_row, rear_bvs, two_lane_traffic,
 )
 from drs_torchrl.envs.scenarios.registry import (
-    EVAL_BASE, EVAL_RANGE, ScenarioSpec, eval_seeds, get_scenario, register_scenario, scenario_names, scenario_spec,
+    EVAL_BASE, EVAL_RANGE, ScenarioSpec, _LiveMapping, _Names, eval_seeds, get_scenario, register_scenario, scenario_names, scenario_spec,
     shipped_net, train_seed, unregister_scenario,
 )
 from drs_torchrl.envs.scenarios.lveb import LVEB, LVEBVariant  # noqa: E402 - registration order = index order
@@ -50,29 +50,17 @@ __all__ = [
     "add_parked",
 ]
 
-#: the four MASCS scenarios (the shipped ones, registered above)
-SCENARIOS: tuple[str, ...] = scenario_names()
-#: 200 evaluation seeds per MASCS scenario (disjoint from training seeds, which are < 1_000_000)
-EVAL_SEEDS: dict[str, tuple[int, ...]] = {s: eval_seeds(s) for s in SCENARIOS}
+#: the registered scenario names, live (the four MASCS scenarios first, then any registered later)
+SCENARIOS: Sequence[str] = _Names()
+#: 200 evaluation seeds per registered scenario, live (disjoint from training seeds, which are < 1_000_000)
+EVAL_SEEDS: Mapping[str, tuple[int, ...]] = _LiveMapping(eval_seeds)
 
 
-class _Classes(Mapping):
+class _Classes(_LiveMapping):
     """Read-only ``{name: Scenario subclass}`` of every registered scenario (live: later registrations appear)."""
 
-    def __getitem__(self, name: str) -> type[Scenario]:
-        try:
-            return get_scenario(name).scenario
-        except ValueError:
-            raise KeyError(name) from None
-
-    def __iter__(self):
-        return iter(scenario_names())
-
-    def __len__(self) -> int:
-        return len(scenario_names())
-
-    def __repr__(self) -> str:
-        return repr(dict(self))
+    def __init__(self) -> None:
+        super().__init__(lambda name: get_scenario(name).scenario)
 
 
 SCENARIO_CLASSES: Mapping[str, type[Scenario]] = _Classes()

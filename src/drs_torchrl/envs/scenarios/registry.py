@@ -21,6 +21,7 @@ from __future__ import annotations
 import pathlib
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING, Any, Mapping
 
 from drs_torchrl.sumo_nets import NETS_DIR
@@ -100,6 +101,12 @@ class ScenarioSpec:
 
 
 _REGISTRY: dict[str, ScenarioSpec] = {}
+#: the class attributes :func:`register_scenario` overwrote, per scenario name: ``(cls, {attr: old value})``, an
+#: attribute the class did not define itself as ``_UNSET`` (restored by :func:`unregister_scenario`)
+_BOUND: dict[str, tuple[type, dict[str, Any]]] = {}
+_UNSET = object()
+#: what :func:`register_scenario` writes on the scenario class
+_BOUND_ATTRS = ("spec", "name", "horizon", "road_heading", "defaults")
 
 
 def shipped_net(name: str, netconvert_options: tuple[str, ...] = ()) -> dict[str, Any]:
@@ -118,7 +125,7 @@ def shipped_net(name: str, netconvert_options: tuple[str, ...] = ()) -> dict[str
 
 def register_scenario(spec: ScenarioSpec, *, replace: bool = False) -> ScenarioSpec:
     """Register ``spec`` (and bind it to its class: ``cls.spec``, and ``cls.name``, ``cls.horizon``,
-    ``cls.road_heading``, ``cls.defaults`` from the spec); returns it.
+    ``cls.road_heading``, ``cls.defaults`` from the spec); returns it. :func:`unregister_scenario` undoes both.
 
     Raises:
         ValueError: the name is taken by a different spec (unless ``replace``), the evaluation seeds overlap
@@ -139,21 +146,39 @@ def register_scenario(spec: ScenarioSpec, *, replace: bool = False) -> ScenarioS
     bound = cls.__dict__.get("spec")
     if bound is not None and bound.name != spec.name and bound.name in _REGISTRY:
         raise ValueError(f"{cls.__name__} is already registered as {bound.name!r}; subclass it for a second scenario")
-    cls.spec, cls.name, cls.horizon, cls.road_heading, cls.defaults = (
-        spec, spec.name, spec.horizon, spec.road_heading, spec.defaults)
+    if old is not None and old is not spec:
+        _unbind(spec.name)  # replace=True: the old spec's class gets its attributes back first
+    if spec.name not in _BOUND:
+        _BOUND[spec.name] = (cls, {a: cls.__dict__.get(a, _UNSET) for a in _BOUND_ATTRS})
+    for attr, value in zip(_BOUND_ATTRS, (spec, spec.name, spec.horizon, spec.road_heading, spec.defaults)):
+        setattr(cls, attr, value)
     _REGISTRY[spec.name] = spec
     return spec
 
 
+def _unbind(name: str) -> None:
+    """Gives the class bound to ``name`` back the attributes it had before :func:`register_scenario`."""
+    cls, saved = _BOUND.pop(name, (None, {}))
+    for attr, value in saved.items():
+        if value is _UNSET:
+            if attr in cls.__dict__:
+                delattr(cls, attr)
+        else:
+            setattr(cls, attr, value)
+
+
 def unregister_scenario(name: str) -> None:
-    """Remove ``name`` from the registry (e.g. a scenario a test registered); unknown names are ignored.
+    """Remove ``name`` from the registry (e.g. a scenario a test registered) and give its class back the
+    attributes :func:`register_scenario` overwrote (``spec``, ``name``, ``horizon``, ``road_heading``,
+    ``defaults``); unknown names are ignored.
 
     Examples:
         >>> from drs_torchrl.envs.scenarios import scenario_names, unregister_scenario
         >>> unregister_scenario("not-registered"); len(scenario_names()) >= 4
         True
     """
-    _REGISTRY.pop(name, None)
+    if _REGISTRY.pop(name, None) is not None:
+        _unbind(name)
 
 
 def get_scenario(name: str) -> ScenarioSpec:
@@ -186,6 +211,50 @@ def scenario_names() -> tuple[str, ...]:
         ('lveb', 'opi', 'rpc', 'ij')
     """
     return tuple(_REGISTRY)
+
+
+class _Names(Sequence):
+    """Read-only, live tuple-like view of the registered scenario names (compares equal to the tuple)."""
+
+    def __getitem__(self, i):
+        return scenario_names()[i]
+
+    def __len__(self) -> int:
+        return len(scenario_names())
+
+    def __eq__(self, other: object) -> bool:
+        return tuple(self) == (tuple(other) if isinstance(other, (Sequence, _Names)) and not isinstance(other, str)
+                               else other)
+
+    def __hash__(self) -> int:
+        return hash(tuple(self))
+
+    def __repr__(self) -> str:
+        return repr(tuple(self))
+
+
+class _LiveMapping(Mapping):
+    """Read-only, live ``{name: value(name)}`` over the registered scenarios (later registrations appear,
+    unregistered ones go)."""
+
+    def __init__(self, value: Callable[[str], Any]) -> None:
+        self._value = value
+
+    def __getitem__(self, name: str) -> Any:
+        try:
+            get_scenario(name)
+        except ValueError:
+            raise KeyError(name) from None
+        return self._value(name)
+
+    def __iter__(self):
+        return iter(scenario_names())
+
+    def __len__(self) -> int:
+        return len(scenario_names())
+
+    def __repr__(self) -> str:
+        return repr(dict(self))
 
 
 def eval_seeds(scenario: str, n: int = 200) -> tuple[int, ...]:
