@@ -29,6 +29,19 @@ def test_parallel_api_test(scenario, n_av):
         env.close()
 
 
+def test_parallel_api_test_twice_in_one_process():
+    """PettingZoo's own test does not close the env it gets: the dropped env must give libsumo back by itself
+    (before issue 18 the second call raised LibsumoBusyError, the first env sitting in a reference cycle)."""
+    import gc
+
+    gc.disable()  # by reference count, not by the cyclic collector
+    try:
+        parallel_api_test(MASCSParallelEnv("lveb", n_av=2, horizon=HORIZON), num_cycles=HORIZON + 5)
+        parallel_api_test(MASCSParallelEnv("lveb", n_av=2, horizon=HORIZON), num_cycles=HORIZON + 5)
+    finally:
+        gc.enable()
+
+
 @pytest.mark.parametrize("scenario", ["lveb", "ij"])
 def test_pettingzoo_wrapper_check_env_specs(scenario):
     env = MASCSParallelEnv(scenario, n_av=2, horizon=HORIZON)

@@ -333,6 +333,80 @@ def test_reset_after_close_is_refused():
         pz.reset()
 
 
+# ---------------------------------------------------------------------------------------------- dropped envs free SUMO
+def _built_and_reset(face):
+    """Builds and resets an env of ``face`` without closing it; returns a weak reference to its SUMO backend."""
+    import weakref
+
+    from drs_torchrl.envs import make_env
+    from drs_torchrl.envs.pettingzoo_env import MASCSParallelEnv
+
+    if face == "pettingzoo":
+        env = MASCSParallelEnv("lveb", n_av=2, horizon=5)
+        env.reset(seed=0)
+    else:
+        env = make_env("lveb", n_av=2, seed=0, horizon=5)
+        env.reset()
+    return weakref.ref(env.sim.backend)
+
+
+@pytest.mark.parametrize("face", ["pettingzoo", "torchrl"])
+def test_a_dropped_env_frees_libsumo_by_reference_count(face):
+    import gc
+
+    from drs_torchrl.envs.backends import LibsumoBusyError
+    from drs_torchrl.envs.pettingzoo_env import MASCSParallelEnv
+
+    gc.disable()  # the cyclic collector must not be what frees it
+    try:
+        backend = _built_and_reset(face)
+        assert backend() is None  # freed (and closed) when the last reference went
+        nxt = MASCSParallelEnv("lveb", n_av=2, horizon=5)
+        nxt.reset(seed=1)  # raised LibsumoBusyError before issue 18
+        # the test can fail: a live env still blocks a second one, naming the ways out
+        with pytest.raises(LibsumoBusyError, match="one simulation per process"):
+            MASCSParallelEnv("lveb", n_av=2, horizon=5).reset(seed=2)
+        nxt.close()
+    finally:
+        gc.enable()
+
+
+def test_a_dropped_transformed_env_frees_libsumo():
+    """A TorchRL TransformedEnv around ours sits in TorchRL's own reference cycles: libsumo collects it before it
+    calls the process busy."""
+    from drs_torchrl.envs import make_env
+    from drs_torchrl.training import make_env_factory
+
+    def drop():
+        env = make_env_factory({"env": {"scenario": "lveb", "n_av": 2, "horizon": 5}}, "drs_ppo")()
+        env.reset()
+
+    drop()
+    env = make_env("lveb", n_av=2, seed=0, horizon=5)
+    assert env.reset()["agents", "mask"].all()
+    env.close()
+
+
+def test_a_failed_reset_does_not_keep_libsumo():
+    from drs_torchrl.envs.core import MASCSSimulation
+
+    sim = MASCSSimulation("lveb", n_av=2, horizon=5)
+
+    def broken_hook(api, variant):
+        raise RuntimeError("scenario hook failed")
+
+    sim.scenario.populate = broken_hook  # a scenario hook that raises after SUMO started
+    with pytest.raises(RuntimeError, match="scenario hook failed"):
+        sim.reset(seed=0)
+    assert not sim.backend.live  # closed on the way out, though `sim` is still referenced
+    other = MASCSSimulation("lveb", n_av=2, horizon=5)
+    other.reset(seed=0)  # the next env starts (LibsumoBusyError before)
+    other.close()
+    del sim.scenario.populate
+    assert sim.reset(seed=0)["action_mask"].any()  # and the failed one can reset again
+    sim.close()
+
+
 # ---------------------------------------------------------------------------------------------- Run leaves no traces
 def _tiny_run_cfg(total_frames=20):
     return {"algorithm": "cppo", "seed": 0, "env": {"n_av": 2, "horizon": 10}, "progress": False,

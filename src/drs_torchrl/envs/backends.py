@@ -14,6 +14,7 @@ Examples:
 
 from __future__ import annotations
 
+import gc
 import itertools
 import os
 import pathlib
@@ -87,6 +88,13 @@ class SumoBackend:
             return
         if self.kind == "libsumo":
             other = _libsumo_owner() if _libsumo_owner is not None else None
+            if other is not None and other is not self and other.live:
+                # The owner may be an env nobody references any more that sits in a reference cycle (e.g. a TorchRL
+                # TransformedEnv around ours): collect it, which closes its simulation (SumoBackend.__del__), before
+                # calling the process busy. Costs one gc.collect() only when libsumo is already taken.
+                del other
+                gc.collect()
+                other = _libsumo_owner() if _libsumo_owner is not None else None
             if other is not None and other is not self and other.live:
                 raise LibsumoBusyError(
                     f"a libsumo simulation is already running in this process ({other._owner_desc}); libsumo holds "

@@ -32,6 +32,8 @@ Examples:
 
 from __future__ import annotations
 
+import weakref
+
 import pathlib
 from dataclasses import dataclass, replace
 
@@ -232,8 +234,10 @@ class MASCSSimulation:
         self.alive = np.zeros(self.n_av, dtype=bool)
         self.t = 0
         self._seed: int | None = None
-        #: the narrow face of this simulation the scenario's hooks get
-        self.scenario_api = ScenarioAPI(self)
+        #: the narrow face of this simulation the scenario's hooks get. It holds a weak proxy of the simulation: a
+        #: strong back-reference made a reference cycle, so a dropped env kept its SUMO simulation (libsumo: the
+        #: process's only one) until the cyclic garbage collector ran
+        self.scenario_api = ScenarioAPI(weakref.proxy(self))
         # the scenario-facing calls, kept on the simulation for existing callers
         self.add_vehicle, self.add_person, self.time_to_arrival = (
             self.scenario_api.add_vehicle, self.scenario_api.add_person, self.scenario_api.time_to_arrival)
@@ -260,6 +264,16 @@ class MASCSSimulation:
         sc, spec, ctx = self.scenario, self.spec, self.scenario_api
         self.backend.start_or_load(sumo_args(self.net_file, spec.additional_files, self.step_length, self._seed,
                                              self.av_driver, self.backend.gui))
+        try:
+            return self._start_episode(rng, sc, spec, ctx)
+        except BaseException:
+            # a reset that failed half-way (a scenario hook, an insertion SUMO refused, Ctrl-C) must not keep the
+            # process's libsumo simulation: close it, so that the next env (or the next reset) can start SUMO
+            self.close()
+            raise
+
+    def _start_episode(self, rng: np.random.Generator, sc: Scenario, spec: Any, ctx: ScenarioAPI) -> dict[str, np.ndarray]:
+        seed = self._seed
         self.t = 0
         self.alive = np.ones(self.n_av, dtype=bool)
         self.reader.reset()

@@ -100,6 +100,10 @@ class MASCSEnv(EnvBase):
     """
 
     batch_locked = True
+    # The done spec is complete (done/terminated/truncated at the root and per agent), so TorchRL need not complete
+    # it. Its completion defines a recursive closure holding the env: a reference cycle that kept a dropped env (and
+    # its SUMO simulation, the process's only libsumo one) alive until the cyclic garbage collector ran.
+    auto_complete_done_specs = False
 
     def __init__(
         self,
