@@ -12,7 +12,6 @@ from drs_torchrl.evaluation import env_step_length
 from drs_torchrl.training import (
     ALGORITHMS,
     AlgorithmSpec,
-    SeededEnvFactory,
     action_spec,
     build_policy,
     decision_dt,
@@ -98,5 +97,6 @@ def test_one_env_factory_with_deterministic_episodes_and_the_action_mask():
         assert re.search(r"deterministic_episodes=True", repr(factory))
     finally:
         env.close()
-    old = SeededEnvFactory("lveb", 2, horizon=5)  # the former name builds the same thing
-    assert old.deterministic_episodes and type(old).__mro__[1].__name__ == "EnvFactory"
+    import drs_torchrl.training as training
+
+    assert not hasattr(training, "SeededEnvFactory")  # the alias is gone: EnvFactory(deterministic_episodes=True)

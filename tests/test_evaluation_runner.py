@@ -52,3 +52,9 @@ def test_runner_matches_metrics_on_a_manual_rollout(env):
 def test_bad_seed_request():
     with pytest.raises(ValueError, match="n=0"):
         evaluation_seeds("lveb", 0)
+    with pytest.raises(ValueError, match="evaluation set has 10000 seeds; asked for n=10001"):
+        evaluation_seeds("lveb", 10_001)
+    with pytest.raises(ValueError, match=r"n=2.5 must be an integer"):
+        evaluation_seeds("lveb", 2.5)
+    with pytest.raises(ValueError, match="unknown scenario 'nope'"):
+        evaluation_seeds("nope", 3)

@@ -16,7 +16,7 @@ from drs_torchrl.envs.core import EVAL_SEEDS, SCENARIOS, MASCSSimulation
 from drs_torchrl.envs.road import Road
 from drs_torchrl.envs.scenarios import (
     CAR_LEN, SCENARIO_CLASSES, Placement, Scenario, ScenarioAPI, ScenarioSpec, Variant, eval_seeds, formation,
-    get_scenario, register_scenario, scenario_names, scenario_spec, unregister_scenario,
+    get_scenario, register_scenario, scenario_names, unregister_scenario,
 )
 from drs_torchrl.sumo_nets import NETS_DIR
 from drs_torchrl.sumo_nets.build import SCENARIO_NETS, build_net
@@ -89,7 +89,7 @@ def spec(tmp_path_factory):
 
 
 def test_new_scenario_registers_and_builds(spec):
-    assert get_scenario(NAME) is spec and scenario_spec(NAME).lane_width == 3.5
+    assert get_scenario(NAME) is spec and get_scenario(NAME).lane_width == 3.5
     assert NAME in scenario_names() and SCENARIO_CLASSES[NAME] is BrakingLead
     assert BrakingLead.spec is spec and BrakingLead.horizon == 120 and BrakingLead.name == NAME
     assert spec.net_file.is_file()
@@ -184,7 +184,7 @@ def test_registry_guards(spec):
 
 @pytest.mark.parametrize("name", ["lveb", "opi", "rpc", "ij"])
 def test_shipped_specs_match_their_nets(name):
-    s = scenario_spec(name)
+    s = get_scenario(name)
     road = Road.from_net(s.net_file, s.scenario.av_edges[0])
     assert s.lane_width == road.lane_width
     assert math.isclose(s.road_heading, 0.0) and s.step_length == 0.1

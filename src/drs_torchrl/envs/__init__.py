@@ -44,7 +44,6 @@ _EXPORTS = {
     "ScenarioSpec": "scenarios",
     "register_scenario": "scenarios",
     "get_scenario": "scenarios",
-    "scenario_spec": "scenarios",
     "scenario_names": "scenarios",
     "TopDownRenderer": "render",
     "render_rgb": "render",

@@ -215,16 +215,3 @@ class EnvFactory:
         if self.deterministic_episodes:
             extra += ", deterministic_episodes=True"
         return f"{type(self).__name__}({self.scenario!r}, n_av={self.n_av}, seed={self.seed}{extra})"
-
-
-class SeededEnvFactory(EnvFactory):
-    """The former ``drs_torchrl.training.SeededEnvFactory``: ``EnvFactory(..., deterministic_episodes=True)``.
-
-    Examples:
-        >>> from drs_torchrl.envs.factory import SeededEnvFactory
-        >>> SeededEnvFactory("lveb", 2, horizon=5).deterministic_episodes
-        True
-    """
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, deterministic_episodes=True, **kwargs)

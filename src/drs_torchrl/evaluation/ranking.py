@@ -139,14 +139,14 @@ def reward_ranking(scenario: str, seeds: Sequence[int], *, policies: Sequence[st
     """
     from drs_torchrl.envs import make_env
     from drs_torchrl.envs.reference import HoldPolicy, LookAheadDriver
-    from drs_torchrl.envs.scenarios import scenario_spec
+    from drs_torchrl.envs.scenarios import get_scenario
     from drs_torchrl.evaluation.runner import env_step_length
     from drs_torchrl.transforms import DCZRiskAnnotator
 
     bad = [p for p in policies if p not in RANKING_POLICIES]
     if bad:
         raise ValueError(f"unknown ranking policies {bad}; choose from {RANKING_POLICIES}")
-    spec = scenario_spec(scenario)
+    spec = get_scenario(scenario)
     ann = dict(lane_width=spec.lane_width, road_heading=spec.road_heading)
 
     def build(**extra):

@@ -27,23 +27,18 @@ _VALID = ("collector", "mask")
 
 
 def evaluation_seeds(scenario: str, n: int) -> list[int]:
-    """The first ``n`` fixed evaluation seeds of ``scenario`` (from ``drs_torchrl.envs.core``).
+    """The first ``n`` fixed evaluation seeds of ``scenario`` (:func:`~drs_torchrl.envs.scenarios.eval_seeds`).
 
     Raises:
-        ValueError: ``n`` is not positive or larger than the scenario's evaluation set.
+        ValueError: ``n`` is not positive or larger than the scenario's evaluation set (10,000 seeds).
     """
-    from drs_torchrl.envs import core
+    from drs_torchrl.envs.scenarios import EVAL_RANGE, eval_seeds
 
-    if n <= 0:
-        raise ValueError(f"evaluation episodes n={n!r} must be >= 1.")
-    if hasattr(core, "eval_seeds"):
-        seeds = list(core.eval_seeds(scenario, n))
-    else:  # a constant table
-        table = core.EVAL_SEEDS[scenario] if isinstance(core.EVAL_SEEDS, dict) else core.EVAL_SEEDS
-        if n > len(table):
-            raise ValueError(f"the {scenario} evaluation set has {len(table)} seeds; asked for n={n}.")
-        seeds = list(table[:n])
-    return [int(s) for s in seeds]
+    if isinstance(n, bool) or not isinstance(n, int) or n <= 0:
+        raise ValueError(f"evaluation episodes n={n!r} must be an integer >= 1.")
+    if n > EVAL_RANGE:
+        raise ValueError(f"the {scenario} evaluation set has {EVAL_RANGE} seeds; asked for n={n}.")
+    return [int(s) for s in eval_seeds(scenario, n)]
 
 
 def env_step_length(env: EnvBase, default: float = 0.1) -> float:

@@ -21,7 +21,7 @@ from drs_torchrl.training.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from drs_torchrl.training.collector import DeterministicEpisodes, SeededEnvFactory, iteration_seed, make_collector, seed_iteration
+from drs_torchrl.training.collector import DeterministicEpisodes, iteration_seed, make_collector, seed_iteration
 from drs_torchrl.training.logger import BACKENDS, RunLogger, make_logger, run_name
 from drs_torchrl.training.recipe import Checkpointer, ReplayContents, evaluate_checkpoint, final_evaluation, hydra_run_dir, seed_everything
 from drs_torchrl.training.run import Run
@@ -72,7 +72,6 @@ __all__ = [
     "DeterministicEpisodes",
     "ReplayContents",
     "RunLogger",
-    "SeededEnvFactory",
     "LossAverager",
     "TrainingStats",
     "optimise_epochs",

@@ -74,7 +74,7 @@ def decision_dt(cfg: Any) -> float:
 
     This is the value the env reports (``MASCSSimulation.dt``, read by
     :func:`~drs_torchrl.evaluation.env_step_length`) without building an env or starting SUMO: the scenario's
-    registered ``step_length`` (:func:`~drs_torchrl.envs.scenarios.scenario_spec`) times the decision interval. The
+    registered ``step_length`` (:func:`~drs_torchrl.envs.scenarios.get_scenario`) times the decision interval. The
     single place a recipe gets ``dt`` from (discounts per second, training statistics).
 
     Examples:
@@ -82,9 +82,9 @@ def decision_dt(cfg: Any) -> float:
         >>> decision_dt({"env": {"decision_interval": 5}}), decision_dt({})
         (0.5, 0.1)
     """
-    from drs_torchrl.envs.scenarios import scenario_spec
+    from drs_torchrl.envs.scenarios import get_scenario
 
-    step_length = scenario_spec(str(cfg_get(cfg, "env.scenario", "lveb"))).step_length
+    step_length = get_scenario(str(cfg_get(cfg, "env.scenario", "lveb"))).step_length
     return step_length * int(cfg_get(cfg, "env.decision_interval", 1))  # the core's default: 1
 
 
@@ -133,7 +133,7 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None, train
         >>> env.close()
     """
     from drs_torchrl.envs import EnvFactory
-    from drs_torchrl.envs.scenarios import scenario_spec
+    from drs_torchrl.envs.scenarios import get_scenario
     from drs_torchrl.envs.validation import check_horizon
     from drs_torchrl.training.algorithms import get_algorithm
     from drs_torchrl.transforms import AlphaScheduler, DCZRiskAnnotator
@@ -157,7 +157,7 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None, train
         env_kw["constraints"] = tuple(str(c) for c in _plain(constraints))
     env_kw.update(cfg_kwargs(cfg_get(cfg, "env.kwargs")))
     scenario = str(cfg_get(cfg, "env.scenario", "lveb"))
-    spec = scenario_spec(scenario)  # the road the annotator measures lanes in (unless cfg.risk sets it)
+    spec = get_scenario(scenario)  # the road the annotator measures lanes in (unless cfg.risk sets it)
     road = {"lane_width": spec.lane_width, "road_heading": spec.road_heading}
     transforms = [functools.partial(DCZRiskAnnotator, **{**road, **cfg_kwargs(cfg_get(cfg, "risk"))})]
     if get_algorithm(algorithm).uses_alpha:

@@ -28,9 +28,9 @@ from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import EnvBase
 
 # moved to envs/factory.py (one env factory: EnvFactory(..., deterministic_episodes=True)); re-exported here
-from drs_torchrl.envs.factory import DeterministicEpisodes, SeededEnvFactory, iteration_seed
+from drs_torchrl.envs.factory import DeterministicEpisodes, iteration_seed
 
-__all__ = ["BACKENDS", "DeterministicEpisodes", "SeededEnvFactory", "iteration_seed", "make_collector",
+__all__ = ["BACKENDS", "DeterministicEpisodes", "iteration_seed", "make_collector",
            "seed_iteration"]
 
 #: Collection backends of ``collector.backend``.

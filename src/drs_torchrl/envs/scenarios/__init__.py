@@ -3,7 +3,7 @@
 ======================  =====================================================================================
 ``registry.py``         :class:`ScenarioSpec` (frozen: net, lane width, road heading, horizon, evaluation-seed
                         offset, step length, route / vtype names, defaults), :func:`register_scenario`,
-                        :func:`get_scenario` / :func:`scenario_spec`, :func:`scenario_names`, the seeds
+                        :func:`get_scenario`, :func:`scenario_names`, the seeds
 ``base.py``             :class:`Scenario` (behaviour), :class:`Variant` (typed sample), :class:`ScenarioAPI`
                         (what the hooks may do to the simulation), the shared placement helpers
 ``lveb.py`` ...         one scenario each: its class, its variant dataclass and its registered ``SPEC``
@@ -16,12 +16,12 @@ read-only views of the registry: the four shipped MASCS scenarios, plus any regi
 
 Examples:
     >>> import numpy as np
-    >>> from drs_torchrl.envs.scenarios import LVEB, SCENARIO_CLASSES, scenario_spec
+    >>> from drs_torchrl.envs.scenarios import LVEB, SCENARIO_CLASSES, get_scenario
     >>> sc = LVEB(brake_decel=(9.0, 9.0))
     >>> v = sc.sample(np.random.default_rng(0), n_av=2)
     >>> v["brake_decel"], len(v["av"]), SCENARIO_CLASSES["lveb"] is LVEB
     (9.0, 2, True)
-    >>> scenario_spec("ij").road_heading, scenario_spec("ij").lane_width
+    >>> get_scenario("ij").road_heading, get_scenario("ij").lane_width
     (0.0, 3.2)
 """
 
@@ -33,7 +33,7 @@ from drs_torchrl.envs.scenarios.base import (
     CAR_LEN, Placement, Scenario, ScenarioAPI, Variant, add_parked, formation, parked_row, rear_bvs, two_lane_traffic,
 )
 from drs_torchrl.envs.scenarios.registry import (
-    EVAL_BASE, EVAL_RANGE, ScenarioSpec, _LiveMapping, _Names, eval_seeds, get_scenario, register_scenario, scenario_names, scenario_spec,
+    EVAL_BASE, EVAL_RANGE, ScenarioSpec, _LiveMapping, _Names, eval_seeds, get_scenario, register_scenario, scenario_names,
     shipped_net, train_seed, unregister_scenario,
 )
 from drs_torchrl.envs.scenarios.lveb import LVEB, LVEBVariant  # noqa: E402 - registration order = index order
@@ -44,7 +44,7 @@ from drs_torchrl.sumo_nets import NETS_DIR
 
 __all__ = [
     "Scenario", "LVEB", "OPI", "RPC", "IJ", "SCENARIO_CLASSES", "NETS_DIR", "PRESETS", "SCENARIOS", "EVAL_SEEDS",
-    "ScenarioSpec", "register_scenario", "unregister_scenario", "get_scenario", "scenario_spec", "scenario_names", "shipped_net",
+    "ScenarioSpec", "register_scenario", "unregister_scenario", "get_scenario", "scenario_names", "shipped_net",
     "eval_seeds", "train_seed", "EVAL_BASE", "EVAL_RANGE", "ScenarioAPI", "Variant", "Placement", "LVEBVariant",
     "OPIVariant", "RPCVariant", "IJVariant", "CAR_LEN", "formation", "rear_bvs", "two_lane_traffic", "parked_row",
     "add_parked",

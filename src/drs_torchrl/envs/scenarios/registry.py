@@ -1,13 +1,13 @@
 """The one scenario registry: a frozen :class:`ScenarioSpec` per scenario, registered with
-:func:`register_scenario` and read with :func:`get_scenario` / :func:`scenario_spec` (no SUMO process needed).
+:func:`register_scenario` and read with :func:`get_scenario` (no SUMO process needed).
 
 Everything that used to be listed per scenario in several places (the scenario names, classes, nets, netconvert
 options, evaluation-seed offsets) is derived from these specs. The evaluation seeds of a scenario are
 ``EVAL_BASE + spec.eval_offset + k`` (``k < 10_000``); training seeds (:func:`train_seed`) are below ``EVAL_BASE``.
 
 Examples:
-    >>> from drs_torchrl.envs.scenarios import get_scenario, scenario_names, scenario_spec
-    >>> spec = scenario_spec("opi")
+    >>> from drs_torchrl.envs.scenarios import get_scenario, scenario_names
+    >>> spec = get_scenario("opi")
     >>> spec.lane_width, spec.road_heading, spec.horizon, spec.step_length, spec.av_route, spec.av_vtype
     (3.2, 0.0, 300, 0.1, 'r_main', 'av')
     >>> get_scenario("ij").eval_offset, scenario_names()[:4]
@@ -30,7 +30,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from drs_torchrl.envs.scenarios.base import Scenario
 
 __all__ = [
-    "ScenarioSpec", "register_scenario", "unregister_scenario", "get_scenario", "scenario_spec", "scenario_names", "shipped_net",
+    "ScenarioSpec", "register_scenario", "unregister_scenario", "get_scenario", "scenario_names", "shipped_net",
     "eval_seeds", "train_seed", "EVAL_BASE", "EVAL_RANGE",
 ]
 
@@ -196,10 +196,6 @@ def get_scenario(name: str) -> ScenarioSpec:
     if spec is None:
         raise ValueError(f"unknown scenario {name!r}; expected one of {scenario_names()}")
     return spec
-
-
-#: the name the DCZ annotator and recipes use: the spec (lane width, road heading, dt...) without starting SUMO
-scenario_spec = get_scenario
 
 
 def scenario_names() -> tuple[str, ...]:
