@@ -72,7 +72,26 @@ def _short_drs_ppo_run(cfg, backend: str, iterations: int = 2):
     return out
 
 
-@pytest.mark.timeout(240)
+def test_ray_weight_sync_timeout_is_settable():
+    """Pins the TorchRL internal that ``collector.ray_setup_timeout`` sets (a fixed 60 s once failed the Ray test
+    below under load): the module constant RayWeightSyncScheme builds its gloo group with."""
+    from datetime import timedelta
+
+    from torchrl.weight_update import _ray
+
+    from drs_torchrl.training.collector import RAY_SETUP_TIMEOUT, set_ray_weight_sync_timeout
+
+    assert isinstance(_ray._DIST_TIMEOUT, timedelta)
+    old = set_ray_weight_sync_timeout(RAY_SETUP_TIMEOUT)
+    try:
+        assert _ray._DIST_TIMEOUT == timedelta(seconds=300)
+        with pytest.raises(ValueError, match=r"ray_setup_timeout must be a finite number of seconds > 0, got 0"):
+            set_ray_weight_sync_timeout(0)
+    finally:
+        set_ray_weight_sync_timeout(old)
+
+
+@pytest.mark.timeout(480)
 def test_ray_collector_trains_like_the_local_collector():
     """Same seeds, same workers: the Ray actors collect the same batches (bit for bit) and the learner takes the same
     steps as with the local multi-process collector, so the second batch (after a weight update) matches too."""

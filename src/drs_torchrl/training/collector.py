@@ -30,11 +30,43 @@ from torchrl.envs import EnvBase
 # moved to envs/factory.py (one env factory: EnvFactory(..., deterministic_episodes=True)); re-exported here
 from drs_torchrl.envs.factory import DeterministicEpisodes, iteration_seed
 
-__all__ = ["BACKENDS", "DeterministicEpisodes", "iteration_seed", "make_collector",
-           "seed_iteration"]
+__all__ = ["BACKENDS", "DeterministicEpisodes", "RAY_SETUP_TIMEOUT", "iteration_seed", "make_collector",
+           "seed_iteration", "set_ray_weight_sync_timeout"]
 
 #: Collection backends of ``collector.backend``.
 BACKENDS = ("local", "ray")
+#: Seconds the Ray driver waits for its actors to join the weight-sync process group (TorchRL documents a 300 s wait
+#: for its ``RayWeightSyncScheme``; :func:`set_ray_weight_sync_timeout` makes it so).
+RAY_SETUP_TIMEOUT = 300.0
+
+
+def set_ray_weight_sync_timeout(seconds: float) -> float:
+    """Sets the timeout of TorchRL's Ray weight sync (its gloo process group and TCP store); returns the old one (s).
+
+    TorchRL-internal, pinned by ``tests/test_collector_backends.py::test_ray_weight_sync_timeout_is_settable``:
+    :class:`~torchrl.weight_update.RayWeightSyncScheme` builds its process group with the module constant
+    ``torchrl.weight_update._ray._DIST_TIMEOUT`` (60 s), read at each set-up; its ``timeout=300.0`` argument is
+    documented as the wait for the workers but unused, and no public argument reaches the constant. The driver
+    (rank 0, which waits for every actor to join) reads it when the collector's weights are first synchronised; an
+    actor joins a group whose driver is already there, so its own (default) timeout does not bind.
+
+    The setting is process-wide (it is TorchRL's module constant) and only lengthens a wait; ``make_collector``
+    sets it for ``backend="ray"``.
+
+    Raises:
+        ValueError: ``seconds`` is not a finite number > 0.
+    """
+    import math
+    from datetime import timedelta
+
+    from torchrl.weight_update import _ray
+
+    if isinstance(seconds, bool) or not isinstance(seconds, (int, float)) or not math.isfinite(seconds) \
+            or seconds <= 0:
+        raise ValueError(f"collector.ray_setup_timeout must be a finite number of seconds > 0, got {seconds!r}.")
+    old = _ray._DIST_TIMEOUT
+    _ray._DIST_TIMEOUT = timedelta(seconds=float(seconds))
+    return old.total_seconds()
 
 
 def make_collector(
@@ -49,6 +81,7 @@ def make_collector(
     backend: str = "local",
     ray_address: str | None = None,
     ray_num_cpus: int | None = None,
+    ray_setup_timeout: float = RAY_SETUP_TIMEOUT,
     **kwargs: Any,
 ) -> Any:
     """Builds the collector of a training recipe.
@@ -66,6 +99,9 @@ def make_collector(
         ray_address: address of a running Ray cluster (``"auto"``, ``"ray://head:10001"``); ``None`` starts a local
             instance for this collector (shut down with it).
         ray_num_cpus: CPUs of that local instance (default: ``num_workers``); ignored with ``ray_address``.
+        ray_setup_timeout: seconds the driver waits for the Ray actors to join the weight-sync process group
+            (TorchRL's fixed default is 60 s, which a loaded machine once exceeded; see
+            :func:`set_ray_weight_sync_timeout`). Defaults to :data:`RAY_SETUP_TIMEOUT`.
         **kwargs: passed to the TorchRL collector (for ``"ray"``: to each actor's collector).
 
     Raises:
@@ -82,6 +118,7 @@ def make_collector(
             f"use e.g. frames_per_batch={frames_per_batch - frames_per_batch % num_workers or num_workers}."
         )
     if backend == "ray":
+        set_ray_weight_sync_timeout(ray_setup_timeout)
         return _ray_collector(env_factory, policy, frames_per_batch=frames_per_batch, total_frames=total_frames,
                               num_workers=num_workers, reset_at_each_iter=reset_at_each_iter, device=device,
                               address=ray_address, num_cpus=ray_num_cpus, **kwargs)
