@@ -37,7 +37,7 @@ def train(cfg: DictConfig, run) -> None:
     from drs_torchrl.data import make_risk_replay_buffer
     from drs_torchrl.modules.qnets import make_egreedy_policy
     from drs_torchrl.training import (
-        LossAverager, ReplayContents, TrainingStats, action_spec, decision_dt, make_env_factory,
+        LossAverager, ReplayContents, StepGuard, TrainingStats, action_spec, decision_dt, make_env_factory,
     )
 
     env_factory = make_env_factory(cfg, cfg.algorithm, training=True)
@@ -52,6 +52,8 @@ def train(cfg: DictConfig, run) -> None:
     else:
         target_updater = HardUpdate(loss, value_network_update_interval=cfg.loss.hard_update_interval)
     optim = torch.optim.Adam(loss.parameters(), lr=cfg.optim.lr)
+    # skips non-finite steps; optim.max_bad_steps of them in a row (across iterations) stop the run (NonFiniteError)
+    guard = StepGuard(optim, max_bad_steps=int(cfg.optim.get("max_bad_steps", 3)))
     if cfg.buffer.risk_prioritized:
         buffer = make_risk_replay_buffer(cfg.buffer.size, batch_size=cfg.buffer.batch_size, kappa=cfg.buffer.kappa,
                                          beta=cfg.buffer.beta)
@@ -69,15 +71,24 @@ def train(cfg: DictConfig, run) -> None:
         explore[-1].step(batch.numel())
 
         losses = LossAverager()
-        for _ in range(cfg.optim.updates_per_batch):
+        for _ in range(cfg.optim.updates_per_batch):  # each step guarded: a non-finite one is skipped, never applied
             out = loss(buffer.sample())
             optim.zero_grad()
+            if not guard.check_loss(out["loss"], out):
+                continue
             out["loss"].backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.max_grad_norm)
+            if not guard.check_grad(grad_norm):
+                continue
+            guard.snapshot()
             optim.step()
-            target_updater.step()
+            if not guard.check_params("optim.step()"):
+                continue
+            guard.good()
+            target_updater.step()  # the target follows applied steps only
             losses.add(out, grad_norm=grad_norm)
         collector.update_policy_weights_()
+        log.update(guard.result())  # loss/bad_steps, loss/grad_norm_max, loss/grad_norm_warnings
 
         log.update(losses.result())
         log["train/epsilon"] = float(explore[-1].eps)

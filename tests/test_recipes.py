@@ -162,6 +162,15 @@ def test_dqn_end_to_end(tmp_path, algorithm):
     assert eps[1] < eps[0] <= 1.0
 
 
+def test_dqn_step_guard_stops_a_diverging_run(tmp_path):
+    """The DQN recipe's own update loop is guarded like the PPO family's (issue 18): lr=1e30 makes the Q-values
+    overflow; the non-finite steps are skipped and the third in a row stops the run with the fix, never applied."""
+    proc = run("dqn.py", tmp_path / "nan", *TINY, "optim.updates_per_batch=8", "optim.lr=1e30", check=False)
+    assert proc.returncode != 0
+    assert "NonFiniteError: 3 optimiser steps in a row were non-finite" in proc.stderr, proc.stderr[-3000:]
+    assert "lower optim.lr" in proc.stderr
+
+
 def test_two_workers(tmp_path):
     proc = run("ppo.py", tmp_path / "w2", *TINY, *PPO_TINY, "collector.num_workers=2")
     _check_run(tmp_path / "w2", proc, "cppo")

@@ -24,3 +24,4 @@ optim:
   lr: 5.0e-4
   updates_per_batch: 150  # gradient steps per collected batch
   max_grad_norm: 10.0
+  max_bad_steps: 3       # non-finite optimiser steps in a row (skipped, logged) before the run stops with an error
