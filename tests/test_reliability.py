@@ -191,7 +191,39 @@ def test_kappa_setter_refuses_nan():
 
 # ---------------------------------------------------------------------------------------------- run config
 BASE = {"seed": 0, "collector": {"frames_per_batch": 600, "total_frames": 24000, "num_workers": 1},
-        "env": {"horizon": None}, "optim": {"max_bad_steps": 3}}
+        "env": {"horizon": None, "n_av": 2, "scenario": "lveb", "decision_interval": 5, "train_horizon": 140},
+        "optim": {"max_bad_steps": 3, "lr": 7.5e-4, "epochs": 10, "minibatch_size": 64, "max_grad_norm": 1.0,
+                  "updates_per_batch": 150},
+        "loss": {"gamma": 0.9, "gamma_per_second": 0.9}, "buffer": {"size": 50000, "batch_size": 64},
+        "checkpoint": {"interval": 10}, "eval": {"episodes": 20}, "logger": {"backend": "none"}, "torch_threads": 1}
+
+
+def test_the_base_config_is_valid():
+    validate_run_config(_cfg())  # so that every case below fails for its own key only
+
+
+@pytest.mark.parametrize("recipe", ["drs_ppo", "ppo", "ppo_lag", "dqn"])
+def test_every_shipped_recipe_config_is_valid(recipe):
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        validate_run_config(compose(config_name=recipe))
+
+
+@pytest.mark.parametrize(("override", "match"), [
+    ("optim.lrr=1e-3", r"Key 'lrr' is not in struct"),  # a typo in a key: Hydra names it (and the + to append)
+    ("optimm.lr=1e-3", r"Key 'optimm' is not in struct"),
+    ("env.n_av=[2]", r"env.n_av=\[2\] is invalid"),  # a list where a number goes: ours
+])
+def test_unknown_key_or_wrong_type_in_a_recipe_override(override, match):
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import ConfigCompositionException
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        with pytest.raises((ConfigCompositionException, ValueError)) as info:
+            validate_run_config(compose(config_name="drs_ppo", overrides=[override]))
+    text = str(info.value) + str(info.value.__cause__ or "")
+    assert __import__("re").search(match, text), text
 
 
 def _cfg(**dotted):
@@ -216,6 +248,32 @@ def _cfg(**dotted):
     ({"env__horizon": 1.5}, r"env.horizon must be a whole number of env steps >= 1.*horizon=1.5"),
     ({"env__horizon": 0}, r"env.horizon must be a whole number"),
     ({"optim__max_bad_steps": 0}, r"optim.max_bad_steps=0 is invalid"),
+    # issue 18: the other values every recipe reads, each named with its fix
+    ({"optim__lr": 0.0}, r"optim.lr=0.0 is invalid: it must be a finite number > 0; .*optim.lr=7.5e-4"),
+    ({"optim__lr": float("nan")}, r"optim.lr=nan is invalid"),
+    ({"optim__lr": "fast"}, r"optim.lr='fast' is invalid"),
+    ({"optim__max_grad_norm": -1.0}, r"optim.max_grad_norm=-1.0 is invalid"),
+    ({"optim__epochs": 0}, r"optim.epochs=0 is invalid: it must be a whole number >= 1"),
+    ({"optim__epochs": 2.5}, r"optim.epochs=2.5 is invalid"),
+    ({"optim__minibatch_size": 0}, r"optim.minibatch_size=0 is invalid"),
+    ({"optim__minibatch_size": 601}, r"optim.minibatch_size=601 is larger than collector.frames_per_batch=600"),
+    ({"optim__updates_per_batch": 0}, r"optim.updates_per_batch=0 is invalid"),
+    ({"env__n_av": 5}, r"env.n_av=5 is invalid: it must be a whole number in 1..4"),
+    ({"env__n_av": 0}, r"env.n_av=0 is invalid"),
+    ({"env__n_av": "two"}, r"env.n_av='two' is invalid"),
+    ({"env__decision_interval": 0}, r"env.decision_interval=0 is invalid"),
+    ({"env__train_horizon": 0}, r"env.train_horizon=0 is invalid"),
+    ({"env__scenario": "highway"}, r"env.scenario='highway' is invalid: unknown scenario 'highway'; expected one of"),
+    ({"checkpoint__interval": -1}, r"checkpoint.interval=-1 is invalid: it must be a whole number >= 0"),
+    ({"eval__episodes": -5}, r"eval.episodes=-5 is invalid"),
+    ({"eval__episodes": 1.5}, r"eval.episodes=1.5 is invalid"),
+    ({"buffer__size": 0}, r"buffer.size=0 is invalid"),
+    ({"buffer__batch_size": 100_000}, r"buffer.batch_size=100000 is larger than buffer.size=50000"),
+    ({"loss__gamma": 1.5}, r"loss.gamma=1.5 is invalid: it must be a finite number in \(0, 1\]"),
+    ({"loss__gamma": 0.0}, r"loss.gamma=0.0 is invalid"),
+    ({"loss__gamma_per_second": -0.9}, r"loss.gamma_per_second=-0.9 is invalid"),
+    ({"logger__backend": "tensorboard"}, r"logger.backend='tensorboard' is invalid: it must be one of \('wandb'"),
+    ({"torch_threads": 0}, r"torch_threads=0 is invalid"),
 ])
 def test_bad_run_config_is_refused(override, match):
     with pytest.raises(ValueError, match=match):

@@ -88,6 +88,74 @@ def validate_run_config(cfg: Any) -> None:
             raise ValueError(f"env.{exc}") from None
     if cfg_get(cfg, "optim.max_bad_steps") is not None:
         _int(cfg, "optim.max_bad_steps", minimum=1, fix="it is the number of non-finite steps in a row tolerated, e.g. 3.")
+    _validate_values(cfg, fpb)
+
+
+#: ``key: (minimum, maximum or None, fix)`` of the whole-number run-config values checked when present
+_WHOLE = {
+    "env.n_av": (1, 4, "the scenarios hold 1 to 4 AVs, e.g. env.n_av=2."),
+    "env.decision_interval": (1, None, "it is the SUMO steps (0.1 s) per action, e.g. env.decision_interval=5."),
+    "env.train_horizon": (1, None, "it is the training episodes' length in 0.1 s steps, e.g. 140, or null."),
+    "optim.epochs": (1, None, "it is the passes over each batch, e.g. optim.epochs=10."),
+    "optim.minibatch_size": (1, None, "e.g. optim.minibatch_size=64."),
+    "optim.updates_per_batch": (1, None, "it is the DQN gradient steps per collected batch, e.g. 150."),
+    "checkpoint.interval": (0, None, "it is the iterations between checkpoints (0: only the final one), e.g. 10."),
+    "eval.episodes": (0, None, "it is the final evaluation's episodes (0: skip), e.g. eval.episodes=20."),
+    "buffer.size": (1, None, "it is the replay capacity in transitions, e.g. buffer.size=50000."),
+    "buffer.batch_size": (1, None, "e.g. buffer.batch_size=64."),
+    "torch_threads": (1, None, "e.g. torch_threads=1."),
+}
+#: ``key: (lower bound (exclusive), upper bound (inclusive) or None, fix)`` of the real run-config values
+_REAL = {
+    "optim.lr": (0.0, None, "a learning rate is a finite number > 0, e.g. optim.lr=7.5e-4."),
+    "optim.max_grad_norm": (0.0, None, "it clips the gradient norm: a finite number > 0, e.g. optim.max_grad_norm=1.0."),
+    "loss.gamma": (0.0, 1.0, "a discount is in (0, 1], e.g. loss.gamma=0.9."),
+    "loss.gamma_per_second": (0.0, 1.0, "a discount per second is in (0, 1], e.g. 0.9, or null."),
+}
+
+
+def _validate_values(cfg: Any, fpb: int) -> None:
+    """The type and range checks of the keys in :data:`_WHOLE` and :data:`_REAL` (where present), the env's
+    scenario and the logger backend."""
+    import math
+
+    for key, (lo, hi, fix) in _WHOLE.items():
+        if cfg_get(cfg, key) is None:
+            continue
+        value = _int(cfg, key, minimum=lo, fix=fix)
+        if hi is not None and value > hi:
+            raise ValueError(f"{key}={value!r} is invalid: it must be a whole number in {lo}..{hi}; {fix}")
+    for key, (lo, hi, fix) in _REAL.items():
+        value = cfg_get(cfg, key)
+        if value is None:
+            continue
+        ok = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value) and value > lo
+        if not ok or (hi is not None and value > hi):
+            bounds = f"in ({lo:g}, {hi:g}]" if hi is not None else f"> {lo:g}"
+            raise ValueError(f"{key}={value!r} is invalid: it must be a finite number {bounds}; {fix}")
+    mb = cfg_get(cfg, "optim.minibatch_size")
+    if mb is not None and int(mb) > fpb:
+        raise ValueError(f"optim.minibatch_size={mb} is larger than collector.frames_per_batch={fpb}: a minibatch is "
+                         f"drawn from one batch; pass optim.minibatch_size <= {fpb}, e.g. {max(fpb // 8, 1)}.")
+    size, bs = cfg_get(cfg, "buffer.size"), cfg_get(cfg, "buffer.batch_size")
+    if size is not None and bs is not None and int(bs) > int(size):
+        raise ValueError(f"buffer.batch_size={bs} is larger than buffer.size={size}: the replay could never fill one "
+                         f"sample; pass buffer.batch_size <= buffer.size.")
+    scenario = cfg_get(cfg, "env.scenario")
+    if scenario is not None:
+        from drs_torchrl.envs.scenarios import get_scenario
+
+        try:
+            get_scenario(scenario)
+        except ValueError as exc:
+            raise ValueError(f"env.scenario={scenario!r} is invalid: {exc}") from None
+    backend = cfg_get(cfg, "logger.backend")
+    if backend is not None:
+        from drs_torchrl.training.logger import BACKENDS
+
+        if backend not in BACKENDS:
+            raise ValueError(f"logger.backend={backend!r} is invalid: it must be one of {BACKENDS}; "
+                             "e.g. logger.backend=csv (or none).")
 
 
 def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
