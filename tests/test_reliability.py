@@ -113,6 +113,66 @@ def test_checkpoint_refuses_non_finite_weights(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["d"]
 
 
+def _good_checkpoint(tmp_path, **kw):
+    net = torch.nn.Linear(2, 2)
+    path = save_checkpoint(tmp_path / "ok" / "ckpt.pt", algorithm="cppo", iteration=1, frames=10,
+                           components={"model.net": net}, **kw)
+    return path, net
+
+
+def test_checkpoint_of_another_format_version_says_so(tmp_path):
+    from drs_torchrl.training import load_checkpoint
+
+    path, _ = _good_checkpoint(tmp_path)
+    raw = torch.load(path, weights_only=True)
+    raw["format"] = "drs_torchrl.checkpoint/0"
+    torch.save(raw, tmp_path / "old.pt")
+    with pytest.raises(CheckpointError, match=r"has format 'drs_torchrl.checkpoint/0', written by another version of "
+                                              r"drs_torchrl; this version reads 'drs_torchrl.checkpoint/1'"):
+        load_checkpoint(tmp_path / "old.pt", algorithm="cppo")
+
+
+@pytest.mark.parametrize("damage", ["empty", "not_a_dict", "no_state", "a_folder"])
+def test_damaged_checkpoints_are_named(tmp_path, damage):
+    from drs_torchrl.training import load_checkpoint
+
+    path, _ = _good_checkpoint(tmp_path)
+    bad = tmp_path / "bad.pt"
+    if damage == "empty":
+        bad.write_bytes(b"")
+        match = r"bad.pt.*is not a readable drs_torchrl checkpoint .*truncated, corrupt or not a checkpoint"
+    elif damage == "not_a_dict":
+        torch.save([1, 2, 3], bad)
+        match = r"bad.pt.*is not a drs_torchrl checkpoint \(no format tag"
+    elif damage == "no_state":
+        raw = torch.load(path, weights_only=True)
+        del raw["state"]
+        torch.save(raw, bad)
+        match = r"bad.pt.*has the format tag but lacks \['state'\]: it is damaged"
+    else:
+        bad = tmp_path / "ok"
+        match = r"is a folder; pass the path of a ckpt_\*.pt file in it"
+    with pytest.raises(CheckpointError, match=match):
+        load_checkpoint(bad, algorithm="cppo")
+
+
+def test_resuming_non_finite_weights_is_refused(tmp_path):
+    from drs_torchrl.training import load_checkpoint
+
+    net = torch.nn.Linear(2, 2)
+    with torch.no_grad():
+        net.bias[1] = float("inf")
+    path = save_checkpoint(tmp_path / "pm.pt", algorithm="cppo", iteration=1, frames=10,
+                           components={"model.net": net}, allow_nonfinite=True)  # a post-mortem save
+    twin = torch.nn.Linear(2, 2)
+    before = twin.bias.detach().clone()
+    with pytest.raises(CheckpointError, match=r"holds NaN/inf in 1 tensor\(s\) \(model.net.bias\): resuming it would "
+                                              r"train from diverged weights"):
+        load_checkpoint(path, algorithm="cppo", components={"model.net": twin})
+    assert torch.equal(twin.bias, before)  # nothing loaded
+    assert load_checkpoint(path)["iteration"] == 1  # reading it for a post-mortem still works
+
+
 def test_full_disk_says_so(tmp_path, monkeypatch):
     import drs_torchrl.training.checkpoint as ck
 

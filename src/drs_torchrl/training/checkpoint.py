@@ -225,9 +225,13 @@ def load_checkpoint(
 
     Raises:
         FileNotFoundError: no such file.
-        CheckpointError: unreadable file, another algorithm, a missing component, or mismatched shapes.
+        CheckpointError: a folder, an unreadable or damaged file, another format version, another algorithm, a
+            missing component, mismatched shapes, or NaN/inf in the weights to load.
     """
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"Checkpoint {str(path)!r} is a folder; pass the path of a ckpt_*.pt file in it "
+                              f"(e.g. {str(path / 'checkpoints' / 'last.pt')!r}).")
     if not path.is_file():
         raise FileNotFoundError(f"Checkpoint {str(path)!r} does not exist; pass the path of a ckpt_*.pt file written by a recipe.")
     try:
@@ -238,10 +242,22 @@ def load_checkpoint(
             "It is truncated, corrupt or not a checkpoint; resume from another ckpt_*.pt of the run (or start "
             "without resume=)."
         ) from exc
-    if not isinstance(raw, dict) or raw.get("format") != CHECKPOINT_FORMAT:
+    fmt = raw.get("format") if isinstance(raw, dict) else None
+    if isinstance(fmt, str) and fmt.startswith("drs_torchrl.checkpoint/") and fmt != CHECKPOINT_FORMAT:
+        raise CheckpointError(
+            f"Checkpoint {str(path)!r} has format {fmt!r}, written by another version of drs_torchrl; this version "
+            f"reads {CHECKPOINT_FORMAT!r}. Resume it with the version that wrote it, or start a new run without resume=."
+        )
+    if fmt != CHECKPOINT_FORMAT:
         raise CheckpointError(
             f"Checkpoint {str(path)!r} is not a drs_torchrl checkpoint (no format tag {CHECKPOINT_FORMAT!r}); "
             "pass a file written by a drs_torchrl recipe."
+        )
+    missing = [k for k in ("algorithm", "iteration", "frames", "state", "rng") if k not in raw]
+    if missing or not isinstance(raw.get("state"), Mapping):
+        raise CheckpointError(
+            f"Checkpoint {str(path)!r} has the format tag but lacks {missing or ['a state mapping']}: it is damaged "
+            "or was not written by save_checkpoint; resume from another ckpt_*.pt of the run."
         )
     if algorithm is not None and raw["algorithm"] != algorithm:
         raise CheckpointError(
@@ -251,6 +267,18 @@ def load_checkpoint(
     ckpt = dict(raw)
     ckpt["state"] = {k: _from_plain(v) for k, v in raw["state"].items()}
     ckpt["extra"] = _from_plain(raw.get("extra", {}))
+    if components:
+        from drs_torchrl.training.guard import nonfinite_tensors
+
+        # the weights about to be loaded (a post-mortem save with allow_nonfinite=True may hold NaN/inf)
+        bad = nonfinite_tensors({k: v for k, v in ckpt["state"].items() if k in components
+                                 and (k.startswith("model.") or k in _WEIGHT_COMPONENTS)})
+        if bad:
+            raise CheckpointError(
+                f"Checkpoint {str(path)!r} holds NaN/inf in {len(bad)} tensor(s) ({', '.join(bad[:5])}"
+                f"{', ...' if len(bad) > 5 else ''}): resuming it would train from diverged weights. Resume from an "
+                "earlier checkpoint of the run (every regular one is finite), with a lower optim.lr."
+            )
     for name, obj in (components or {}).items():
         if name not in ckpt["state"]:
             raise CheckpointError(
