@@ -419,6 +419,42 @@ def test_torchrl_env_refuses_float_action_tensor(env):
         env.step(td)
 
 
+_BAD_ENV_ARGS = [
+    ({"n_av": 0}, r"n_av must be an integer in 1..4, got 0"),
+    ({"n_av": 5}, r"n_av must be an integer in 1..4, got 5"),
+    ({"n_av": 2.5}, r"n_av must be an integer in 1..4, got 2.5"),
+    ({"obs_mode": "global"}, r"unknown obs_mode 'global'; expected one of \('fused', 'local'\)"),
+    ({"scenario": "highway"}, r"unknown scenario 'highway'; expected one of"),
+    ({"max_nodes": 1}, r"max_nodes=1 must be at least n_av=2"),
+    ({"backend": "sumo"}, r"unknown backend 'sumo'; expected one of \('libsumo', 'traci'\)"),
+    ({"lead_gapp": (1.0, 2.0)}, r"unknown parameters \['lead_gapp'\] for scenario 'lveb'; valid: \[.*'lead_gap'"),
+    ({"lead_gap": (5.0, 1.0)}, r"parameter 'lead_gap' of 'lveb' must be a range \(lo, hi\) with lo <= hi"),
+    ({"gui": True}, r"gui=True needs backend='traci'"),
+    ({"decision_interval": 0}, r"decision_interval must be an integer >= 1"),
+    ({"horizon": -3}, r"horizon must be a whole number of env steps >= 1 .*horizon=-3"),
+]
+
+
+@pytest.mark.parametrize("face", ["torchrl", "pettingzoo"])
+@pytest.mark.parametrize(("kwargs", "match"), _BAD_ENV_ARGS, ids=[next(iter(k)) + "=" + repr(next(iter(k.values())))
+                                                                  for k, _ in _BAD_ENV_ARGS])
+def test_bad_env_arguments_of_both_faces(face, kwargs, match):
+    from drs_torchrl.envs import MASCSEnv, MASCSParallelEnv
+
+    kwargs = dict(kwargs)
+    scenario, n_av = kwargs.pop("scenario", "lveb"), kwargs.pop("n_av", 2)
+    with pytest.raises(ValueError, match=match):
+        (MASCSEnv if face == "torchrl" else MASCSParallelEnv)(scenario, n_av=n_av, **kwargs)
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, "0"])
+def test_bad_seed_of_the_torchrl_face_is_refused_when_built(seed):
+    from drs_torchrl.envs import MASCSEnv
+
+    with pytest.raises(ValueError, match=rf"seed must be a non-negative integer or None, got seed={seed!r}"):
+        MASCSEnv("lveb", n_av=2, seed=seed)  # before: accepted, and the first reset failed
+
+
 def test_integer_valued_float_actions_work(env):
     env.reset()
     legal = np.flatnonzero(env.sim._mask[0]) if hasattr(env.sim, "_mask") else [0]

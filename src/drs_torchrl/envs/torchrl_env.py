@@ -18,7 +18,7 @@ from torchrl.envs import EnvBase
 from drs_torchrl.contract import AGENT_GROUP, INFO_FIELDS, KIN_FEATURES, N_ACTIONS, NODE_FEATURES, Keys
 from drs_torchrl.envs._faces import INFO_DTYPES, episode_done_flags, reset_info
 from drs_torchrl.envs.core import MASCSSimulation
-from drs_torchrl.envs.validation import check_horizon
+from drs_torchrl.envs.validation import check_count, check_horizon
 
 __all__ = ["MASCSEnv"]
 
@@ -119,6 +119,9 @@ class MASCSEnv(EnvBase):
         device: torch.device | str = "cpu",
         **scenario_overrides: Any,
     ) -> None:
+        if seed is not None and check_count(seed, 0) is None:
+            raise ValueError(f"seed must be a non-negative integer or None, got seed={seed!r}; e.g. seed=0 (or "
+                             "set_seed(s) later).")
         super().__init__(device=device, batch_size=torch.Size([]))
         self._sim = MASCSSimulation(
             scenario,
