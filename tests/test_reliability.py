@@ -455,6 +455,31 @@ def test_bad_seed_of_the_torchrl_face_is_refused_when_built(seed):
         MASCSEnv("lveb", n_av=2, seed=seed)  # before: accepted, and the first reset failed
 
 
+@pytest.mark.parametrize("what", ["reward", "safety_reward", "done", "terminated"])
+def test_dual_ppo_gae_without_a_reward_or_done_key_names_it(what):
+    from drs_torchrl.objectives import DualPPOLoss
+
+    from drs_torchrl.training import build_policy
+
+    T, A, N = 4, 2, 3
+    cfg = {"env": {"n_av": A}, "model": {"gcn_hidden": [8], "mlp_hidden": [8]}}
+    actor, modules = build_policy("drs_ppo", cfg)
+    loss = DualPPOLoss(actor, modules["critic"], modules.get("safety_critic"), gamma=0.9, lmbda=0.95)
+    loss.make_value_estimator(gamma=0.9, lmbda=0.95)
+
+    def obs():
+        return {"nodes": torch.randn(T, A, N, 22), "adjacency": torch.ones(T, A, N, N),
+                "node_mask": torch.ones(T, A, N, dtype=torch.bool), "kinematics": torch.randn(T, A, N, KIN_FEATURES)}
+
+    zeros = lambda *s: torch.zeros(*s, dtype=torch.bool)  # noqa: E731
+    nxt = {"agents": {"observation": obs(), "reward": torch.randn(T, A, 1), "safety_reward": torch.randn(T, A, 1),
+                      "done": zeros(T, A, 1), "terminated": zeros(T, A, 1)}}
+    td = TensorDict({"agents": {"observation": obs()}, "next": nxt}, [T])
+    del td["next", "agents", what]
+    with pytest.raises(KeyError, match=rf"the rollout has no {what} under \('next', \*\('agents', '{what}'\)\)"):
+        loss.estimate_advantages(td)
+
+
 def test_integer_valued_float_actions_work(env):
     env.reset()
     legal = np.flatnonzero(env.sim._mask[0]) if hasattr(env.sim, "_mask") else [0]

@@ -272,6 +272,12 @@ class DualPPOLoss(LossModule):
         nxt = tensordict.get("next", None)
         if nxt is None:
             raise KeyError("estimate_advantages needs the 'next' sub-tensordict (rollout data from a collector)")
+        k = self.tensor_keys
+        for what in ("reward", "safety_reward", "done", "terminated"):
+            key = getattr(k, what)
+            if nxt.get(key, None) is None:  # else TorchRL's GAE fails deep inside ('NoneType' has no 'device')
+                raise KeyError(f"DualPPOLoss.estimate_advantages: the rollout has no {what} under ('next', *{key!r}); "
+                               f"write it there (the env's reward spec) or set the key with loss.set_keys({what}=...)")
         self._run_critics(tensordict, detach=True)
         self._run_critics(nxt, detach=True)
         self.value_estimator(tensordict)
