@@ -495,6 +495,15 @@ def test_horizon_fraction_is_refused():
         MASCSEnv("lveb", n_av=2, horizon=1.5)
 
 
+@pytest.mark.parametrize("horizon", [1.5, 0, True, float("nan")])
+def test_core_horizon_is_checked_too(horizon):
+    from drs_torchrl.envs.core import MASCSSimulation
+
+    with pytest.raises(ValueError, match=r"horizon must be a whole number of env steps >= 1"):
+        MASCSSimulation("lveb", n_av=2, horizon=horizon)  # before: 1.5 became 1, True became 1
+    assert MASCSSimulation("lveb", n_av=2, horizon=40.0).horizon == 40
+
+
 def test_reset_after_close_is_refused():
     from drs_torchrl.envs import make_env
     from drs_torchrl.envs.pettingzoo_env import MASCSParallelEnv

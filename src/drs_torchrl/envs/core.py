@@ -58,7 +58,7 @@ from drs_torchrl.envs.scenarios import (  # noqa: F401 - SCENARIOS and the seeds
     EVAL_BASE, EVAL_SEEDS, SCENARIOS, Scenario, ScenarioAPI, eval_seeds, get_scenario, train_seed,
 )
 from drs_torchrl.envs.stepping import StepResult, repeat_action
-from drs_torchrl.envs.validation import as_action_array, check_choice, check_count, check_legal_actions
+from drs_torchrl.envs.validation import as_action_array, check_choice, check_count, check_horizon, check_legal_actions
 from drs_torchrl.envs.world import AVState, World, WorldReader, centre_pose, detect_collisions
 
 __all__ = [
@@ -208,9 +208,8 @@ class MASCSSimulation:
         self.max_nodes = int(max_nodes) if max_nodes is not None else self.scenario.max_participants(self.n_av)
         if self.max_nodes < self.n_av:
             raise ValueError(f"max_nodes={self.max_nodes} must be at least n_av={self.n_av}")
-        self.horizon = int(horizon) if horizon is not None else spec.horizon
-        if self.horizon < 1:
-            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        # check_horizon refuses fractions (1.5 became 1 here), bools and values below 1, naming the fix
+        self.horizon = check_horizon(horizon) if horizon is not None else spec.horizon
         if check_count(decision_interval, 1) is None:
             raise ValueError(f"decision_interval must be an integer >= 1 (simulation steps per action), got {decision_interval!r}")
         self.decision_interval = int(decision_interval)
