@@ -519,6 +519,14 @@ def test_reset_after_close_is_refused():
     pz.close()
     with pytest.raises(RuntimeError, match=r"reset\(\) after close\(\)"):
         pz.reset()
+    from drs_torchrl.envs.core import MASCSSimulation  # the core itself, called directly (issue 18)
+
+    sim = MASCSSimulation("lveb", n_av=2, horizon=5)
+    sim.reset(seed=0)
+    sim.close()
+    with pytest.raises(RuntimeError, match=r"reset\(\) after close\(\): .*build a new one \(MASCSSimulation"):
+        sim.reset(seed=0)  # before: it quietly restarted SUMO
+    assert not sim.backend.live
 
 
 # ---------------------------------------------------------------------------------------------- dropped envs free SUMO

@@ -254,6 +254,9 @@ class MASCSSimulation:
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
         """Start a new episode (a random variant of the scenario drawn from ``seed``); returns the observation."""
+        if self.__dict__.get("_closed", False):
+            raise RuntimeError("reset() after close(): this simulation's SUMO is closed; build a new one "
+                               "(MASCSSimulation(...)) instead of reusing a closed one.")
         if seed is None:
             seed = int(np.random.SeedSequence().generate_state(1)[0]) % EVAL_BASE
         if check_count(seed, 0) is None:
@@ -267,8 +270,8 @@ class MASCSSimulation:
             return self._start_episode(rng, sc, spec, ctx)
         except BaseException:
             # a reset that failed half-way (a scenario hook, an insertion SUMO refused, Ctrl-C) must not keep the
-            # process's libsumo simulation: close it, so that the next env (or the next reset) can start SUMO
-            self.close()
+            # process's libsumo simulation: stop it, so that the next env (or the next reset) can start SUMO
+            self._release()
             raise
 
     def _start_episode(self, rng: np.random.Generator, sc: Scenario, spec: Any, ctx: ScenarioAPI) -> dict[str, np.ndarray]:
@@ -473,7 +476,12 @@ class MASCSSimulation:
         return list(self.world.ids), self.world.w.copy()
 
     def close(self) -> None:
-        """Close the SUMO simulation (idempotent)."""
+        """Close the SUMO simulation (idempotent); a later :meth:`reset` is refused (build a new simulation)."""
+        self._closed = True
+        self._release()
+
+    def _release(self) -> None:
+        """Stops SUMO without closing the simulation for good (a failed reset; the next reset starts it again)."""
         self.backend.close()
         self.alive = np.zeros(self.n_av, dtype=bool)
 
