@@ -657,6 +657,15 @@ def test_an_error_in_the_loop_restores_signal_handlers_and_threads(tmp_path, pro
     assert torch.get_num_threads() == 2
 
 
+def test_a_failed_start_restores_threads_and_handlers(tmp_path, process_state):
+    from drs_torchrl.training import Run
+
+    cfg = {**_tiny_run_cfg(), "resume": str(tmp_path / "missing.pt")}
+    with pytest.raises(FileNotFoundError, match="missing.pt' does not exist"):
+        Run.start(cfg, recipe="ppo", run_dir=tmp_path)
+    assert torch.get_num_threads() == 2 and signal.getsignal(signal.SIGINT) is process_state
+
+
 def test_sigterm_in_process_raises_training_interrupted_not_system_exit(tmp_path, process_state):
     from drs_torchrl.training import TrainingInterrupted
 

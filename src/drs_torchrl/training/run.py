@@ -118,8 +118,6 @@ class Run:
         Raises:
             ValueError: an invalid config, an unknown algorithm or one of another recipe.
         """
-        from drs_torchrl.training.logger import RunLogger, make_logger
-
         algorithm = get_algorithm(cfg_get(cfg, "algorithm"))
         if recipe is not None and algorithm.config_name != recipe:
             ours = [name for name, spec in ALGORITHMS.items() if spec.config_name == recipe]
@@ -128,6 +126,18 @@ class Run:
         validate_run_config(cfg)
         threads_before = torch.get_num_threads()
         torch.set_num_threads(int(cfg_get(cfg, "torch_threads", 1)))
+        try:
+            run = cls._open(cfg, algorithm, run_dir)
+        except BaseException:  # a bad resume= or logger: give the thread count back, nothing else was taken yet
+            torch.set_num_threads(threads_before)
+            raise
+        run._threads_before = threads_before
+        return run
+
+    @classmethod
+    def _open(cls, cfg: Any, algorithm: AlgorithmSpec, run_dir: str | Path | None) -> Run:
+        from drs_torchrl.training.logger import RunLogger, make_logger
+
         seed_everything(int(cfg_get(cfg, "seed")))
         run_dir = hydra_run_dir() if run_dir is None else Path(run_dir)
         start, frames = 0, 0
@@ -144,9 +154,7 @@ class Run:
         if start:
             continue_history(run_logger.history_path, resume, frames)
         INTERRUPT.install()
-        run = cls(cfg, algorithm, run_dir, run_logger, start, frames)
-        run._threads_before = threads_before
-        return run
+        return cls(cfg, algorithm, run_dir, run_logger, start, frames)
 
     def make_collector(self, env_factory: Any, policy: Any, components: Mapping[str, Any]) -> Any:
         """The run's collector, for the iterations left; ``components`` are checkpointed and resumed.
