@@ -17,17 +17,29 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="dqn", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    from drs_torchrl.training import Run, TrainingInterrupted
+
+    try:
+        # algorithm=cdqn or cd3qn; validate, seed, run folder, logger, resume point;
+        # leaving the block (an error included) restores the signal handlers and torch's thread count
+        with Run.start(cfg, recipe="dqn") as run:
+            train(cfg, run)
+    except TrainingInterrupted as stop:  # SIGINT/SIGTERM: the iteration's checkpoint is written
+        print(stop, flush=True)  # the checkpoint and the resume command
+        raise SystemExit(stop.exit_code) from None  # 128 + signal, the shell's convention
+
+
+def train(cfg: DictConfig, run) -> None:
+    """The recipe's training loop on a started :class:`~drs_torchrl.training.Run`."""
     from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
     from torchrl.objectives import HardUpdate, SoftUpdate
 
     from drs_torchrl.data import make_risk_replay_buffer
     from drs_torchrl.modules.qnets import make_egreedy_policy
     from drs_torchrl.training import (
-        LossAverager, ReplayContents, Run, TrainingStats, action_spec, decision_dt, make_env_factory,
+        LossAverager, ReplayContents, StepGuard, TrainingStats, action_spec, decision_dt, make_env_factory,
     )
     from drs_torchrl.training.updates import make_optimizer
-
-    run = Run.start(cfg, recipe="dqn")  # algorithm=cdqn or cd3qn; validate, seed, run folder, logger, resume point
 
     env_factory = make_env_factory(cfg, cfg.algorithm, training=True)
     actor, modules = run.algorithm.build_policy(cfg)  # greedy QValueActor (evaluation policy)
@@ -41,6 +53,8 @@ def main(cfg: DictConfig) -> None:
     else:
         target_updater = HardUpdate(loss, value_network_update_interval=cfg.loss.hard_update_interval)
     optim = make_optimizer(cfg, loss)  # Adam at cfg.optim.lr (fused kernel: cfg.optim.fused)
+    # skips non-finite steps; optim.max_bad_steps of them in a row (across iterations) stop the run (NonFiniteError)
+    guard = StepGuard(optim, max_bad_steps=int(cfg.optim.get("max_bad_steps", 3)))
     if cfg.buffer.risk_prioritized:
         buffer = make_risk_replay_buffer(cfg.buffer.size, batch_size=cfg.buffer.batch_size, kappa=cfg.buffer.kappa,
                                          beta=cfg.buffer.beta)
@@ -58,15 +72,24 @@ def main(cfg: DictConfig) -> None:
         explore[-1].step(batch.numel())
 
         losses = LossAverager()
-        for _ in range(cfg.optim.updates_per_batch):
+        for _ in range(cfg.optim.updates_per_batch):  # each step guarded: a non-finite one is skipped, never applied
             out = loss(buffer.sample())
             optim.zero_grad()
+            if not guard.check_loss(out["loss"], out):
+                continue
             out["loss"].backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(loss.parameters(), cfg.optim.max_grad_norm)
+            if not guard.check_grad(grad_norm):
+                continue
+            guard.snapshot()
             optim.step()
-            target_updater.step()
+            if not guard.check_params("optim.step()"):
+                continue
+            guard.good()
+            target_updater.step()  # the target follows applied steps only
             losses.add(out, grad_norm=grad_norm)
         collector.update_policy_weights_()
+        log.update(guard.result())  # loss/bad_steps, loss/grad_norm_max, loss/grad_norm_warnings
 
         log.update(losses.result())
         log["train/epsilon"] = float(explore[-1].eps)

@@ -12,7 +12,6 @@ from drs_torchrl.evaluation import env_step_length
 from drs_torchrl.training import (
     ALGORITHMS,
     AlgorithmSpec,
-    SeededEnvFactory,
     action_spec,
     build_policy,
     decision_dt,
@@ -63,11 +62,19 @@ def test_a_recipe_refuses_another_recipes_algorithm(tmp_path):
 
 
 def test_a_registered_algorithm_is_built_by_name():
+    from conftest import registered_algorithm
+
+    from drs_torchrl.training import unregister_algorithm
+
     cppo = get_algorithm("cppo")
     spec = AlgorithmSpec("test_twin_ppo", "Twin", "ppo", cppo.build_policy, cppo.build_loss)
-    register_algorithm(spec, replace=True)
-    _, modules = build_policy("test_twin_ppo", SMALL)
-    assert sorted(modules) == ["critic", "task_actor"]
+    with registered_algorithm(spec):
+        _, modules = build_policy("test_twin_ppo", SMALL)
+        assert sorted(modules) == ["critic", "task_actor"]
+    assert "test_twin_ppo" not in ALGORITHMS
+    with pytest.raises(ValueError, match="unknown algorithm 'test_twin_ppo'"):
+        get_algorithm("test_twin_ppo")
+    assert unregister_algorithm("test_twin_ppo") is None  # twice: a no-op
 
 
 @pytest.mark.parametrize("decision_interval", [1, 5])
@@ -90,5 +97,6 @@ def test_one_env_factory_with_deterministic_episodes_and_the_action_mask():
         assert re.search(r"deterministic_episodes=True", repr(factory))
     finally:
         env.close()
-    old = SeededEnvFactory("lveb", 2, horizon=5)  # the former name builds the same thing
-    assert old.deterministic_episodes and type(old).__mro__[1].__name__ == "EnvFactory"
+    import drs_torchrl.training as training
+
+    assert not hasattr(training, "SeededEnvFactory")  # the alias is gone: EnvFactory(deterministic_episodes=True)

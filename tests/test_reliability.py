@@ -148,6 +148,66 @@ def test_checkpoint_refuses_non_finite_weights(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["d"]
 
 
+def _good_checkpoint(tmp_path, **kw):
+    net = torch.nn.Linear(2, 2)
+    path = save_checkpoint(tmp_path / "ok" / "ckpt.pt", algorithm="cppo", iteration=1, frames=10,
+                           components={"model.net": net}, **kw)
+    return path, net
+
+
+def test_checkpoint_of_another_format_version_says_so(tmp_path):
+    from drs_torchrl.training import load_checkpoint
+
+    path, _ = _good_checkpoint(tmp_path)
+    raw = torch.load(path, weights_only=True)
+    raw["format"] = "drs_torchrl.checkpoint/0"
+    torch.save(raw, tmp_path / "old.pt")
+    with pytest.raises(CheckpointError, match=r"has format 'drs_torchrl.checkpoint/0', written by another version of "
+                                              r"drs_torchrl; this version reads 'drs_torchrl.checkpoint/1'"):
+        load_checkpoint(tmp_path / "old.pt", algorithm="cppo")
+
+
+@pytest.mark.parametrize("damage", ["empty", "not_a_dict", "no_state", "a_folder"])
+def test_damaged_checkpoints_are_named(tmp_path, damage):
+    from drs_torchrl.training import load_checkpoint
+
+    path, _ = _good_checkpoint(tmp_path)
+    bad = tmp_path / "bad.pt"
+    if damage == "empty":
+        bad.write_bytes(b"")
+        match = r"bad.pt.*is not a readable drs_torchrl checkpoint .*truncated, corrupt or not a checkpoint"
+    elif damage == "not_a_dict":
+        torch.save([1, 2, 3], bad)
+        match = r"bad.pt.*is not a drs_torchrl checkpoint \(no format tag"
+    elif damage == "no_state":
+        raw = torch.load(path, weights_only=True)
+        del raw["state"]
+        torch.save(raw, bad)
+        match = r"bad.pt.*has the format tag but lacks \['state'\]: it is damaged"
+    else:
+        bad = tmp_path / "ok"
+        match = r"is a folder; pass the path of a ckpt_\*.pt file in it"
+    with pytest.raises(CheckpointError, match=match):
+        load_checkpoint(bad, algorithm="cppo")
+
+
+def test_resuming_non_finite_weights_is_refused(tmp_path):
+    from drs_torchrl.training import load_checkpoint
+
+    net = torch.nn.Linear(2, 2)
+    with torch.no_grad():
+        net.bias[1] = float("inf")
+    path = save_checkpoint(tmp_path / "pm.pt", algorithm="cppo", iteration=1, frames=10,
+                           components={"model.net": net}, allow_nonfinite=True)  # a post-mortem save
+    twin = torch.nn.Linear(2, 2)
+    before = twin.bias.detach().clone()
+    with pytest.raises(CheckpointError, match=r"holds NaN/inf in 1 tensor\(s\) \(model.net.bias\): resuming it would "
+                                              r"train from diverged weights"):
+        load_checkpoint(path, algorithm="cppo", components={"model.net": twin})
+    assert torch.equal(twin.bias, before)  # nothing loaded
+    assert load_checkpoint(path)["iteration"] == 1  # reading it for a post-mortem still works
+
+
 def test_full_disk_says_so(tmp_path, monkeypatch):
     import drs_torchrl.training.checkpoint as ck
 
@@ -226,7 +286,39 @@ def test_kappa_setter_refuses_nan():
 
 # ---------------------------------------------------------------------------------------------- run config
 BASE = {"seed": 0, "collector": {"frames_per_batch": 600, "total_frames": 24000, "num_workers": 1},
-        "env": {"horizon": None}, "optim": {"max_bad_steps": 3}}
+        "env": {"horizon": None, "n_av": 2, "scenario": "lveb", "decision_interval": 5, "train_horizon": 140},
+        "optim": {"max_bad_steps": 3, "lr": 7.5e-4, "epochs": 10, "minibatch_size": 64, "max_grad_norm": 1.0,
+                  "updates_per_batch": 150},
+        "loss": {"gamma": 0.9, "gamma_per_second": 0.9}, "buffer": {"size": 50000, "batch_size": 64},
+        "checkpoint": {"interval": 10}, "eval": {"episodes": 20}, "logger": {"backend": "none"}, "torch_threads": 1}
+
+
+def test_the_base_config_is_valid():
+    validate_run_config(_cfg())  # so that every case below fails for its own key only
+
+
+@pytest.mark.parametrize("recipe", ["drs_ppo", "ppo", "ppo_lag", "dqn"])
+def test_every_shipped_recipe_config_is_valid(recipe):
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        validate_run_config(compose(config_name=recipe))
+
+
+@pytest.mark.parametrize(("override", "match"), [
+    ("optim.lrr=1e-3", r"Key 'lrr' is not in struct"),  # a typo in a key: Hydra names it (and the + to append)
+    ("optimm.lr=1e-3", r"Key 'optimm' is not in struct"),
+    ("env.n_av=[2]", r"env.n_av=\[2\] is invalid"),  # a list where a number goes: ours
+])
+def test_unknown_key_or_wrong_type_in_a_recipe_override(override, match):
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import ConfigCompositionException
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        with pytest.raises((ConfigCompositionException, ValueError)) as info:
+            validate_run_config(compose(config_name="drs_ppo", overrides=[override]))
+    text = str(info.value) + str(info.value.__cause__ or "")
+    assert __import__("re").search(match, text), text
 
 
 def _cfg(**dotted):
@@ -251,6 +343,32 @@ def _cfg(**dotted):
     ({"env__horizon": 1.5}, r"env.horizon must be a whole number of env steps >= 1.*horizon=1.5"),
     ({"env__horizon": 0}, r"env.horizon must be a whole number"),
     ({"optim__max_bad_steps": 0}, r"optim.max_bad_steps=0 is invalid"),
+    # issue 18: the other values every recipe reads, each named with its fix
+    ({"optim__lr": 0.0}, r"optim.lr=0.0 is invalid: it must be a finite number > 0; .*optim.lr=7.5e-4"),
+    ({"optim__lr": float("nan")}, r"optim.lr=nan is invalid"),
+    ({"optim__lr": "fast"}, r"optim.lr='fast' is invalid"),
+    ({"optim__max_grad_norm": -1.0}, r"optim.max_grad_norm=-1.0 is invalid"),
+    ({"optim__epochs": 0}, r"optim.epochs=0 is invalid: it must be a whole number >= 1"),
+    ({"optim__epochs": 2.5}, r"optim.epochs=2.5 is invalid"),
+    ({"optim__minibatch_size": 0}, r"optim.minibatch_size=0 is invalid"),
+    ({"optim__minibatch_size": 601}, r"optim.minibatch_size=601 is larger than collector.frames_per_batch=600"),
+    ({"optim__updates_per_batch": 0}, r"optim.updates_per_batch=0 is invalid"),
+    ({"env__n_av": 5}, r"env.n_av=5 is invalid: it must be a whole number in 1..4"),
+    ({"env__n_av": 0}, r"env.n_av=0 is invalid"),
+    ({"env__n_av": "two"}, r"env.n_av='two' is invalid"),
+    ({"env__decision_interval": 0}, r"env.decision_interval=0 is invalid"),
+    ({"env__train_horizon": 0}, r"env.train_horizon=0 is invalid"),
+    ({"env__scenario": "highway"}, r"env.scenario='highway' is invalid: unknown scenario 'highway'; expected one of"),
+    ({"checkpoint__interval": -1}, r"checkpoint.interval=-1 is invalid: it must be a whole number >= 0"),
+    ({"eval__episodes": -5}, r"eval.episodes=-5 is invalid"),
+    ({"eval__episodes": 1.5}, r"eval.episodes=1.5 is invalid"),
+    ({"buffer__size": 0}, r"buffer.size=0 is invalid"),
+    ({"buffer__batch_size": 100_000}, r"buffer.batch_size=100000 is larger than buffer.size=50000"),
+    ({"loss__gamma": 1.5}, r"loss.gamma=1.5 is invalid: it must be a finite number in \(0, 1\]"),
+    ({"loss__gamma": 0.0}, r"loss.gamma=0.0 is invalid"),
+    ({"loss__gamma_per_second": -0.9}, r"loss.gamma_per_second=-0.9 is invalid"),
+    ({"logger__backend": "tensorboard"}, r"logger.backend='tensorboard' is invalid: it must be one of \('wandb'"),
+    ({"torch_threads": 0}, r"torch_threads=0 is invalid"),
 ])
 def test_bad_run_config_is_refused(override, match):
     with pytest.raises(ValueError, match=match):
@@ -336,6 +454,67 @@ def test_torchrl_env_refuses_float_action_tensor(env):
         env.step(td)
 
 
+_BAD_ENV_ARGS = [
+    ({"n_av": 0}, r"n_av must be an integer in 1..4, got 0"),
+    ({"n_av": 5}, r"n_av must be an integer in 1..4, got 5"),
+    ({"n_av": 2.5}, r"n_av must be an integer in 1..4, got 2.5"),
+    ({"obs_mode": "global"}, r"unknown obs_mode 'global'; expected one of \('fused', 'local'\)"),
+    ({"scenario": "highway"}, r"unknown scenario 'highway'; expected one of"),
+    ({"max_nodes": 1}, r"max_nodes=1 must be at least n_av=2"),
+    ({"backend": "sumo"}, r"unknown backend 'sumo'; expected one of \('libsumo', 'traci'\)"),
+    ({"lead_gapp": (1.0, 2.0)}, r"unknown parameters \['lead_gapp'\] for scenario 'lveb'; valid: \[.*'lead_gap'"),
+    ({"lead_gap": (5.0, 1.0)}, r"parameter 'lead_gap' of 'lveb' must be a range \(lo, hi\) with lo <= hi"),
+    ({"gui": True}, r"gui=True needs backend='traci'"),
+    ({"decision_interval": 0}, r"decision_interval must be an integer >= 1"),
+    ({"horizon": -3}, r"horizon must be a whole number of env steps >= 1 .*horizon=-3"),
+]
+
+
+@pytest.mark.parametrize("face", ["torchrl", "pettingzoo"])
+@pytest.mark.parametrize(("kwargs", "match"), _BAD_ENV_ARGS, ids=[next(iter(k)) + "=" + repr(next(iter(k.values())))
+                                                                  for k, _ in _BAD_ENV_ARGS])
+def test_bad_env_arguments_of_both_faces(face, kwargs, match):
+    from drs_torchrl.envs import MASCSEnv, MASCSParallelEnv
+
+    kwargs = dict(kwargs)
+    scenario, n_av = kwargs.pop("scenario", "lveb"), kwargs.pop("n_av", 2)
+    with pytest.raises(ValueError, match=match):
+        (MASCSEnv if face == "torchrl" else MASCSParallelEnv)(scenario, n_av=n_av, **kwargs)
+
+
+@pytest.mark.parametrize("seed", [-1, 1.5, "0"])
+def test_bad_seed_of_the_torchrl_face_is_refused_when_built(seed):
+    from drs_torchrl.envs import MASCSEnv
+
+    with pytest.raises(ValueError, match=rf"seed must be a non-negative integer or None, got seed={seed!r}"):
+        MASCSEnv("lveb", n_av=2, seed=seed)  # before: accepted, and the first reset failed
+
+
+@pytest.mark.parametrize("what", ["reward", "safety_reward", "done", "terminated"])
+def test_dual_ppo_gae_without_a_reward_or_done_key_names_it(what):
+    from drs_torchrl.objectives import DualPPOLoss
+
+    from drs_torchrl.training import build_policy
+
+    T, A, N = 4, 2, 3
+    cfg = {"env": {"n_av": A}, "model": {"gcn_hidden": [8], "mlp_hidden": [8]}}
+    actor, modules = build_policy("drs_ppo", cfg)
+    loss = DualPPOLoss(actor, modules["critic"], modules.get("safety_critic"), gamma=0.9, lmbda=0.95)
+    loss.make_value_estimator(gamma=0.9, lmbda=0.95)
+
+    def obs():
+        return {"nodes": torch.randn(T, A, N, 22), "adjacency": torch.ones(T, A, N, N),
+                "node_mask": torch.ones(T, A, N, dtype=torch.bool), "kinematics": torch.randn(T, A, N, KIN_FEATURES)}
+
+    zeros = lambda *s: torch.zeros(*s, dtype=torch.bool)  # noqa: E731
+    nxt = {"agents": {"observation": obs(), "reward": torch.randn(T, A, 1), "safety_reward": torch.randn(T, A, 1),
+                      "done": zeros(T, A, 1), "terminated": zeros(T, A, 1)}}
+    td = TensorDict({"agents": {"observation": obs()}, "next": nxt}, [T])
+    del td["next", "agents", what]
+    with pytest.raises(KeyError, match=rf"the rollout has no {what} under \('next', \*\('agents', '{what}'\)\)"):
+        loss.estimate_advantages(td)
+
+
 def test_integer_valued_float_actions_work(env):
     env.reset()
     legal = np.flatnonzero(env.sim._mask[0]) if hasattr(env.sim, "_mask") else [0]
@@ -349,6 +528,15 @@ def test_horizon_fraction_is_refused():
 
     with pytest.raises(ValueError, match=r"horizon must be a whole number of env steps >= 1.*horizon=1.5"):
         MASCSEnv("lveb", n_av=2, horizon=1.5)
+
+
+@pytest.mark.parametrize("horizon", [1.5, 0, True, float("nan")])
+def test_core_horizon_is_checked_too(horizon):
+    from drs_torchrl.envs.core import MASCSSimulation
+
+    with pytest.raises(ValueError, match=r"horizon must be a whole number of env steps >= 1"):
+        MASCSSimulation("lveb", n_av=2, horizon=horizon)  # before: 1.5 became 1, True became 1
+    assert MASCSSimulation("lveb", n_av=2, horizon=40.0).horizon == 40
 
 
 def test_reset_after_close_is_refused():
@@ -366,6 +554,168 @@ def test_reset_after_close_is_refused():
     pz.close()
     with pytest.raises(RuntimeError, match=r"reset\(\) after close\(\)"):
         pz.reset()
+    from drs_torchrl.envs.core import MASCSSimulation  # the core itself, called directly (issue 18)
+
+    sim = MASCSSimulation("lveb", n_av=2, horizon=5)
+    sim.reset(seed=0)
+    sim.close()
+    with pytest.raises(RuntimeError, match=r"reset\(\) after close\(\): .*build a new one \(MASCSSimulation"):
+        sim.reset(seed=0)  # before: it quietly restarted SUMO
+    assert not sim.backend.live
+
+
+# ---------------------------------------------------------------------------------------------- dropped envs free SUMO
+def _built_and_reset(face):
+    """Builds and resets an env of ``face`` without closing it; returns a weak reference to its SUMO backend."""
+    import weakref
+
+    from drs_torchrl.envs import make_env
+    from drs_torchrl.envs.pettingzoo_env import MASCSParallelEnv
+
+    if face == "pettingzoo":
+        env = MASCSParallelEnv("lveb", n_av=2, horizon=5)
+        env.reset(seed=0)
+    else:
+        env = make_env("lveb", n_av=2, seed=0, horizon=5)
+        env.reset()
+    return weakref.ref(env.sim.backend)
+
+
+@pytest.mark.parametrize("face", ["pettingzoo", "torchrl"])
+def test_a_dropped_env_frees_libsumo_by_reference_count(face):
+    import gc
+
+    from drs_torchrl.envs.backends import LibsumoBusyError
+    from drs_torchrl.envs.pettingzoo_env import MASCSParallelEnv
+
+    gc.disable()  # the cyclic collector must not be what frees it
+    try:
+        backend = _built_and_reset(face)
+        assert backend() is None  # freed (and closed) when the last reference went
+        nxt = MASCSParallelEnv("lveb", n_av=2, horizon=5)
+        nxt.reset(seed=1)  # raised LibsumoBusyError before issue 18
+        # the test can fail: a live env still blocks a second one, naming the ways out
+        with pytest.raises(LibsumoBusyError, match="one simulation per process"):
+            MASCSParallelEnv("lveb", n_av=2, horizon=5).reset(seed=2)
+        nxt.close()
+    finally:
+        gc.enable()
+
+
+def test_a_dropped_transformed_env_frees_libsumo():
+    """A TorchRL TransformedEnv around ours sits in TorchRL's own reference cycles: libsumo collects it before it
+    calls the process busy."""
+    from drs_torchrl.envs import make_env
+    from drs_torchrl.training import make_env_factory
+
+    def drop():
+        env = make_env_factory({"env": {"scenario": "lveb", "n_av": 2, "horizon": 5}}, "drs_ppo")()
+        env.reset()
+
+    drop()
+    env = make_env("lveb", n_av=2, seed=0, horizon=5)
+    assert env.reset()["agents", "mask"].all()
+    env.close()
+
+
+def test_a_failed_reset_does_not_keep_libsumo():
+    from drs_torchrl.envs.core import MASCSSimulation
+
+    sim = MASCSSimulation("lveb", n_av=2, horizon=5)
+
+    def broken_hook(api, variant):
+        raise RuntimeError("scenario hook failed")
+
+    sim.scenario.populate = broken_hook  # a scenario hook that raises after SUMO started
+    with pytest.raises(RuntimeError, match="scenario hook failed"):
+        sim.reset(seed=0)
+    assert not sim.backend.live  # closed on the way out, though `sim` is still referenced
+    other = MASCSSimulation("lveb", n_av=2, horizon=5)
+    other.reset(seed=0)  # the next env starts (LibsumoBusyError before)
+    other.close()
+    del sim.scenario.populate
+    assert sim.reset(seed=0)["action_mask"].any()  # and the failed one can reset again
+    sim.close()
+
+
+# ---------------------------------------------------------------------------------------------- Run leaves no traces
+def _tiny_run_cfg(total_frames=20):
+    return {"algorithm": "cppo", "seed": 0, "env": {"n_av": 2, "horizon": 10}, "progress": False,
+            "collector": {"frames_per_batch": 10, "total_frames": total_frames, "num_workers": 1,
+                          "reset_at_each_iter": True},
+            "logger": {"backend": "none"}, "checkpoint": {"interval": 0}, "eval": {"episodes": 0}}
+
+
+def _start_tiny_run(tmp_path, total_frames=20):
+    from drs_torchrl.training import Run, make_env_factory
+
+    cfg = _tiny_run_cfg(total_frames)
+    run = Run.start(cfg, recipe="ppo", run_dir=tmp_path)
+    actor, modules = run.algorithm.build_policy(cfg)
+    run.make_collector(make_env_factory(cfg, "cppo"), actor, {"model.critic": modules["critic"]})
+    return run, actor
+
+
+@pytest.fixture
+def process_state():
+    """The signal handlers and torch's thread count before the test (set to values Run.start does not use)."""
+    def mine(signum, frame):  # a handler of the caller's, which Run must give back
+        raise AssertionError("not called")
+
+    before = {sig: signal.signal(sig, mine) for sig in (signal.SIGINT, signal.SIGTERM)}
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)  # Run.start sets cfg.torch_threads (1)
+    yield mine
+    for sig, prev in before.items():
+        signal.signal(sig, prev)
+    torch.set_num_threads(threads)
+
+
+def test_finish_restores_signal_handlers_and_threads(tmp_path, process_state):
+    run, actor = _start_tiny_run(tmp_path)
+    assert signal.getsignal(signal.SIGINT) is not process_state and torch.get_num_threads() == 1
+    for _ in run.batches():
+        run.end_iteration({})  # the log needs no particular key
+    run.finish(actor)
+    assert signal.getsignal(signal.SIGINT) is process_state and signal.getsignal(signal.SIGTERM) is process_state
+    assert torch.get_num_threads() == 2
+
+
+def test_an_error_in_the_loop_restores_signal_handlers_and_threads(tmp_path, process_state):
+    from drs_torchrl.training import Run
+
+    with pytest.raises(ZeroDivisionError):
+        with Run.start(_tiny_run_cfg(), recipe="ppo", run_dir=tmp_path):
+            assert signal.getsignal(signal.SIGTERM) is not process_state
+            1 / 0
+    assert signal.getsignal(signal.SIGINT) is process_state and signal.getsignal(signal.SIGTERM) is process_state
+    assert torch.get_num_threads() == 2
+
+
+def test_a_failed_start_restores_threads_and_handlers(tmp_path, process_state):
+    from drs_torchrl.training import Run
+
+    cfg = {**_tiny_run_cfg(), "resume": str(tmp_path / "missing.pt")}
+    with pytest.raises(FileNotFoundError, match="missing.pt' does not exist"):
+        Run.start(cfg, recipe="ppo", run_dir=tmp_path)
+    assert torch.get_num_threads() == 2 and signal.getsignal(signal.SIGINT) is process_state
+
+
+def test_sigterm_in_process_raises_training_interrupted_not_system_exit(tmp_path, process_state):
+    from drs_torchrl.training import TrainingInterrupted
+
+    run, _ = _start_tiny_run(tmp_path, total_frames=40)
+    with pytest.raises(TrainingInterrupted) as info:
+        for it, _batch in run.batches():
+            if it == 1:
+                os.kill(os.getpid(), signal.SIGTERM)  # caught by Run's handler: stop after this iteration
+            run.end_iteration({})
+    stop = info.value
+    assert stop.exit_code == 128 + signal.SIGTERM and stop.signum == signal.SIGTERM
+    assert stop.checkpoint == tmp_path / "checkpoints" / "ckpt_000002.pt" and stop.checkpoint.is_file()
+    assert f"resume={stop.checkpoint}" in stop.resume and "resume with:" in str(stop)
+    assert torch.load(stop.checkpoint, weights_only=True)["iteration"] == 2
+    assert signal.getsignal(signal.SIGTERM) is process_state and torch.get_num_threads() == 2
 
 
 # ---------------------------------------------------------------------------------------------- recipes (subprocess)
@@ -374,7 +724,9 @@ TINY = ["env.horizon=40", "collector.frames_per_batch=80", "eval.episodes=0", "p
 
 
 def _recipe(run_dir, *overrides, **kw):
-    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "PYTHONWARNINGS": "ignore"}
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "PYTHONWARNINGS": "ignore",
+           # this checkout's package, not whichever one is installed
+           "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), *filter(None, [os.environ.get("PYTHONPATH")])])}
     cmd = [sys.executable, str(ROOT / "recipes" / "drs_ppo.py"), f"hydra.run.dir={run_dir}", *TINY, *overrides]
     return subprocess.Popen(cmd, cwd=run_dir.parent, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, **kw)
@@ -385,21 +737,29 @@ def _rows(run_dir):
     return [json.loads(r) for r in p.read_text().splitlines()] if p.exists() else []
 
 
-def test_sigint_checkpoints_and_resume_is_checked(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_checkpoints_and_resume_is_checked(tmp_path, sig):
     run_dir = tmp_path / "run"
     proc = _recipe(run_dir, "collector.total_frames=8000")
     deadline = time.time() + 240
     while not _rows(run_dir) and time.time() < deadline and proc.poll() is None:
         time.sleep(0.2)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err[-3000:]
-    assert "SIGINT received" in err and "resume with:" in out
+    assert proc.returncode == 128 + sig, err[-3000:]  # 130 for SIGINT, 143 for SIGTERM: the recipe's exit
+    assert f"{sig.name} received" in err and f"stopped by {sig.name}" in out and "resume with:" in out
+    assert "Traceback" not in err  # TrainingInterrupted is handled by the recipe, not printed as a crash
     done = int(_rows(run_dir)[-1]["iteration"])
     ckpt = run_dir / "checkpoints" / f"ckpt_{done:06d}.pt"
     assert ckpt.is_file() and f"resume={ckpt}" in out
     state = torch.load(ckpt, weights_only=True)
     assert state["iteration"] == done
+    if sig == signal.SIGTERM:  # the checks below are about resume, not the signal: once is enough
+        ok = _recipe(tmp_path / "resumed", f"collector.total_frames={80 * (done + 1)}", f"resume={ckpt}")
+        _, err = ok.communicate(timeout=240)
+        assert ok.returncode == 0, err[-3000:]
+        assert [r["iteration"] for r in _rows(tmp_path / "resumed") if "iteration" in r] == list(range(1, done + 2))
+        return
 
     # an incompatible config is refused, naming the key
     bad = _recipe(tmp_path / "bad", "collector.total_frames=8000", "env.n_av=3", f"resume={ckpt}")

@@ -25,3 +25,4 @@ optim:
   fused: true           # torch's fused Adam kernel (one call for all parameters); false = the per-tensor loop
   updates_per_batch: 150  # gradient steps per collected batch
   max_grad_norm: 10.0
+  max_bad_steps: 3       # non-finite optimiser steps in a row (skipped, logged) before the run stops with an error

@@ -32,6 +32,8 @@ Examples:
 
 from __future__ import annotations
 
+import weakref
+
 import pathlib
 from dataclasses import dataclass
 
@@ -56,7 +58,7 @@ from drs_torchrl.envs.scenarios import (  # noqa: F401 - SCENARIOS and the seeds
     EVAL_BASE, EVAL_SEEDS, SCENARIOS, Scenario, ScenarioAPI, eval_seeds, get_scenario, train_seed,
 )
 from drs_torchrl.envs.stepping import StepResult, repeat_action
-from drs_torchrl.envs.validation import as_action_array, check_choice, check_count, check_legal_actions
+from drs_torchrl.envs.validation import as_action_array, check_choice, check_count, check_horizon, check_legal_actions
 from drs_torchrl.envs.world import AVState, World, WorldReader, centre_pose, detect_collisions
 
 __all__ = [
@@ -207,9 +209,8 @@ class MASCSSimulation:
         self.max_nodes = int(max_nodes) if max_nodes is not None else self.scenario.max_participants(self.n_av)
         if self.max_nodes < self.n_av:
             raise ValueError(f"max_nodes={self.max_nodes} must be at least n_av={self.n_av}")
-        self.horizon = int(horizon) if horizon is not None else spec.horizon
-        if self.horizon < 1:
-            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        # check_horizon refuses fractions (1.5 became 1 here), bools and values below 1, naming the fix
+        self.horizon = check_horizon(horizon) if horizon is not None else spec.horizon
         if check_count(decision_interval, 1) is None:
             raise ValueError(f"decision_interval must be an integer >= 1 (simulation steps per action), got {decision_interval!r}")
         self.decision_interval = int(decision_interval)
@@ -233,8 +234,10 @@ class MASCSSimulation:
         self.alive = np.zeros(self.n_av, dtype=bool)
         self.t = 0
         self._seed: int | None = None
-        #: the narrow face of this simulation the scenario's hooks get
-        self.scenario_api = ScenarioAPI(self)
+        #: the narrow face of this simulation the scenario's hooks get. It holds a weak proxy of the simulation: a
+        #: strong back-reference made a reference cycle, so a dropped env kept its SUMO simulation (libsumo: the
+        #: process's only one) until the cyclic garbage collector ran
+        self.scenario_api = ScenarioAPI(weakref.proxy(self))
         # the scenario-facing calls, kept on the simulation for existing callers
         self.add_vehicle, self.add_person, self.time_to_arrival = (
             self.scenario_api.add_vehicle, self.scenario_api.add_person, self.scenario_api.time_to_arrival)
@@ -252,6 +255,9 @@ class MASCSSimulation:
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
         """Start a new episode (a random variant of the scenario drawn from ``seed``); returns the observation."""
+        if self.__dict__.get("_closed", False):
+            raise RuntimeError("reset() after close(): this simulation's SUMO is closed; build a new one "
+                               "(MASCSSimulation(...)) instead of reusing a closed one.")
         if seed is None:
             seed = int(np.random.SeedSequence().generate_state(1)[0]) % EVAL_BASE
         if check_count(seed, 0) is None:
@@ -261,6 +267,16 @@ class MASCSSimulation:
         sc, spec, ctx = self.scenario, self.spec, self.scenario_api
         self.backend.start_or_load(sumo_args(self.net_file, spec.additional_files, self.step_length, self._seed,
                                              self.av_driver, self.backend.gui))
+        try:
+            return self._start_episode(rng, sc, spec, ctx)
+        except BaseException:
+            # a reset that failed half-way (a scenario hook, an insertion SUMO refused, Ctrl-C) must not keep the
+            # process's libsumo simulation: stop it, so that the next env (or the next reset) can start SUMO
+            self._release()
+            raise
+
+    def _start_episode(self, rng: np.random.Generator, sc: Scenario, spec: Any, ctx: ScenarioAPI) -> dict[str, np.ndarray]:
+        seed = self._seed
         self.t = 0
         self.alive = np.ones(self.n_av, dtype=bool)
         self.reader.reset()
@@ -474,7 +490,12 @@ class MASCSSimulation:
         return list(self.world.ids), self.world.w.copy()
 
     def close(self) -> None:
-        """Close the SUMO simulation (idempotent)."""
+        """Close the SUMO simulation (idempotent); a later :meth:`reset` is refused (build a new simulation)."""
+        self._closed = True
+        self._release()
+
+    def _release(self) -> None:
+        """Stops SUMO without closing the simulation for good (a failed reset; the next reset starts it again)."""
         self.backend.close()
         self.alive = np.zeros(self.n_av, dtype=bool)
 

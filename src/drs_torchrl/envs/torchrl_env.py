@@ -18,7 +18,7 @@ from torchrl.envs import EnvBase
 from drs_torchrl.contract import AGENT_GROUP, INFO_FIELDS, KIN_FEATURES, N_ACTIONS, NODE_FEATURES, Keys
 from drs_torchrl.envs._faces import INFO_DTYPES, episode_done_flags, reset_info
 from drs_torchrl.envs.core import MASCSSimulation
-from drs_torchrl.envs.validation import check_horizon
+from drs_torchrl.envs.validation import check_count, check_horizon
 
 __all__ = ["MASCSEnv"]
 
@@ -100,6 +100,10 @@ class MASCSEnv(EnvBase):
     """
 
     batch_locked = True
+    # The done spec is complete (done/terminated/truncated at the root and per agent), so TorchRL need not complete
+    # it. Its completion defines a recursive closure holding the env: a reference cycle that kept a dropped env (and
+    # its SUMO simulation, the process's only libsumo one) alive until the cyclic garbage collector ran.
+    auto_complete_done_specs = False
 
     def __init__(
         self,
@@ -115,6 +119,9 @@ class MASCSEnv(EnvBase):
         device: torch.device | str = "cpu",
         **scenario_overrides: Any,
     ) -> None:
+        if seed is not None and check_count(seed, 0) is None:
+            raise ValueError(f"seed must be a non-negative integer or None, got seed={seed!r}; e.g. seed=0 (or "
+                             "set_seed(s) later).")
         super().__init__(device=device, batch_size=torch.Size([]))
         self._sim = MASCSSimulation(
             scenario,

@@ -4,7 +4,14 @@ factory and per-iteration statistics for the recipes.
 Above ``evaluation`` (it scores training episodes with the one metrics module) and below ``recipes``.
 """
 
-from drs_torchrl.training.algorithms import ALGORITHMS, AlgorithmSpec, build_policy, get_algorithm, register_algorithm
+from drs_torchrl.training.algorithms import (
+    ALGORITHMS,
+    AlgorithmSpec,
+    build_policy,
+    get_algorithm,
+    register_algorithm,
+    unregister_algorithm,
+)
 from drs_torchrl.training.builders import action_spec, cfg_get, cfg_kwargs, decision_dt, make_env_factory
 from drs_torchrl.training.checkpoint import (
     CHECKPOINT_FORMAT,
@@ -14,7 +21,7 @@ from drs_torchrl.training.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
-from drs_torchrl.training.collector import DeterministicEpisodes, SeededEnvFactory, iteration_seed, make_collector, seed_iteration
+from drs_torchrl.training.collector import DeterministicEpisodes, iteration_seed, make_collector, seed_iteration
 from drs_torchrl.training.logger import BACKENDS, RunLogger, make_logger, run_name
 from drs_torchrl.training.recipe import Checkpointer, ReplayContents, evaluate_checkpoint, final_evaluation, hydra_run_dir, seed_everything
 from drs_torchrl.training.run import Run
@@ -24,6 +31,7 @@ from drs_torchrl.training.reliability import (
     INTERRUPT,
     GracefulInterrupt,
     ResumeError,
+    TrainingInterrupted,
     check_resume,
     continue_history,
     validate_run_config,
@@ -36,6 +44,7 @@ __all__ = [
     "NonFiniteError",
     "ResumeError",
     "StepGuard",
+    "TrainingInterrupted",
     "check_resume",
     "continue_history",
     "nonfinite_tensors",
@@ -55,6 +64,7 @@ __all__ = [
     "hydra_run_dir",
     "make_env_factory",
     "register_algorithm",
+    "unregister_algorithm",
     "seed_everything",
     "BACKENDS",
     "CHECKPOINT_FORMAT",
@@ -62,7 +72,6 @@ __all__ = [
     "DeterministicEpisodes",
     "ReplayContents",
     "RunLogger",
-    "SeededEnvFactory",
     "LossAverager",
     "TrainingStats",
     "optimise_epochs",

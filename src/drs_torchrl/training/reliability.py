@@ -9,7 +9,7 @@
 * :func:`continue_history` makes a resumed run's ``history.jsonl`` hold the whole run (the rows of the checkpoint's
   run up to its frame count, then the new ones), whichever run folder the resume writes to.
 * :data:`INTERRUPT` (a :class:`GracefulInterrupt`) turns SIGINT/SIGTERM into a checkpoint at the end of the current
-  iteration and a printed resume command (see :meth:`~drs_torchrl.training.Run.end_iteration`); a second signal stops
+  iteration and a :class:`TrainingInterrupted` carrying it and the resume command (see :meth:`~drs_torchrl.training.Run.end_iteration`); a second signal stops
   at once.
 """
 
@@ -30,7 +30,7 @@ from drs_torchrl.training.checkpoint import CheckpointError
 
 __all__ = [
     "RESUME_MUST_MATCH", "RESUME_IGNORED", "ResumeError", "validate_run_config", "check_resume", "continue_history",
-    "GracefulInterrupt", "INTERRUPT", "resume_command",
+    "GracefulInterrupt", "INTERRUPT", "TrainingInterrupted", "resume_command",
 ]
 
 #: Config prefixes that must be equal between a checkpoint and the run resuming it (they define the env, the data
@@ -94,7 +94,74 @@ def validate_run_config(cfg: Any) -> None:
     if cfg_get(cfg, "eval.interval") is not None:
         _int(cfg, "eval.interval", minimum=0, fix="it is the number of iterations between evaluations during "
              "training (0: only the final one), e.g. eval.interval=10.")
+    _validate_values(cfg, fpb)
 
+
+#: ``key: (minimum, maximum or None, fix)`` of the whole-number run-config values checked when present
+_WHOLE = {
+    "env.n_av": (1, 4, "the scenarios hold 1 to 4 AVs, e.g. env.n_av=2."),
+    "env.decision_interval": (1, None, "it is the SUMO steps (0.1 s) per action, e.g. env.decision_interval=5."),
+    "env.train_horizon": (1, None, "it is the training episodes' length in 0.1 s steps, e.g. 140, or null."),
+    "optim.epochs": (1, None, "it is the passes over each batch, e.g. optim.epochs=10."),
+    "optim.minibatch_size": (1, None, "e.g. optim.minibatch_size=64."),
+    "optim.updates_per_batch": (1, None, "it is the DQN gradient steps per collected batch, e.g. 150."),
+    "checkpoint.interval": (0, None, "it is the iterations between checkpoints (0: only the final one), e.g. 10."),
+    "eval.episodes": (0, None, "it is the final evaluation's episodes (0: skip), e.g. eval.episodes=20."),
+    "buffer.size": (1, None, "it is the replay capacity in transitions, e.g. buffer.size=50000."),
+    "buffer.batch_size": (1, None, "e.g. buffer.batch_size=64."),
+    "torch_threads": (1, None, "e.g. torch_threads=1."),
+}
+#: ``key: (lower bound (exclusive), upper bound (inclusive) or None, fix)`` of the real run-config values
+_REAL = {
+    "optim.lr": (0.0, None, "a learning rate is a finite number > 0, e.g. optim.lr=7.5e-4."),
+    "optim.max_grad_norm": (0.0, None, "it clips the gradient norm: a finite number > 0, e.g. optim.max_grad_norm=1.0."),
+    "loss.gamma": (0.0, 1.0, "a discount is in (0, 1], e.g. loss.gamma=0.9."),
+    "loss.gamma_per_second": (0.0, 1.0, "a discount per second is in (0, 1], e.g. 0.9, or null."),
+}
+
+
+def _validate_values(cfg: Any, fpb: int) -> None:
+    """The type and range checks of the keys in :data:`_WHOLE` and :data:`_REAL` (where present), the env's
+    scenario and the logger backend."""
+    import math
+
+    for key, (lo, hi, fix) in _WHOLE.items():
+        if cfg_get(cfg, key) is None:
+            continue
+        value = _int(cfg, key, minimum=lo, fix=fix)
+        if hi is not None and value > hi:
+            raise ValueError(f"{key}={value!r} is invalid: it must be a whole number in {lo}..{hi}; {fix}")
+    for key, (lo, hi, fix) in _REAL.items():
+        value = cfg_get(cfg, key)
+        if value is None:
+            continue
+        ok = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value) and value > lo
+        if not ok or (hi is not None and value > hi):
+            bounds = f"in ({lo:g}, {hi:g}]" if hi is not None else f"> {lo:g}"
+            raise ValueError(f"{key}={value!r} is invalid: it must be a finite number {bounds}; {fix}")
+    mb = cfg_get(cfg, "optim.minibatch_size")
+    if mb is not None and int(mb) > fpb:
+        raise ValueError(f"optim.minibatch_size={mb} is larger than collector.frames_per_batch={fpb}: a minibatch is "
+                         f"drawn from one batch; pass optim.minibatch_size <= {fpb}, e.g. {max(fpb // 8, 1)}.")
+    size, bs = cfg_get(cfg, "buffer.size"), cfg_get(cfg, "buffer.batch_size")
+    if size is not None and bs is not None and int(bs) > int(size):
+        raise ValueError(f"buffer.batch_size={bs} is larger than buffer.size={size}: the replay could never fill one "
+                         f"sample; pass buffer.batch_size <= buffer.size.")
+    scenario = cfg_get(cfg, "env.scenario")
+    if scenario is not None:
+        from drs_torchrl.envs.scenarios import get_scenario
+
+        try:
+            get_scenario(scenario)
+        except ValueError as exc:
+            raise ValueError(f"env.scenario={scenario!r} is invalid: {exc}") from None
+    backend = cfg_get(cfg, "logger.backend")
+    if backend is not None:
+        from drs_torchrl.training.logger import BACKENDS
+
+        if backend not in BACKENDS:
+            raise ValueError(f"logger.backend={backend!r} is invalid: it must be one of {BACKENDS}; "
+                             "e.g. logger.backend=csv (or none).")
 
 def _flatten(node: Any, prefix: str = "") -> dict[str, Any]:
     if isinstance(node, Mapping):
@@ -180,6 +247,36 @@ def resume_command(checkpoint: str | Path, argv: list[str] | None = None) -> str
     return shlex.join(["python", argv[0] if argv else "recipes/<recipe>.py", *args, f"resume={checkpoint}"])
 
 
+class TrainingInterrupted(Exception):
+    """Raised by :meth:`~drs_torchrl.training.Run.end_iteration` after a SIGINT/SIGTERM, once the checkpoint of the
+    iteration is written, the collector shut down and the logger closed. The recipe decides how to exit (the
+    recipes print the message and exit with :attr:`exit_code`); a notebook or a test simply catches it.
+
+    Attributes:
+        checkpoint (Path): the checkpoint written for the interrupted iteration.
+        signum (int): the signal received.
+        exit_code (int): ``128 + signum``, the shell's convention for a process ended by a signal.
+        resume (str): the command line that resumes the run from :attr:`checkpoint`.
+
+    Examples:
+        >>> import signal
+        >>> stop = TrainingInterrupted("run/checkpoints/ckpt_000003.pt", signal.SIGTERM, argv=["recipes/ppo.py"])
+        >>> stop.exit_code, stop.checkpoint.name
+        (143, 'ckpt_000003.pt')
+        >>> print(stop)
+        stopped by SIGTERM; checkpoint: run/checkpoints/ckpt_000003.pt
+        resume with:
+          python recipes/ppo.py resume=run/checkpoints/ckpt_000003.pt
+    """
+
+    def __init__(self, checkpoint: str | Path, signum: int, argv: list[str] | None = None) -> None:
+        self.checkpoint, self.signum = Path(checkpoint), int(signum)
+        self.exit_code = 128 + self.signum
+        self.resume = resume_command(checkpoint, argv)
+        super().__init__(f"stopped by {signal.Signals(self.signum).name}; checkpoint: {checkpoint}\nresume with:\n  "
+                         f"{self.resume}")
+
+
 class GracefulInterrupt:
     """SIGINT/SIGTERM handler of the training loop: the first signal asks for a checkpoint at the end of the current
     iteration (:meth:`requested`), the second raises ``KeyboardInterrupt`` at once."""
@@ -205,8 +302,10 @@ class GracefulInterrupt:
         if threading.current_thread() is not threading.main_thread():
             return
         for sig, prev in self._previous.items():
-            signal.signal(sig, prev)
+            # None: a handler not installed from Python (signal.signal cannot reinstall it); the default is the closest
+            signal.signal(sig, signal.SIG_DFL if prev is None else prev)
         self._previous.clear()
+        self.collector = None
 
     def _handle(self, signum: int, frame: Any) -> None:
         if self.signum is not None:
@@ -222,7 +321,12 @@ class GracefulInterrupt:
         return self.signum is not None
 
     def stop(self, checkpoint: Path, run_logger: Any = None) -> None:
-        """Shuts the collector down, closes the logger, prints the resume command and exits (128 + signal)."""
+        """Shuts the collector down, closes the logger, restores the previous handlers and raises
+        :class:`TrainingInterrupted` (which carries ``checkpoint``, the signal and the resume command).
+
+        Raises:
+            TrainingInterrupted: always.
+        """
         signum = int(self.signum or signal.SIGINT)
         if self.collector is not None:
             try:
@@ -231,10 +335,8 @@ class GracefulInterrupt:
                 pass
         if run_logger is not None:
             run_logger.close()
-        print(f"stopped by {signal.Signals(signum).name}; checkpoint: {checkpoint}\nresume with:\n  "
-              f"{resume_command(checkpoint)}", flush=True)
         self.uninstall()
-        raise SystemExit(128 + signum)
+        raise TrainingInterrupted(checkpoint, signum)
 
 
 #: The process-wide handler the recipes use (installed by :meth:`~drs_torchrl.training.Run.start`).
