@@ -253,11 +253,11 @@ def road_of_env(env: Any) -> tuple[float, float] | None:
     name = getattr(base, "scenario", None)
     if not isinstance(name, str):
         return None
-    from drs_torchrl.envs.scenarios import scenario_names, scenario_spec  # envs is a lower room
+    from drs_torchrl.envs.scenarios import get_scenario, scenario_names  # envs is a lower room
 
     if name not in scenario_names():
         return None
-    spec = scenario_spec(name)
+    spec = get_scenario(name)
     return float(spec.lane_width), float(spec.road_heading)
 
 
