@@ -18,9 +18,11 @@ so a longer soak is the same command with a larger ``--episodes-per-cell``. Each
 * ``illegal_actions``: actions the policy chose outside the mask (must be 0; a check of the policy).
 * ``off_road_legal``: agent steps where an agent took a legal action and the env then reported ``off_road``.
 * ``av_av_contacts``: agent steps where an AV's first contact (``info.collided_with``, a ``NodeKind`` code) is
-  another AV (``NodeKind.AV``), with the default mask (constraint (f) included); ``av_av_side`` those of them that
-  lie more beside than ahead (``info.collided_ahead`` False), the kind constraint (f) is about (a rear-end contact
-  under random braking is not). Both AVs of one contact count. ``collisions_by_kind`` has every first contact.
+  another AV (``NodeKind.AV``), with the default mask (constraint (f) included). Both AVs of one contact count.
+  ``av_av_where`` splits them by where the partner was one step before (the nearest other AV in the AV's view, in
+  its heading frame, the env's own ahead test): ``ahead``, ``behind`` or ``beside``; ``av_av_side`` is the
+  ``beside`` count, the kind of contact constraint (f) is about (a rear-end under random braking is not).
+  ``collisions_by_kind`` has every first contact.
 * ``sumo_warnings`` / ``sumo_errors``: lines SUMO printed that start with ``Warning:`` / ``Error:``. The core starts
   SUMO with ``--no-warnings true``; unless ``--no-sumo-warnings`` is given, this script turns SUMO's warnings on by
   wrapping the core's ``sumo_args`` (only that flag changes) and captures the process's stdout/stderr file
@@ -238,7 +240,7 @@ class ChunkStats:
     illegal_actions: int = 0
     off_road_legal: int = 0
     av_av_contacts: int = 0
-    av_av_side: int = 0
+    av_av_where: Counter = field(default_factory=Counter)
     collisions_by_kind: Counter = field(default_factory=Counter)
     python_warnings: int = 0
     python_warning_samples: list[str] = field(default_factory=list)
@@ -278,6 +280,36 @@ def _nonfinite_rows(t, n_av: int):
     return ~torch.isfinite(t.reshape(n_av, -1)).all(-1)
 
 
+def partner_side(kin) -> str:
+    """Where the nearest other AV lies in one AV's view: ``"ahead"``, ``"behind"`` or ``"beside"``.
+
+    Args:
+        kin: the AV's own view of the raw kinematics ``[N, KIN_FEATURES]`` (node 0 is the AV itself, world frame).
+
+    Returns:
+        ``"ahead"`` when the longitudinal offset (in the AV's heading frame) exceeds the lateral one (the env's
+        ``collided_ahead`` test), ``"behind"`` for the mirror case, else ``"beside"``; ``"unknown"`` without another
+        AV in the view.
+    """
+    import torch
+
+    from drs_torchrl.contract import Kin, NodeKind
+
+    others = (kin[1:, Kin.KIND] == int(NodeKind.AV)).nonzero().flatten() + 1
+    if len(others) == 0:
+        return "unknown"
+    dx, dy = kin[others, Kin.X] - kin[0, Kin.X], kin[others, Kin.Y] - kin[0, Kin.Y]
+    j = int(torch.argmin(dx * dx + dy * dy))
+    h = kin[0, Kin.HEADING]
+    lon = float(dx[j] * torch.cos(h) + dy[j] * torch.sin(h))
+    lat = float(-dx[j] * torch.sin(h) + dy[j] * torch.cos(h))
+    if lon > abs(lat):
+        return "ahead"
+    if -lon > abs(lat):
+        return "behind"
+    return "beside"
+
+
 def play_episode(env, policy, seed: int, n_av: int, stats: ChunkStats) -> None:
     """Play one episode of random legal actions from ``env.reset(seed=seed)`` to the end, counting into ``stats``.
 
@@ -293,6 +325,7 @@ def play_episode(env, policy, seed: int, n_av: int, stats: ChunkStats) -> None:
     td = env.reset(seed=seed)
     while True:
         mask = td[Keys.action_mask].bool()
+        kin_before = td[Keys.kinematics]
         alive = td[Keys.mask].reshape(n_av).bool()
         empty = ~mask.any(-1)
         # counted here; the policy then raises for the empty row, which ends the episode with a recorded error
@@ -319,8 +352,8 @@ def play_episode(env, policy, seed: int, n_av: int, stats: ChunkStats) -> None:
         kind = nxt[(*info, "collided_with")].reshape(n_av)
         av_av = collided & (kind == int(NodeKind.AV))
         stats.av_av_contacts += int(av_av.sum())
-        ahead = nxt[(*info, "collided_ahead")].reshape(n_av).bool()
-        stats.av_av_side += int((av_av & ~ahead).sum())
+        for i in av_av.nonzero().flatten().tolist():
+            stats.av_av_where[partner_side(kin_before[i])] += 1
         for k in kind[collided].tolist():
             stats.collisions_by_kind[NodeKind(int(k)).name if int(k) in NodeKind._value2member_map_ else str(k)] += 1
         if bool(nxt["done"].all()):
@@ -396,7 +429,8 @@ def run_chunk(scenario: str, n_av: int, obs_mode: str, chunk: int, chunk_episode
         "nonfinite": {k: stats.nonfinite[k] for k in ("observation", "reward", "safety_reward", "risk", "alpha")},
         "empty_mask_alive": stats.empty_mask_alive, "illegal_actions": stats.illegal_actions,
         "off_road_legal": stats.off_road_legal, "av_av_contacts": stats.av_av_contacts,
-        "av_av_side": stats.av_av_side,
+        "av_av_side": stats.av_av_where["beside"],
+        "av_av_where": {k: stats.av_av_where[k] for k in ("ahead", "behind", "beside", "unknown")},
         "collisions_by_kind": dict(stats.collisions_by_kind),
         "sumo_captured": capture is not None,
         "sumo_warnings": sumo["warnings"], "sumo_collision_warnings": sumo["collision_warnings"],
@@ -528,7 +562,7 @@ def markdown_table(records: list[dict[str, Any]]) -> str:
     """The per-cell table (markdown) of the records, with a total row."""
     cells = summarise(records)
     cols = ["scenario", "AVs", "obs", "episodes", "steps", "errors", "non-finite", "empty mask", "off-road (legal)",
-            "AV-AV contacts (side)", "collisions", "SUMO coll. warn.", "SUMO other warn.", "SUMO errors", "steps/s",
+            "AV-AV contacts (beside)", "collisions", "SUMO coll. warn.", "SUMO other warn.", "SUMO errors", "steps/s",
             "RSS first/last MiB"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for c in cells:
@@ -571,7 +605,7 @@ def make_figure(records: list[dict[str, Any]], path: pathlib.Path) -> None:
     x = np.arange(len(cells))
     fig, axes = plt.subplots(3, 1, figsize=(13, 10.5), constrained_layout=True)
     ax = axes[0]
-    series = [("episodes", "episodes"), ("collisions", "collisions (all kinds)"), ("av_av_contacts", "AV-AV contacts"), ("av_av_side", "AV-AV side contacts"),
+    series = [("episodes", "episodes"), ("collisions", "collisions (all kinds)"), ("av_av_contacts", "AV-AV contacts"), ("av_av_side", "AV-AV contacts, partner beside"),
               ("off_road_legal", "off-road after a legal action"), ("errors", "errors"),
               ("nonfinite", "non-finite values"), ("empty_mask_alive", "all-False masks (alive)"),
               ("sumo_other_warnings", "SUMO non-collision warnings"), ("sumo_errors", "SUMO errors")]
