@@ -19,8 +19,8 @@ so a longer soak is the same command with a larger ``--episodes-per-cell``. Each
 * ``off_road_legal``: agent steps where an agent took a legal action and the env then reported ``off_road``.
 * ``av_av_contacts``: agent steps where an AV's first contact (``info.collided_with``, a ``NodeKind`` code) is
   another AV (``NodeKind.AV``), with the default mask (constraint (f) included). Both AVs of one contact count.
-  ``av_av_where`` splits them by where the partner was one step before (the nearest other AV in the AV's view, in
-  its heading frame, the env's own ahead test): ``ahead``, ``behind`` or ``beside``; ``av_av_side`` is the
+  ``av_av_where`` splits them by where the partner was one step before (the other AV nearest to touching in the
+  AV's view, in its heading frame, the env's own ahead test): ``ahead``, ``behind`` or ``beside``; ``av_av_side`` is the
   ``beside`` count, the kind of contact constraint (f) is about (a rear-end under random braking is not).
   ``collisions_by_kind`` has every first contact.
 * ``sumo_warnings`` / ``sumo_errors``: lines SUMO printed that start with ``Warning:`` / ``Error:``. The core starts
@@ -287,7 +287,7 @@ def partner_side(kin) -> str:
         kin: the AV's own view of the raw kinematics ``[N, KIN_FEATURES]`` (node 0 is the AV itself, world frame).
 
     Returns:
-        ``"ahead"`` when the longitudinal offset (in the AV's heading frame) exceeds the lateral one (the env's
+        For the AV whose box is nearest to touching the AV's: ``"ahead"`` when the longitudinal offset (in the AV's heading frame) exceeds the lateral one (the env's
         ``collided_ahead`` test), ``"behind"`` for the mirror case, else ``"beside"``; ``"unknown"`` without another
         AV in the view.
     """
@@ -299,10 +299,15 @@ def partner_side(kin) -> str:
     if len(others) == 0:
         return "unknown"
     dx, dy = kin[others, Kin.X] - kin[0, Kin.X], kin[others, Kin.Y] - kin[0, Kin.Y]
-    j = int(torch.argmin(dx * dx + dy * dy))
     h = kin[0, Kin.HEADING]
-    lon = float(dx[j] * torch.cos(h) + dy[j] * torch.sin(h))
-    lat = float(-dx[j] * torch.sin(h) + dy[j] * torch.cos(h))
+    lon_all = dx * torch.cos(h) + dy * torch.sin(h)
+    lat_all = -dx * torch.sin(h) + dy * torch.cos(h)
+    # the partner is the AV whose box is nearest to touching (offsets over the half sums of lengths / widths), not
+    # the nearest centre: an AV a lane over, level with the ego, can be nearer than the one touching it from behind
+    half_l = 0.5 * (kin[0, Kin.LENGTH] + kin[others, Kin.LENGTH]).clamp_min(1e-3)
+    half_w = 0.5 * (kin[0, Kin.WIDTH] + kin[others, Kin.WIDTH]).clamp_min(1e-3)
+    j = int(torch.argmin(torch.maximum(lon_all.abs() / half_l, lat_all.abs() / half_w)))
+    lon, lat = float(lon_all[j]), float(lat_all[j])
     if lon > abs(lat):
         return "ahead"
     if -lon > abs(lat):
@@ -614,6 +619,7 @@ def make_figure(records: list[dict[str, Any]], path: pathlib.Path) -> None:
         vals = np.array([c[k] for c in cells], dtype=float)
         ax.bar(x - 0.45 + (i + 0.5) * w, np.maximum(vals, 0), w, label=f"{name} (total {int(vals.sum())})")
     ax.set_yscale("symlog", linthresh=1)
+    ax.set_ylim(0, 30 * max(max(c[k] for c in cells) for k, _ in series) + 10)  # room for the legend
     ax.set_xticks(x, labels, rotation=90, fontsize=7)
     ax.set_ylabel("count per cell")
     ax.set_title(f"Random legal play: {sum(c['episodes'] for c in cells)} episodes, "

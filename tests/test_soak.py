@@ -77,6 +77,7 @@ def test_partner_side_in_the_av_frame(heading):
 
     def view(lon, lat, kind=NodeKind.AV):
         kin = torch.zeros(3, KIN_FEATURES)
+        kin[:, Kin.LENGTH], kin[:, Kin.WIDTH] = 4.5, 1.8
         kin[:2, Kin.KIND] = int(NodeKind.AV)
         kin[0, Kin.HEADING] = heading
         kin[0, Kin.X], kin[0, Kin.Y] = 10.0, -3.0
@@ -94,3 +95,18 @@ def test_partner_side_in_the_av_frame(heading):
     only_bv = view(4.6, 0.5, NodeKind.BV)
     only_bv[2, Kin.KIND] = int(NodeKind.BV)
     assert soak.partner_side(only_bv) == "unknown"
+
+
+def test_partner_side_picks_the_touching_av_not_the_nearest_centre():
+    import torch
+
+    from drs_torchrl.contract import KIN_FEATURES, Kin, NodeKind
+
+    # the soak's RPC, 3 AVs, seed 3, step 79: AV 0 is hit from behind (4.69 m back) while another AV rides two lanes
+    # over, level with it (0.73 m ahead, 4.46 m left): its centre is nearer (4.52 m), but it is not the partner
+    kin = torch.zeros(3, KIN_FEATURES)
+    kin[:, Kin.KIND] = int(NodeKind.AV)
+    kin[:, Kin.LENGTH], kin[:, Kin.WIDTH] = 4.5, 1.8
+    kin[1, Kin.X], kin[1, Kin.Y] = 0.73, 4.46
+    kin[2, Kin.X], kin[2, Kin.Y] = -4.69, 0.01
+    assert soak.partner_side(kin) == "behind"
