@@ -166,7 +166,7 @@ _STDERR_DUP: Any = None
 
 
 def original_stderr():
-    """A text stream on a duplicate of the process's stderr descriptor, taken once (unaffected by :class:`FdCapture`)."""
+    """A text stream on a duplicate of the process's stderr, taken once (not redirected by :class:`FdCapture`)."""
     global _STDERR_DUP
     if _STDERR_DUP is None:
         _STDERR_DUP = os.fdopen(os.dup(2), "w", buffering=1)
@@ -287,9 +287,9 @@ def partner_side(kin) -> str:
         kin: the AV's own view of the raw kinematics ``[N, KIN_FEATURES]`` (node 0 is the AV itself, world frame).
 
     Returns:
-        For the AV whose box is nearest to touching the AV's: ``"ahead"`` when the longitudinal offset (in the AV's heading frame) exceeds the lateral one (the env's
-        ``collided_ahead`` test), ``"behind"`` for the mirror case, else ``"beside"``; ``"unknown"`` without another
-        AV in the view.
+        For the AV whose box is nearest to touching the AV's: ``"ahead"`` when the longitudinal offset (in the
+        AV's heading frame) exceeds the lateral one (the env's ``collided_ahead`` test), ``"behind"`` for the
+        mirror case, else ``"beside"``; ``"unknown"`` without another AV in the view.
     """
     import torch
 
@@ -545,7 +545,8 @@ def summarise(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                                    "_t0": r["time_start"], "_t1": r["time_end"]})
         c["chunks"] += 1
         for k in ("episodes", "steps", "agent_steps", "wall_s", "errors", "empty_mask_alive", "illegal_actions",
-                  "off_road_legal", "av_av_contacts", "av_av_side", "sumo_collision_warnings", "sumo_other_warnings", "sumo_errors",
+                  "off_road_legal", "av_av_contacts", "av_av_side", "sumo_collision_warnings", "sumo_other_warnings",
+                  "sumo_errors",
                   "python_warnings"):
             c[k] += r[k]
         c["nonfinite"] += sum(r["nonfinite"].values())
@@ -584,7 +585,8 @@ def markdown_table(records: list[dict[str, Any]]) -> str:
         recs = sorted(records, key=lambda r: r["time_start"])
         lines.append("| " + " | ".join(str(v) for v in (
             "**all**", "", "", t["episodes"], t["steps"], t["errors"], t["nonfinite"], t["empty_mask_alive"],
-            t["off_road_legal"], f"{t['av_av_contacts']} ({t['av_av_side']})", t["collisions"], t["sumo_collision_warnings"],
+            t["off_road_legal"], f"{t['av_av_contacts']} ({t['av_av_side']})", t["collisions"],
+            t["sumo_collision_warnings"],
             t["sumo_other_warnings"], t["sumo_errors"], f"{t['steps'] / t['wall_s']:.0f}",
             f"{recs[0]['rss_start_mib']:.0f} / {recs[-1]['rss_end_mib']:.0f}")) + " |")
     return "\n".join(lines)
@@ -610,7 +612,8 @@ def make_figure(records: list[dict[str, Any]], path: pathlib.Path) -> None:
     x = np.arange(len(cells))
     fig, axes = plt.subplots(3, 1, figsize=(13, 10.5), constrained_layout=True)
     ax = axes[0]
-    series = [("episodes", "episodes"), ("collisions", "collisions (all kinds)"), ("av_av_contacts", "AV-AV contacts"), ("av_av_side", "AV-AV contacts, partner beside"),
+    series = [("episodes", "episodes"), ("collisions", "collisions (all kinds)"), ("av_av_contacts", "AV-AV contacts"),
+              ("av_av_side", "AV-AV contacts, partner beside"),
               ("off_road_legal", "off-road after a legal action"), ("errors", "errors"),
               ("nonfinite", "non-finite values"), ("empty_mask_alive", "all-False masks (alive)"),
               ("sumo_other_warnings", "SUMO non-collision warnings"), ("sumo_errors", "SUMO errors")]
