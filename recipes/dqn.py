@@ -17,16 +17,16 @@ from omegaconf import DictConfig
 
 @hydra.main(config_path="config", config_name="dqn", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    from drs_torchrl.training import Run, TrainingInterrupted
+    from drs_torchrl.training import Run, TrainingStopped
 
     try:
         # algorithm=cdqn or cd3qn; validate, seed, run folder, logger, resume point;
         # leaving the block (an error included) restores the signal handlers and torch's thread count
         with Run.start(cfg, recipe="dqn") as run:
             train(cfg, run)
-    except TrainingInterrupted as stop:  # SIGINT/SIGTERM: the iteration's checkpoint is written
-        print(stop, flush=True)  # the checkpoint and the resume command
-        raise SystemExit(stop.exit_code) from None  # 128 + signal, the shell's convention
+    except TrainingStopped as stop:  # SIGINT/SIGTERM or a dead collection worker: a checkpoint is written
+        print(stop, flush=True)  # why, the checkpoint and the resume command
+        raise SystemExit(stop.exit_code) from None  # 128 + signal (the shell's convention), 1 for a dead worker
 
 
 def train(cfg: DictConfig, run) -> None:

@@ -646,10 +646,11 @@ def _tiny_run_cfg(total_frames=20):
             "logger": {"backend": "none"}, "checkpoint": {"interval": 0}, "eval": {"episodes": 0}}
 
 
-def _start_tiny_run(tmp_path, total_frames=20):
+def _start_tiny_run(tmp_path, total_frames=20, num_workers=1):
     from drs_torchrl.training import Run, make_env_factory
 
     cfg = _tiny_run_cfg(total_frames)
+    cfg["collector"]["num_workers"] = num_workers
     run = Run.start(cfg, recipe="ppo", run_dir=tmp_path)
     actor, modules = run.algorithm.build_policy(cfg)
     run.make_collector(make_env_factory(cfg, "cppo"), actor, {"model.critic": modules["critic"]})
@@ -718,6 +719,74 @@ def test_sigterm_in_process_raises_training_interrupted_not_system_exit(tmp_path
     assert signal.getsignal(signal.SIGTERM) is process_state and torch.get_num_threads() == 2
 
 
+def test_a_killed_collection_worker_stops_the_run_with_its_name_and_a_checkpoint(tmp_path, process_state):
+    """A worker killed from outside (SIGKILL, as the out-of-memory killer does) between two batches: the run writes
+    the checkpoint of its completed iterations and raises CollectorWorkerDied naming the worker, how it ended and
+    the resume command; before, TorchRL's "At least one process failed: worker 1 (exit code -9)" and no checkpoint
+    (checkpoint.interval=0 here)."""
+    from drs_torchrl.training import CollectorWorkerDied
+
+    run, _ = _start_tiny_run(tmp_path, total_frames=60, num_workers=2)
+    with pytest.raises(CollectorWorkerDied) as info:
+        for it, _batch in run.batches():
+            run.end_iteration({})
+            if it == 1:
+                victim = run.collector.procs[1]
+                os.kill(victim.pid, signal.SIGKILL)
+                victim.join(30)
+    died = info.value
+    assert died.workers[0] == (1, -signal.SIGKILL) and died.exit_code == 1
+    msg = str(died)
+    assert "collection worker 1 of 2 was killed by SIGKILL (exit code -9" in msg and "out-of-memory" in msg
+    assert "during iteration 3; the 2 completed iterations are kept" in msg
+    assert died.checkpoint == tmp_path / "checkpoints" / "ckpt_000002.pt" and died.checkpoint.is_file()
+    assert f"resume={died.checkpoint}" in died.resume and "resume with:" in msg
+    head = torch.load(died.checkpoint, weights_only=True)
+    assert head["iteration"] == 2 and head["frames"] == 20
+    assert "At least one process failed: worker 1" in str(died.__cause__)  # TorchRL's error is kept as the cause
+    assert signal.getsignal(signal.SIGINT) is process_state and torch.get_num_threads() == 2  # the run is closed
+
+
+_RO_START = """
+import sys
+from drs_torchrl.training import Run
+cfg = {"algorithm": "cppo", "seed": 0, "env": {"n_av": 2, "horizon": 10}, "progress": False,
+       "collector": {"frames_per_batch": 10, "total_frames": 20, "num_workers": 1},
+       "logger": {"backend": "none"}, "checkpoint": {"interval": 0}, "eval": {"episodes": 0}}
+try:
+    Run.start(cfg, recipe="ppo", run_dir=sys.argv[1])
+except OSError as err:
+    print(type(err).__name__, err.errno, err)
+    sys.exit(3)
+"""
+
+
+@pytest.mark.parametrize("sub", ["", "run"], ids=["existing", "new"])
+def test_a_read_only_run_folder_is_named_before_anything_runs(tmp_path, sub):
+    """A read-only output folder (a real read-only mount: as root, a bind mount remounted read-only in a private
+    mount namespace; otherwise chmod 0555) gets an OSError naming the folder, the reason and the fix from
+    Run.start, before an env or a network is built. Before: an existing read-only folder passed Run.start and the
+    first write after the first trained iteration failed; a new one gave "[Errno 30] Read-only file system: '<dir>'"
+    alone."""
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    target = str(ro / sub) if sub else str(ro)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    if os.geteuid() == 0:  # root writes through chmod: make the file system itself read-only
+        cmd = ["unshare", "-m", "sh", "-c", 'mount --bind "$0" "$0" && mount -o remount,bind,ro "$0" && exec "$1" -c "$2" "$3"',
+               str(ro), sys.executable, _RO_START, target]
+    else:
+        ro.chmod(0o555)
+        cmd = [sys.executable, "-c", _RO_START, target]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    if proc.returncode != 3 and ("unshare:" in proc.stderr or "mount:" in proc.stderr):
+        pytest.skip(f"no private read-only mount here: {proc.stderr.strip()[:200]}")
+    assert proc.returncode == 3, proc.stdout + proc.stderr[-2000:]
+    reason = "Read-only file system" if os.geteuid() == 0 else "Permission denied"
+    assert f"the run folder '{target}' cannot be written" in proc.stdout and reason in proc.stdout
+    assert "Pass a writable folder: hydra.run.dir=<folder>" in proc.stdout
+
+
 # ---------------------------------------------------------------------------------------------- recipes (subprocess)
 TINY = ["env.horizon=40", "collector.frames_per_batch=80", "eval.episodes=0", "progress=false",
         "logger.backend=none", "optim.epochs=1", "optim.minibatch_size=40", "checkpoint.interval=100"]
@@ -737,14 +806,28 @@ def _rows(run_dir):
     return [json.loads(r) for r in p.read_text().splitlines()] if p.exists() else []
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def _model_state(path):
+    ckpt = torch.load(path, weights_only=True)
+    return {f"{name}.{k}": v for name, sd in ckpt["state"].items() if name.startswith("model.") for k, v in sd.items()}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT-to-the-group", "SIGTERM"])
 def test_signal_checkpoints_and_resume_is_checked(tmp_path, sig):
+    """A real recipe with 2 collection workers. SIGINT goes to the whole process group, as Ctrl-C in a terminal does
+    (the workers start with SIGINT blocked, so the main process alone finishes the iteration; before, the workers
+    ended at once and the run died with an EOFError from TorchRL's pipe, without a checkpoint); SIGTERM to the main process
+    alone, as ``kill`` does. The SIGINT run is then refused with another n_av and with a finished budget, and
+    resumed: the resumed run ends with parameters bit-identical to an uninterrupted run of the same length."""
     run_dir = tmp_path / "run"
-    proc = _recipe(run_dir, "collector.total_frames=8000")
+    workers = "collector.num_workers=2"
+    proc = _recipe(run_dir, "collector.total_frames=8000", workers, start_new_session=True)
     deadline = time.time() + 240
     while not _rows(run_dir) and time.time() < deadline and proc.poll() is None:
         time.sleep(0.2)
-    proc.send_signal(sig)
+    if sig == signal.SIGINT:
+        os.killpg(proc.pid, sig)
+    else:
+        proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + sig, err[-3000:]  # 130 for SIGINT, 143 for SIGTERM: the recipe's exit
     assert f"{sig.name} received" in err and f"stopped by {sig.name}" in out and "resume with:" in out
@@ -755,23 +838,28 @@ def test_signal_checkpoints_and_resume_is_checked(tmp_path, sig):
     state = torch.load(ckpt, weights_only=True)
     assert state["iteration"] == done
     if sig == signal.SIGTERM:  # the checks below are about resume, not the signal: once is enough
-        ok = _recipe(tmp_path / "resumed", f"collector.total_frames={80 * (done + 1)}", f"resume={ckpt}")
-        _, err = ok.communicate(timeout=240)
-        assert ok.returncode == 0, err[-3000:]
-        assert [r["iteration"] for r in _rows(tmp_path / "resumed") if "iteration" in r] == list(range(1, done + 2))
         return
 
     # an incompatible config is refused, naming the key
-    bad = _recipe(tmp_path / "bad", "collector.total_frames=8000", "env.n_av=3", f"resume={ckpt}")
+    bad = _recipe(tmp_path / "bad", "collector.total_frames=8000", workers, "env.n_av=3", f"resume={ckpt}")
     _, err = bad.communicate(timeout=120)
     assert bad.returncode != 0 and "env.n_av: checkpoint 2, now 3" in err
     # a budget the checkpoint already reached: "already finished"
-    fin = _recipe(tmp_path / "fin", f"collector.total_frames={80 * done}", f"resume={ckpt}")
+    fin = _recipe(tmp_path / "fin", f"collector.total_frames={80 * done}", workers, f"resume={ckpt}")
     _, err = fin.communicate(timeout=120)
     assert fin.returncode != 0 and "already finished" in err
-    # the real resume (one more iteration) into a new folder: one continuous history
-    new = tmp_path / "resumed"
-    ok = _recipe(new, f"collector.total_frames={80 * (done + 1)}", f"resume={ckpt}")
-    _, err = ok.communicate(timeout=240)
-    assert ok.returncode == 0, err[-3000:]
+    # the real resume (one more iteration) into a new folder: one continuous history, and exactly the parameters of
+    # an uninterrupted 2-worker run of done + 1 iterations (the workers are reseeded from (seed, iteration) at every
+    # batch, so their RNG needs no checkpoint)
+    budget = f"collector.total_frames={80 * (done + 1)}"
+    new, full = tmp_path / "resumed", tmp_path / "full"
+    ok = _recipe(new, budget, workers, f"resume={ckpt}")
+    ref = _recipe(full, budget, workers)
+    for p in (ok, ref):
+        _, err = p.communicate(timeout=240)
+        assert p.returncode == 0, err[-3000:]
     assert [r["iteration"] for r in _rows(new) if "iteration" in r] == list(range(1, done + 2))
+    a, b = _model_state(full / "checkpoints" / "last.pt"), _model_state(new / "checkpoints" / "last.pt")
+    assert a.keys() == b.keys() and len(a) > 10
+    assert [k for k in a if not torch.equal(a[k], b[k])] == []
+    assert any(not torch.equal(a[k], v) for k, v in _model_state(ckpt).items())  # the last iteration trained

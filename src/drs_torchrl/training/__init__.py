@@ -29,9 +29,11 @@ from drs_torchrl.training.targets import scale_rewards_, step_discount
 from drs_torchrl.training.guard import NonFiniteError, StepGuard, nonfinite_tensors
 from drs_torchrl.training.reliability import (
     INTERRUPT,
+    CollectorWorkerDied,
     GracefulInterrupt,
     ResumeError,
     TrainingInterrupted,
+    TrainingStopped,
     check_resume,
     continue_history,
     validate_run_config,
@@ -45,6 +47,8 @@ __all__ = [
     "ResumeError",
     "StepGuard",
     "TrainingInterrupted",
+    "TrainingStopped",
+    "CollectorWorkerDied",
     "check_resume",
     "continue_history",
     "nonfinite_tensors",

@@ -19,7 +19,11 @@ least one episode horizon so episodes are rarely cut.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from multiprocessing import resource_tracker
 from typing import Any
 
 import numpy as np
@@ -132,7 +136,32 @@ def make_collector(
     )
     if num_workers == 1:
         return Collector(env_factory, policy, **common)
-    return MultiSyncCollector([env_factory] * num_workers, policy, **common)
+    with _sigint_blocked_in_workers():
+        return MultiSyncCollector([env_factory] * num_workers, policy, **common)
+
+
+@contextlib.contextmanager
+def _sigint_blocked_in_workers() -> Iterator[None]:
+    """Blocks SIGINT while the worker processes start, so that they inherit it blocked.
+
+    Ctrl-C in a terminal reaches the whole process group. Without this the workers end on it at once (TorchRL's
+    worker loop treats a ``KeyboardInterrupt`` as a normal shutdown) and the main process, which is finishing the
+    iteration to checkpoint it (:data:`~drs_torchrl.training.INTERRUPT`), finds them gone. With it the main process
+    alone handles SIGINT and shuts the workers down through the collector. A SIGINT that arrives while they start is
+    delivered to the main process when the block is lifted, not lost. SIGTERM is left alone: TorchRL terminates stuck
+    workers with it.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    # multiprocessing's resource tracker, started at the collector's first queue, *unblocks* SIGINT and SIGTERM after
+    # it spawns (CPython's resource_tracker.ensure_running): start it before blocking
+    resource_tracker.ensure_running()
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 class _WorkerCollector(Collector):

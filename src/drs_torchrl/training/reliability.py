@@ -9,8 +9,11 @@
 * :func:`continue_history` makes a resumed run's ``history.jsonl`` hold the whole run (the rows of the checkpoint's
   run up to its frame count, then the new ones), whichever run folder the resume writes to.
 * :data:`INTERRUPT` (a :class:`GracefulInterrupt`) turns SIGINT/SIGTERM into a checkpoint at the end of the current
-  iteration and a :class:`TrainingInterrupted` carrying it and the resume command (see :meth:`~drs_torchrl.training.Run.end_iteration`); a second signal stops
-  at once.
+  iteration and a :class:`TrainingInterrupted` carrying it and the resume command (see
+  :meth:`~drs_torchrl.training.Run.end_iteration`); a second signal stops at once.
+* A collection worker that dies (killed, out of memory, crashed) stops the run with :class:`CollectorWorkerDied`,
+  naming the worker and how it ended, after a checkpoint of the last completed iteration
+  (:meth:`~drs_torchrl.training.Run.batches`). Both are :class:`TrainingStopped`, which the recipes catch.
 """
 
 from __future__ import annotations
@@ -19,9 +22,11 @@ import json
 import shlex
 import signal
 import sys
+import tempfile
 import threading
 import warnings
 from collections.abc import Mapping
+from multiprocessing import connection as mp_connection
 from pathlib import Path
 from typing import Any
 
@@ -29,8 +34,10 @@ from drs_torchrl.training.builders import _plain, cfg_get
 from drs_torchrl.training.checkpoint import CheckpointError
 
 __all__ = [
-    "RESUME_MUST_MATCH", "RESUME_IGNORED", "ResumeError", "validate_run_config", "check_resume", "continue_history",
-    "GracefulInterrupt", "INTERRUPT", "TrainingInterrupted", "resume_command",
+    "RESUME_MUST_MATCH", "RESUME_IGNORED", "ResumeError", "validate_run_config", "check_resume", "check_writable",
+    "continue_history",
+    "GracefulInterrupt", "INTERRUPT", "TrainingStopped", "TrainingInterrupted", "CollectorWorkerDied", "dead_workers",
+    "describe_exit", "resume_command",
 ]
 
 #: Config prefixes that must be equal between a checkpoint and the run resuming it (they define the env, the data
@@ -220,6 +227,37 @@ def check_resume(cfg: Any, ckpt: Mapping[str, Any], path: str | Path, n_iters: i
     return soft
 
 
+def check_writable(run_dir: str | Path) -> Path:
+    """Creates ``run_dir`` (with its parents) and checks that files can be written in it, before a run starts.
+
+    Returns:
+        ``run_dir`` as a ``Path``.
+
+    Raises:
+        OSError: the folder cannot be created or written (read-only file system, no permission, a file of that name,
+            a full disk), with the folder, the system's reason and the fix; raised before anything is built, so no
+            iteration is trained and then lost for want of a place to write its checkpoint.
+
+    Examples:
+        >>> import tempfile
+        >>> check_writable(Path(tempfile.mkdtemp()) / "run").is_dir()
+        True
+    """
+    run_dir = Path(run_dir)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=run_dir, prefix=".write_check_"):
+            pass
+    except OSError as err:
+        raise OSError(
+            err.errno,
+            f"the run folder {str(run_dir)!r} cannot be written ({type(err).__name__}: {err.strerror or err}): the "
+            "checkpoints, history.jsonl and the W&B run go there. Pass a writable folder: hydra.run.dir=<folder> for "
+            "a recipe (or run it from a folder you can write), run_dir=<folder> for Run.start.",
+        ) from err
+    return run_dir
+
+
 def continue_history(history_path: Path, checkpoint: str | Path, frames: int, step_key: str = "frames") -> int:
     """Writes the checkpoint run's history rows up to ``frames`` into ``history_path``; returns the rows kept.
 
@@ -247,7 +285,31 @@ def resume_command(checkpoint: str | Path, argv: list[str] | None = None) -> str
     return shlex.join(["python", argv[0] if argv else "recipes/<recipe>.py", *args, f"resume={checkpoint}"])
 
 
-class TrainingInterrupted(Exception):
+class TrainingStopped(Exception):
+    """A training run stopped before its budget, with a checkpoint it can resume from (the base of
+    :class:`TrainingInterrupted` and :class:`CollectorWorkerDied`). The recipes catch it, print it (the reason, the
+    checkpoint and the resume command) and exit with :attr:`exit_code`.
+
+    Attributes:
+        checkpoint (Path): the checkpoint of the last completed iteration.
+        exit_code (int): the status the recipes exit with.
+        resume (str): the command line that resumes the run from :attr:`checkpoint`.
+
+    Examples:
+        >>> stop = TrainingStopped("collection failed", "run/checkpoints/ckpt_000002.pt", argv=["recipes/ppo.py"])
+        >>> stop.exit_code, stop.resume
+        (1, 'python recipes/ppo.py resume=run/checkpoints/ckpt_000002.pt')
+    """
+
+    exit_code = 1
+
+    def __init__(self, reason: str, checkpoint: str | Path, argv: list[str] | None = None) -> None:
+        self.checkpoint = Path(checkpoint)
+        self.resume = resume_command(checkpoint, argv)
+        super().__init__(f"{reason}; checkpoint: {checkpoint}\nresume with:\n  {self.resume}")
+
+
+class TrainingInterrupted(TrainingStopped):
     """Raised by :meth:`~drs_torchrl.training.Run.end_iteration` after a SIGINT/SIGTERM, once the checkpoint of the
     iteration is written, the collector shut down and the logger closed. The recipe decides how to exit (the
     recipes print the message and exit with :attr:`exit_code`); a notebook or a test simply catches it.
@@ -270,11 +332,85 @@ class TrainingInterrupted(Exception):
     """
 
     def __init__(self, checkpoint: str | Path, signum: int, argv: list[str] | None = None) -> None:
-        self.checkpoint, self.signum = Path(checkpoint), int(signum)
+        self.signum = int(signum)
         self.exit_code = 128 + self.signum
-        self.resume = resume_command(checkpoint, argv)
-        super().__init__(f"stopped by {signal.Signals(self.signum).name}; checkpoint: {checkpoint}\nresume with:\n  "
-                         f"{self.resume}")
+        super().__init__(f"stopped by {signal.Signals(self.signum).name}", checkpoint, argv)
+
+
+def describe_exit(exitcode: int | None) -> str:
+    """Says how a worker process ended, from its ``multiprocessing`` exit code (negative: the signal that ended it).
+
+    Examples:
+        >>> describe_exit(-9)
+        "was killed by SIGKILL (exit code -9: from outside the run, often the kernel's out-of-memory killer; see dmesg)"
+        >>> describe_exit(1)
+        'exited with status 1 (an error in the worker: its traceback is printed above)'
+    """
+    if exitcode is None:
+        return "is still running"
+    if exitcode < 0:
+        name = signal.Signals(-exitcode).name if -exitcode in signal.valid_signals() else f"signal {-exitcode}"
+        why = {"SIGKILL": ": from outside the run, often the kernel's out-of-memory killer; see dmesg",
+               "SIGTERM": ": from outside the run (kill, a job scheduler's time limit)"}.get(name, "")
+        return f"was killed by {name} (exit code {exitcode}{why})"
+    if exitcode == 0:
+        return "exited (status 0) while the run still needed it (a signal to the whole process group?)"
+    return f"exited with status {exitcode} (an error in the worker: its traceback is printed above)"
+
+
+class CollectorWorkerDied(TrainingStopped):
+    """Raised by :meth:`~drs_torchrl.training.Run.batches` when a collection worker process died (killed, out of
+    memory, crashed), once the checkpoint of the last completed iteration is written and the collector shut down.
+
+    Attributes:
+        workers (list[tuple[int, int | None]]): ``(worker index, exit code)`` of each dead worker.
+        checkpoint (Path): the checkpoint of the last completed iteration (written if the interval had not).
+        resume (str): the command line that resumes the run from :attr:`checkpoint`.
+
+    Examples:
+        >>> died = CollectorWorkerDied([(1, -9)], 2, 3, "run/checkpoints/ckpt_000003.pt", argv=["recipes/ppo.py"])
+        >>> print(died)  # doctest: +NORMALIZE_WHITESPACE
+        collection worker 1 of 2 was killed by SIGKILL (exit code -9: from outside the run, often the kernel's
+        out-of-memory killer; see dmesg) during iteration 4; the 3 completed iterations are kept; checkpoint:
+        run/checkpoints/ckpt_000003.pt
+        resume with:
+          python recipes/ppo.py resume=run/checkpoints/ckpt_000003.pt
+    """
+
+    def __init__(self, workers: list[tuple[int, int | None]], num_workers: int, iteration: int,
+                 checkpoint: str | Path, argv: list[str] | None = None) -> None:
+        self.workers = [(int(i), code) for i, code in workers]
+        dead = "; ".join(f"collection worker {i} of {num_workers} {describe_exit(code)}" for i, code in self.workers)
+        super().__init__(f"{dead} during iteration {iteration + 1}; the {iteration} completed iterations are kept",
+                         checkpoint, argv)
+
+
+def dead_workers(collector: Any, wait: float = 0.0) -> list[tuple[int, int | None]]:
+    """``(index, exit code)`` of the collector's worker processes that have ended (none for an in-process or a Ray
+    collector). TorchRL closes the other workers once it sees one dead; the first dead one is the cause.
+
+    Args:
+        collector: a TorchRL collector.
+        wait: seconds to wait for a worker to end when all still run (a worker's pipe closes, and the parent's
+            read fails, a moment before its process has ended).
+    """
+    procs = list(getattr(collector, "procs", None) or ())
+    if wait > 0:
+        try:
+            sentinels = [p.sentinel for p in procs if p.is_alive()]
+        except ValueError:  # a closed process: TorchRL found one dead already
+            sentinels = []
+        if len(sentinels) == len(procs) and sentinels:
+            mp_connection.wait(sentinels, timeout=wait)
+    dead = []
+    for i, proc in enumerate(procs):
+        try:
+            if proc.is_alive():
+                continue
+            dead.append((i, proc.exitcode))
+        except ValueError:  # closed by TorchRL after it found another worker dead: not the cause
+            continue
+    return dead
 
 
 class GracefulInterrupt:

@@ -30,7 +30,16 @@ from drs_torchrl.training.checkpoint import load_checkpoint
 from drs_torchrl.training.collector import make_collector, seed_iteration
 from drs_torchrl.training.media import periodic_evaluation, run_summary
 from drs_torchrl.training.recipe import Checkpointer, final_evaluation, hydra_run_dir, seed_everything
-from drs_torchrl.training.reliability import INTERRUPT, check_resume, continue_history, validate_run_config
+from drs_torchrl.training.reliability import (
+    INTERRUPT,
+    CollectorWorkerDied,
+    TrainingInterrupted,
+    check_resume,
+    check_writable,
+    continue_history,
+    dead_workers,
+    validate_run_config,
+)
 from drs_torchrl.training.stats import parameter_norms
 
 __all__ = ["Run"]
@@ -150,6 +159,7 @@ class Run:
 
         seed_everything(int(cfg_get(cfg, "seed")))
         run_dir = hydra_run_dir() if run_dir is None else Path(run_dir)
+        check_writable(run_dir)
         start, frames = 0, 0
         if resume := cfg_get(cfg, "resume"):
             head = load_checkpoint(resume, algorithm=algorithm.name)
@@ -201,13 +211,38 @@ class Run:
         data = iter(self.collector)
         for it in range(self.iteration, self.n_iters):
             self._t0 = time.perf_counter()
-            seed_iteration(self.collector, int(cfg_get(self.cfg, "seed")), it)
-            batch = next(data)
+            try:
+                seed_iteration(self.collector, int(cfg_get(self.cfg, "seed")), it)
+                batch = next(data)
+            except (RuntimeError, OSError, EOFError) as err:  # TorchRL's "process failed", a broken pipe
+                self._stop_on_dead_workers(err)
+                raise
             self._t_collect = time.perf_counter() - self._t0
             self._batch_frames = batch.numel()
             self.frames += self._batch_frames
             yield it, batch
         self._pbar.close()
+
+    def _stop_on_dead_workers(self, err: BaseException) -> None:
+        """After a collection error: if worker processes died, checkpoints the completed iterations, closes the run
+        and raises :class:`~drs_torchrl.training.CollectorWorkerDied` (or :class:`TrainingInterrupted` when a signal
+        to the process group ended them); returns when every worker is alive (another error: the caller re-raises)."""
+        dead = dead_workers(self.collector, wait=5.0)
+        if not dead:
+            return
+        self._pbar.close()
+        try:  # the state is that of the last completed iteration (frames are counted after a batch arrives)
+            ckpt = self.checkpointer.save(self.iteration, self.frames)
+            if INTERRUPT.requested:
+                stop: Exception = TrainingInterrupted(ckpt, INTERRUPT.signum)
+            else:
+                stop = CollectorWorkerDied(dead, len(self.collector.procs), self.iteration, ckpt)
+        finally:
+            try:
+                self.close()
+            except Exception:  # noqa: BLE001 - TorchRL already closed the other workers; the cause is raised below
+                pass
+        raise stop from err
 
     def end_iteration(self, log: dict[str, float], show: Mapping[str, str] | None = None) -> None:
         """Closes the current iteration: logs ``log`` at step :attr:`frames`, checkpoints, advances the bar.
