@@ -20,7 +20,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from drs_torchrl.contract import EVENT_NAMES, NodeKind
+from drs_torchrl._checks import missing_key, wrong_dtype, wrong_shape
+from drs_torchrl.contract import EVENT_NAMES, KIN_FEATURES, NODE_FEATURES, NodeKind
 from drs_torchrl.geometry.surrogate import _ns
 
 __all__ = ["EVENT_FEATURES", "HazardEvent", "PETTerm", "TERM_ARGUMENTS", "TTCTerm", "default_hazard_events"]
@@ -283,6 +284,46 @@ def longitudinal(xp, x, y, heading, road_heading, road_dir):
 def front_ttc(xp, ttc_veh, lon, front_only: bool):
     """``[..., 1]`` TTC constraint (e) looks at: the vehicles ahead of the ego (``front_only``) or all of them."""
     return xp.amin(xp.where(lon > 0, ttc_veh, math.inf) if front_only else ttc_veh, -1)[..., None]
+
+
+def check_kinematics(owner: str, tensordict, key, node_mask_key) -> tuple[Tensor, Tensor | None]:
+    """The raw kinematics ``[..., A, N, KIN_FEATURES]`` at ``key`` and the node mask ``[..., A, N]`` (or ``None``) at
+    ``node_mask_key``, checked on their shapes and dtypes only (no tensor pass: this runs on every env step)."""
+    kin = tensordict.get(key, None)
+    if kin is None:
+        raise missing_key(
+            owner, "raw kinematics", key, "They are [..., A, N, K] (see drs_torchrl.contract.Kin): apply it to the "
+            "output of a MASCS env (make_env(..., transforms=[...])) or a batch collected from one, or pass "
+            "kinematics_key= naming the entry that holds them.")
+    if kin.ndim < 3 or kin.shape[-1] != KIN_FEATURES:
+        hint = (f" A width of {NODE_FEATURES} is the normalised node features (Keys.nodes), not the raw kinematics."
+                if kin.shape[-1:] == (NODE_FEATURES,) else "")
+        raise wrong_shape(owner, "raw kinematics", key, kin.shape,
+                          f"[..., A, N, {KIN_FEATURES}] (agents, nodes, the {KIN_FEATURES} columns of "
+                          f"drs_torchrl.contract.Kin)", f"Pass kinematics_key= naming the env's raw kinematics "
+                          f"(default Keys.kinematics), with the agent dim kept.{hint}")
+    if not kin.is_floating_point():
+        raise wrong_dtype(owner, "raw kinematics", key, kin.dtype, "a floating-point dtype",
+                          "The kinematics are SI positions, speeds and sizes; write them as float32 (kin.float()).")
+    mask = tensordict.get(node_mask_key, None)
+    if mask is not None and mask.shape != kin.shape[:-1]:
+        raise wrong_shape(owner, "node mask", node_mask_key, mask.shape,
+                          f"{tuple(kin.shape[:-1])}, the kinematics' [..., A, N]",
+                          "Write one flag per node of each agent's view, as the env does, or pass node_mask_key= "
+                          "naming the mask of these kinematics.")
+    return kin, mask
+
+
+def check_action_mask(owner: str, action_mask: Tensor, key, n_actions: int) -> None:
+    """A bool ``[..., n_actions]`` action mask at ``key`` (shape and dtype only)."""
+    if action_mask.dtype != torch.bool:
+        raise wrong_dtype(owner, "action mask", key, action_mask.dtype, "torch.bool (True = legal action)",
+                          "Write the env's mask as bool (mask.bool()), or pass action_mask_key= naming it.")
+    if action_mask.ndim == 0 or action_mask.shape[-1] != n_actions:
+        raise wrong_shape(owner, "action mask", key, action_mask.shape,
+                          f"[..., {n_actions}] (one flag per action of the action table)",
+                          "Pass the env's action_table= (its action count must match the mask's), or point "
+                          "action_mask_key= at the env's mask.")
 
 
 def via_numpy(t: Tensor) -> bool:

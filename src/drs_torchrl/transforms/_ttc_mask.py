@@ -18,7 +18,15 @@ from torchrl.envs.transforms import Transform
 from drs_torchrl.contract import Keys, Kin
 from drs_torchrl.geometry import ttc_from_kinematics
 from drs_torchrl.geometry.surrogate import _ns
-from drs_torchrl.transforms._dcz_terms import front_ttc, longitudinal, node_roles, via_numpy
+from drs_torchrl._checks import missing_key
+from drs_torchrl.transforms._dcz_terms import (
+    check_action_mask,
+    check_kinematics,
+    front_ttc,
+    longitudinal,
+    node_roles,
+    via_numpy,
+)
 
 __all__ = ["LowTTCActionMask", "forbidden_under_low_ttc", "mask_low_ttc"]
 
@@ -124,9 +132,13 @@ class LowTTCActionMask(Transform):
         return front_ttc(xp, ttc_veh, lon, self.front_only)
 
     def _call(self, tensordict: TensorDictBase) -> TensorDictBase:
-        kin = tensordict.get(self.kinematics_key)
-        mask = tensordict.get(self.node_mask_key, None)
-        amask = tensordict.get(self.action_mask_key)
+        kin, mask = check_kinematics("LowTTCActionMask", tensordict, self.kinematics_key, self.node_mask_key)
+        amask = tensordict.get(self.action_mask_key, None)
+        if amask is None:
+            raise missing_key("LowTTCActionMask", "action mask", self.action_mask_key,
+                              "Apply it to an env that writes the action mask (the MASCS env does), or pass "
+                              "action_mask_key= naming the mask.")
+        check_action_mask("LowTTCActionMask", amask, self.action_mask_key, self.forbidden.shape[0])
         if via_numpy(kin):
             with np.errstate(all="ignore"):
                 k = kin.numpy()

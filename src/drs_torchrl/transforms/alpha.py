@@ -10,6 +10,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Bounded, Composite
 from torchrl.envs.transforms import Transform
 
+from drs_torchrl._checks import missing_key, wrong_dtype, wrong_shape
 from drs_torchrl.contract import Keys
 
 __all__ = ["AlphaScheduler"]
@@ -97,11 +98,19 @@ class AlphaScheduler(Transform):
     def _call(self, tensordict: TensorDictBase) -> TensorDictBase:
         risk = tensordict.get(self.risk_key, None)
         if risk is None:
-            raise KeyError(
-                f"AlphaScheduler needs the risk {self.risk_key!r} in the tensordict, which has none (keys: "
-                f"{sorted(map(str, tensordict.keys(True, True)))[:8]}...). Put DCZRiskAnnotator (or another transform "
-                "writing the risk) before it, or pass risk_key= naming the entry that holds the risk."
-            )
+            raise missing_key(
+                "AlphaScheduler", "risk", self.risk_key, "Put DCZRiskAnnotator (or another transform writing the "
+                "risk) before it, or pass risk_key= naming the entry that holds the risk.",
+                keys=tensordict.keys(True, True))
+        if not risk.is_floating_point():  # an integer or bool risk would give alpha 0 (or True) silently
+            raise wrong_dtype("AlphaScheduler", "risk", self.risk_key, risk.dtype, "a floating-point dtype",
+                              "The risk is a number in [w0, 1] (DCZRiskAnnotator writes float32); an integer or bool "
+                              "risk loses it. Write it as a float (risk.float()).")
+        if risk.ndim == 0 or risk.shape[-1] != 1:
+            raise wrong_shape("AlphaScheduler", "risk", self.risk_key, risk.shape, "[..., 1] (one risk per agent, "
+                              "as DCZRiskAnnotator writes it)", "Write one risk per agent with a trailing dim of 1 "
+                              "(e.g. risk[..., :1] or risk.amax(-1, keepdim=True)), or point risk_key= at such an "
+                              "entry.")
         tensordict.set(self.alpha_key, self.alpha(risk))
         return tensordict
 

@@ -32,6 +32,8 @@ from drs_torchrl.transforms._dcz_terms import (
     FROM_ENV,
     TERM_ARGUMENTS,
     HazardEvent,
+    check_action_mask,
+    check_kinematics,
     PETTerm,
     TTCTerm,
     default_hazard_events,
@@ -393,16 +395,10 @@ class DCZRiskAnnotator(Transform):
         return self._risk(tp, events, self._consts(tp))
 
     def _call(self, tensordict: TensorDictBase) -> TensorDictBase:
-        kin = tensordict.get(self.kinematics_key, None)
-        if kin is None:
-            raise KeyError(
-                f"DCZRiskAnnotator needs the raw kinematics {self.kinematics_key!r} ([..., A, N, K], see "
-                "drs_torchrl.contract.Kin) in the tensordict, which has none. Apply it to the output of a MASCS env "
-                "(make_env(..., transforms=[DCZRiskAnnotator()])) or a batch collected from one, or pass "
-                "kinematics_key= naming the entry that holds them."
-            )
-        mask = tensordict.get(self.node_mask_key, None)
+        kin, mask = check_kinematics("DCZRiskAnnotator", tensordict, self.kinematics_key, self.node_mask_key)
         action_mask = tensordict.get(self.action_mask_key, None) if self.forbidden is not None else None
+        if action_mask is not None:
+            check_action_mask("DCZRiskAnnotator", action_mask, self.action_mask_key, self.forbidden.shape[0])
         keys = ("risk", "ttc", "pet", "events") + (("action_mask",) if action_mask is not None else ())
         out = self._compute(kin, mask, action_mask, keys)
         tensordict.set(self.risk_key, out["risk"])
