@@ -10,7 +10,7 @@ from drs_torchrl.modules.actors import (
     make_task_actor,
 )
 from drs_torchrl.modules.critics import ValueNet, make_critics, make_value_module
-from drs_torchrl.modules.distributions import HybridMaskedCategorical, masked_log_softmax
+from drs_torchrl.modules.distributions import HybridMaskedCategorical, KeyedMaskedCategorical, masked_log_softmax
 from drs_torchrl.modules.gcn import DEFAULT_EGO_SKIP, GraphEncoder, normalized_adjacency
 from drs_torchrl.modules.qnets import (
     ACTION_VALUE_KEY,
@@ -30,6 +30,7 @@ __all__ = [
     "DEFAULT_EGO_SKIP",
     "GraphEncoder",
     "HybridMaskedCategorical",
+    "KeyedMaskedCategorical",
     "SafetyActorNet",
     "TaskActorNet",
     "ValueNet",

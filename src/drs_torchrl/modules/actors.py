@@ -10,7 +10,8 @@ observations (``[*, A, N, F]`` nodes, ``[*, A, N, N]`` adjacency, ``[*, A, N]`` 
 * :func:`make_drs_actor` - a :class:`~torchrl.modules.ProbabilisticActor` over
   :class:`~drs_torchrl.modules.distributions.HybridMaskedCategorical` writing the action, its hybrid log-prob and
   both heads' logits (the loss recomputes the old per-head log-probs from those logits).
-* :func:`make_task_actor` - the task head alone under TorchRL's ``MaskedCategorical`` (the CPPO baseline), so the
+* :func:`make_task_actor` - the task head alone under TorchRL's ``MaskedCategorical`` (the CPPO baseline;
+  :class:`~drs_torchrl.modules.distributions.KeyedMaskedCategorical`, whose errors name the mask key), so the
   baseline uses exactly the same task network.
 """
 
@@ -21,10 +22,11 @@ from collections.abc import Sequence
 import torch
 from tensordict.nn import InteractionType, TensorDictSequential
 from torch import Tensor, nn
-from torchrl.modules import MLP, MaskedCategorical, ProbabilisticActor
+from torchrl.modules import MLP, ProbabilisticActor
 
 from drs_torchrl.contract import N_ACTIONS, NODE_FEATURES, Keys
-from drs_torchrl.modules.distributions import HybridMaskedCategorical, masked_log_softmax
+from drs_torchrl._checks import wrong_shape
+from drs_torchrl.modules.distributions import HybridMaskedCategorical, KeyedMaskedCategorical, masked_log_softmax
 from drs_torchrl.modules._tdmodule import TensorOutModule
 from drs_torchrl.modules.gcn import DEFAULT_EGO_SKIP, GraphEncoder
 
@@ -146,6 +148,11 @@ class SafetyActorNet(nn.Module):
     def forward(
         self, nodes: Tensor, adjacency: Tensor, node_mask: Tensor, logits_task: Tensor, action_mask: Tensor
     ) -> Tensor:
+        if action_mask.ndim == 0 or action_mask.shape[-1] != self.n_actions:
+            raise wrong_shape("SafetyActorNet", "action mask", Keys.action_mask, action_mask.shape,
+                              f"[..., {self.n_actions}] (n_actions={self.n_actions})", "The key is the actor's action_mask_key (the default "
+                              "shown). Give the env's action mask one flag per action (contract.N_ACTIONS = 23 for "
+                              "the MASCS action table), or build both networks with n_actions= the mask's width.")
         p_task = masked_log_softmax(logits_task.detach(), action_mask.bool()).exp()
         return self.head(torch.cat([self.encoder(nodes, adjacency, node_mask), p_task], -1))
 
@@ -265,6 +272,7 @@ def make_drs_actor(
         out_keys=[action_key],
         spec=spec,
         distribution_class=HybridMaskedCategorical,
+        distribution_kwargs={"mask_key": action_mask_key, "alpha_key": alpha_key},
         return_log_prob=True,
         log_prob_key=log_prob_key,
         default_interaction_type=default_interaction_type,
@@ -305,7 +313,8 @@ def make_task_actor(
         in_keys={"logits": logits_key, "mask": action_mask_key},
         out_keys=[action_key],
         spec=spec,
-        distribution_class=MaskedCategorical,
+        distribution_class=KeyedMaskedCategorical,
+        distribution_kwargs={"mask_key": action_mask_key},
         return_log_prob=True,
         log_prob_key=log_prob_key,
         default_interaction_type=default_interaction_type,

@@ -15,8 +15,21 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 from torch.distributions import Categorical
+from torchrl.modules import MaskedCategorical
 
-__all__ = ["HybridMaskedCategorical", "masked_log_softmax"]
+from drs_torchrl._checks import missing_key, wrong_shape
+from drs_torchrl.contract import Keys
+
+__all__ = ["HybridMaskedCategorical", "KeyedMaskedCategorical", "masked_log_softmax"]
+
+_MASK_FIX = ("Give the env's action mask one flag per action (contract.N_ACTIONS = 23 for the MASCS action table), "
+             "or build the networks with n_actions= the mask's width.")
+
+
+def _check_mask_width(owner: str, mask: Tensor, logits: Tensor, mask_key) -> None:
+    if mask.ndim == 0 or mask.shape[-1] != logits.shape[-1]:
+        raise wrong_shape(owner, "action mask", mask_key, mask.shape,
+                          f"[..., {logits.shape[-1]}] (one flag per logit of the policy head)", _MASK_FIX)
 
 
 def masked_log_softmax(logits: Tensor, mask: Tensor | None) -> Tensor:
@@ -55,6 +68,8 @@ class HybridMaskedCategorical(Categorical):
         alpha: safety weight in ``[0, 1]``, shape ``[*, 1]``, ``[*]`` or scalar (broadcast over actions).
         mask: ``[*, n]`` bool, True for legal actions; ``None`` means all legal.
         eps: floor of the mixture probability before the log (keeps log-probs and gradients finite).
+        mask_key, alpha_key: the TensorDict keys the actor reads ``mask`` and ``alpha`` from, named in the errors
+            (:func:`~drs_torchrl.modules.make_drs_actor` passes its own through ``distribution_kwargs``).
 
     Examples:
         >>> import torch
@@ -77,7 +92,14 @@ class HybridMaskedCategorical(Categorical):
         mask: Tensor | None = None,
         eps: float = 1e-12,
         validate_args: bool | None = None,
+        mask_key=Keys.action_mask,
+        alpha_key=Keys.alpha,
     ) -> None:
+        if alpha is None:
+            raise missing_key("HybridMaskedCategorical", "safety weight alpha", alpha_key,
+                              "Put AlphaScheduler after DCZRiskAnnotator in the env's transforms (make_env(..., "
+                              "transforms=[DCZRiskAnnotator(), AlphaScheduler()])), or build the actor with "
+                              "alpha_key= naming the entry that holds alpha.")
         if logits_task.shape != logits_safe.shape:
             raise ValueError(
                 f"logits_task {tuple(logits_task.shape)} and logits_safe {tuple(logits_safe.shape)} must match"
@@ -85,6 +107,7 @@ class HybridMaskedCategorical(Categorical):
         if mask is not None:
             if mask.dtype != torch.bool:
                 raise TypeError(f"mask must be a bool tensor (True = legal action), got dtype {mask.dtype}")
+            _check_mask_width("HybridMaskedCategorical", mask, logits_task, mask_key)
             mask = mask.expand_as(logits_task)
         alpha = torch.as_tensor(alpha, dtype=logits_task.dtype, device=logits_task.device)
         if alpha.ndim > 0 and alpha.shape == logits_task.shape[:-1]:
@@ -138,3 +161,27 @@ class HybridMaskedCategorical(Categorical):
     def deterministic_sample(self) -> Tensor:
         """The most likely legal action of the mixture (used by ``InteractionType.DETERMINISTIC``)."""
         return self.mode
+
+
+class KeyedMaskedCategorical(MaskedCategorical):
+    """TorchRL's :class:`~torchrl.modules.MaskedCategorical`, whose errors for a missing or mis-sized action mask
+    name the key the actor reads it from (``mask_key``, passed through the actor's ``distribution_kwargs`` by
+    :func:`~drs_torchrl.modules.make_task_actor`). Otherwise identical.
+
+    Examples:
+        >>> import torch
+        >>> d = KeyedMaskedCategorical(logits=torch.zeros(3), mask=torch.tensor([True, False, True]))
+        >>> d.probs
+        tensor([0.5000, 0.0000, 0.5000])
+    """
+
+    def __init__(self, logits: Tensor | None = None, probs: Tensor | None = None, *, mask: Tensor | None = None,
+                 indices: Tensor | None = None, mask_key=Keys.action_mask, **kwargs) -> None:
+        if mask is None and indices is None:
+            raise missing_key("MaskedCategorical", "action mask", mask_key,
+                              "The masked actor needs the env's action mask: collect from an env that writes it "
+                              "(the MASCS env does), or build the actor with action_mask_key= naming it.")
+        ref = logits if logits is not None else probs
+        if mask is not None and ref is not None:
+            _check_mask_width("MaskedCategorical", mask, ref, mask_key)
+        super().__init__(logits, probs, mask=mask, indices=indices, **kwargs)
