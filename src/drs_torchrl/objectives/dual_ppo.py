@@ -44,6 +44,7 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.utils import ValueEstimators, distance_loss
 from torchrl.objectives.value import GAE
 
+from drs_torchrl._checks import wrong_shape
 from drs_torchrl.contract import AGENT_GROUP, Keys
 from drs_torchrl.modules.distributions import HybridMaskedCategorical, masked_log_softmax
 
@@ -315,6 +316,23 @@ class DualPPOLoss(LossModule):
             raise ValueError(f"agent mask {self.tensor_keys.mask!r} has shape {tuple(m.shape)}, expected {tuple(shape)}")
         return m.bool()
 
+    def _check_shapes(self, shape: torch.Size, amask: Tensor, logits_t: Tensor, logits_s: Tensor,
+                      old_lp: Tensor) -> None:
+        """The stored mask, head logits and log-prob against the action shape ``[*B, A]`` (``.shape`` only)."""
+        k, fix = self.tensor_keys, "Collect with make_drs_actor on the env's action mask, or set_keys({}=...)."
+        n = (logits_s if logits_s.shape == amask.shape else logits_t).shape[-1]  # the width two of the three share
+        for name, key, value, expected in (
+            ("logits_task", k.logits_task, logits_t, (*shape, n)),
+            ("logits_safe", k.logits_safe, logits_s, (*shape, n)),
+            ("action_mask", k.action_mask, amask, (*shape, n)),
+            ("sample_log_prob", k.sample_log_prob, old_lp, tuple(shape)),
+        ):
+            if tuple(value.shape) != expected:
+                what = f"{tuple(expected)}" + (" (the action's shape: one log-prob per sample and agent, no trailing "
+                                               "dim)" if name == "sample_log_prob" else
+                                               f" (the action's shape {tuple(shape)} and {n} actions)")
+                raise wrong_shape("DualPPOLoss", name, key, value.shape, what, fix.format(name))
+
     @staticmethod
     def _standardize(adv: Tensor, valid: Tensor) -> Tensor:
         v = valid.to(adv.dtype)
@@ -368,6 +386,9 @@ class DualPPOLoss(LossModule):
         alpha = self._get(tensordict, k.alpha, "alpha")
         alpha = alpha.squeeze(-1) if alpha.shape != shape else alpha
         amask = self._get(tensordict, k.action_mask, "action_mask").bool()
+        logits_t = self._get(tensordict, k.logits_task, "logits_task")
+        logits_s = self._get(tensordict, k.logits_safe, "logits_safe")
+        self._check_shapes(shape, amask, logits_t, logits_s, self._get(tensordict, k.sample_log_prob, "sample_log_prob"))
 
         # old (behaviour) log-probs, recomputed from the head logits stored at collection time
         with torch.no_grad():
@@ -378,8 +399,8 @@ class DualPPOLoss(LossModule):
                     f"{n_bad} alive agent-steps took an action that the stored {k.action_mask!r} forbids; the data "
                     "must come from the masked actor (or mark those agents dead in the mask key)"
                 )
-            old_lp_t = masked_log_softmax(self._get(tensordict, k.logits_task, "logits_task"), amask)
-            old_lp_s = masked_log_softmax(self._get(tensordict, k.logits_safe, "logits_safe"), amask)
+            old_lp_t = masked_log_softmax(logits_t, amask)
+            old_lp_s = masked_log_softmax(logits_s, amask)
             idx = action.long().unsqueeze(-1)
             old_lp_t, old_lp_s = old_lp_t.gather(-1, idx).squeeze(-1), old_lp_s.gather(-1, idx).squeeze(-1)
             old_lp = self._get(tensordict, k.sample_log_prob, "sample_log_prob")

@@ -22,9 +22,26 @@ from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.objectives import ClipPPOLoss, ValueEstimators
 
+from drs_torchrl._checks import missing_key, wrong_shape
 from drs_torchrl.contract import Keys
 
 __all__ = ["MaskedClipPPOLoss", "make_cppo_loss", "masked_standardize"]
+
+
+def check_rollout_keys(owner: str, tensordict: TensorDictBase, keys: dict[str, NestedKey]) -> TensorDictBase:
+    """The rollout's ``"next"`` sub-tensordict, after checking that it holds every ``{name: key}`` of ``keys`` (the
+    reward and done entries a GAE reads; else TorchRL's GAE fails deep inside with ``'NoneType' has no 'device'``)."""
+    nxt = tensordict.get("next", None)
+    if nxt is None:
+        raise missing_key(owner, "sub-tensordict", "next", "Pass the whole rollout a collector gave (it holds "
+                          "('next', ...) with the rewards and done flags), not a minibatch of it.",
+                          where="the rollout", keys=tensordict.keys())
+    for name, key in keys.items():
+        if nxt.get(key, None) is None:
+            raise missing_key(owner, name, ("next", *((key,) if isinstance(key, str) else key)),
+                              f"Write it there (the env's {'reward' if 'reward' in name or 'cost' in name else 'done'}"
+                              f" spec) or set the key with loss.set_keys({name}=...).", where="the rollout")
+    return nxt
 
 
 def masked_standardize(x: Tensor, valid: Tensor, eps: float = 1e-4) -> Tensor:
@@ -107,8 +124,44 @@ class MaskedClipPPOLoss(ClipPPOLoss):
                 valid = valid & self._expand_loss_mask(mask.bool(), like)
         return valid
 
+    def _check_inputs(self, advantage: Tensor, tensordict: TensorDictBase) -> None:
+        """Shapes of the advantage, the stored log-prob and the agent mask (``.shape`` only: every minibatch)."""
+        k, owner = self.tensor_keys, type(self).__name__
+        if advantage.ndim == 0 or advantage.shape[-1] != 1:
+            raise wrong_shape(owner, "advantage", k.advantage, advantage.shape, "[..., 1] (one value per sample and "
+                              "agent, as TorchRL's GAE writes it)", "Write the advantage with a trailing dim of 1, "
+                              "or point loss.set_keys(advantage=...) at the GAE's output.")
+        prev = tensordict.get(k.sample_log_prob, None)
+        if prev is None:
+            raise missing_key(owner, "log-prob of the collected action", k.sample_log_prob, "Collect with the actor's "
+                              "return_log_prob=True (make_task_actor does), or point loss.set_keys(sample_log_prob=...)"
+                              " at the entry the actor writes.")
+        if isinstance(prev, Tensor) and prev.shape != advantage.shape[:-1]:
+            raise wrong_shape(owner, "log-prob of the collected action", k.sample_log_prob, prev.shape,
+                              f"{tuple(advantage.shape[:-1])} (the advantage's shape without its trailing 1)",
+                              "Store the log-prob as the actor writes it (one value per sample and agent, no trailing "
+                              "dim), or point loss.set_keys(sample_log_prob=...) at it.")
+        mask = tensordict.get(self.loss_mask_key, None) if self.loss_mask_key is not None else None
+        if mask is not None and mask.shape not in (advantage.shape, advantage.shape[:-1]) and (
+                mask.shape != advantage.shape[:mask.ndim]):
+            raise wrong_shape(owner, "agent mask", self.loss_mask_key, mask.shape,
+                              f"{tuple(advantage.shape[:-1])} (one flag per sample and agent)",
+                              "Write the env's per-agent alive mask there, or set loss.loss_mask_key to it.")
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if tensordict.get(self.tensor_keys.advantage, None) is None:  # ClipPPOLoss would run GAE on this batch
+            k = self.tensor_keys
+            if tensordict.get("next", None) is None:
+                raise missing_key(type(self).__name__, "advantage", k.advantage, "Compute it on the whole rollout "
+                                  "before drawing minibatches (loss.value_estimator(rollout)), or point "
+                                  "loss.set_keys(advantage=...) at it; the loss cannot run GAE on this batch, which "
+                                  "has no ('next', ...) entries.", keys=tensordict.keys())
+            check_rollout_keys(type(self).__name__, tensordict, {"reward": k.reward, "done": k.done})
+        return self._forward(tensordict)
+
     # ---- hooks of ClipPPOLoss.forward: live-row advantage standardisation, and stashing for the diagnostics
     def _maybe_normalize_advantage(self, advantage: Tensor, tensordict: TensorDictBase, *, update_norm: bool) -> Tensor:
+        self._check_inputs(advantage, tensordict)
         if self.advantage_norm is not None or not self.normalize_advantage or advantage.numel() <= 1:
             return super()._maybe_normalize_advantage(advantage, tensordict, update_norm=update_norm)
         if self.normalize_advantage_exclude_dims:
@@ -133,7 +186,7 @@ class MaskedClipPPOLoss(ClipPPOLoss):
             self._live.update(target=target_return.detach(), pred=state_value.detach())
         return super()._critic_loss_inputs(target_return, state_value, old_state_value)
 
-    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+    def _forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         self._live = {}
         try:
             out = super().forward(tensordict)

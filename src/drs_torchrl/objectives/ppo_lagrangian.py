@@ -41,7 +41,8 @@ from torchrl.objectives.utils import distance_loss
 from torchrl.objectives.value import GAE
 
 from drs_torchrl.contract import AGENT_GROUP, Keys
-from drs_torchrl.objectives.masked_ppo import MaskedClipPPOLoss
+from drs_torchrl._checks import wrong_shape
+from drs_torchrl.objectives.masked_ppo import MaskedClipPPOLoss, check_rollout_keys
 from drs_torchrl.modules.critics import make_value_module
 
 __all__ = ["PPOLagrangianLoss", "make_cost_critic", "COST_KEY", "COST_VALUE_KEY"]
@@ -256,7 +257,7 @@ class PPOLagrangianLoss(LossModule):
     def compute_cost(self, tensordict: TensorDictBase) -> Tensor:
         """Writes and returns the per-step safety cost ``("next", cost)`` ``[..., A, 1]`` (see the module doc)."""
         k = self.tensor_keys
-        nxt = tensordict.get("next")
+        nxt = check_rollout_keys("PPOLagrangianLoss", tensordict, {"reward": k.reward})
         collided = nxt.get(k.collided, None)
         if collided is None:
             raise KeyError(
@@ -264,6 +265,12 @@ class PPOLagrangianLoss(LossModule):
                 "MASCS env writes it under ('agents', 'info'). Set it with loss.set_keys(collided=...)."
             )
         reward = nxt.get(k.reward)
+        per_agent = (tuple(reward.shape), tuple(reward.shape[:-1]))  # [..., A, 1] or [..., A]
+        if tuple(collided.shape) not in per_agent:
+            raise wrong_shape("PPOLagrangianLoss", "collision flag", ("next", *_as_tuple(k.collided)), collided.shape,
+                              f"{per_agent[1]} or {per_agent[0]} (one flag per step and agent, as the reward "
+                              f"{k.reward!r})", "Write the env's per-agent collision flag there, or point "
+                              "loss.set_keys(collided=...) at it.")
         cost = collided.to(reward.dtype).reshape(reward.shape)
         if self.ttc_threshold is not None:
             ttc = nxt.get(k.ttc, None)
@@ -273,6 +280,11 @@ class PPOLagrangianLoss(LossModule):
                     "drs_torchrl.transforms.DCZRiskAnnotator to the env, or pass ttc_threshold=None for a "
                     "collision-only cost."
                 )
+            if tuple(ttc.shape) not in per_agent:
+                raise wrong_shape("PPOLagrangianLoss", "TTC", ("next", *_as_tuple(k.ttc)), ttc.shape,
+                                  f"{per_agent[0]} (one minimum TTC per step and agent, as DCZRiskAnnotator writes "
+                                  "it)", "Point loss.set_keys(ttc=...) at the annotator's TTC (not the per-node one), "
+                                  "or pass ttc_threshold=None for a collision-only cost.")
             low = (ttc.reshape(reward.shape) < self.ttc_threshold).to(reward.dtype)
             cost = cost + self.ttc_cost_weight * low
         nxt.set(k.cost, cost)
@@ -281,6 +293,8 @@ class PPOLagrangianLoss(LossModule):
     @torch.no_grad()
     def compute_advantages(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Computes the cost, the task GAE and the cost GAE in place on a whole rollout; returns it."""
+        k = self.tensor_keys
+        check_rollout_keys("PPOLagrangianLoss.compute_advantages", tensordict, {"reward": k.reward, "done": k.done})
         self.compute_cost(tensordict)
         for estimator in (self.task_gae, self.cost_gae):
             for key in (estimator.tensor_keys.advantage, estimator.tensor_keys.value_target):
@@ -337,6 +351,12 @@ class PPOLagrangianLoss(LossModule):
                 f"whole rollout before drawing minibatches (missing {k.advantage!r}, {k.cost_advantage!r} or "
                 f"{k.cost_value_target!r})."
             )
+        for name, key, value in (("cost_advantage", k.cost_advantage, cost_adv),
+                                 ("cost_value_target", k.cost_value_target, cost_target)):
+            if value.shape != adv.shape:
+                raise wrong_shape("PPOLagrangianLoss", name, key, value.shape, f"{tuple(adv.shape)}, the shape of the "
+                                  f"task advantage {k.advantage!r}", "Compute both with loss.compute_advantages("
+                                  f"rollout) on the whole rollout, or point loss.set_keys({name}=...) at its output.")
         lam = self.lagrange_multiplier.detach()
         td = tensordict.clone(False)
         td.set(k.lagrangian_advantage, (adv - lam * cost_adv) / (1.0 + lam))
