@@ -10,6 +10,7 @@ from tensordict.utils import NestedKey
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.storages import Storage
 
+from drs_torchrl._checks import wrong_shape
 from drs_torchrl.contract import Keys
 from drs_torchrl.data._priority import _RiskPriorities, check_exponents, refuse_reduction_kwarg
 from drs_torchrl.data.permutation import RiskPermutationSampler
@@ -46,10 +47,29 @@ class RiskReplayBuffer(TensorDictReplayBuffer):
         tensor([0.1000])
     """
 
+    def _check_risk_shape(self, data: TensorDictBase) -> None:
+        """A per-agent risk is ``[*batch, A, 1]`` or ``[*batch, A]`` (``.shape`` only: runs on every extend)."""
+        risk = data.get(self.priority_key, None) if isinstance(self.sampler, _RiskPriorities) else None
+        if risk is None or not hasattr(risk, "ndim"):
+            return
+        extra = risk.ndim - data.ndim
+        if extra > 2 or (extra == 2 and risk.shape[-1] != 1):
+            lead = tuple(data.batch_size)
+            raise wrong_shape(type(self).__name__, "risk", self.priority_key, risk.shape,
+                              f"{lead + ('A', 1)} or {lead + ('A',)} (one risk per agent, as DCZRiskAnnotator writes "
+                              "it)", "Write one risk per agent there (e.g. risk[..., :1] or risk.amax(-1, keepdim="
+                              "True)), or build the buffer with risk_key= naming such an entry.")
+
+    def extend(self, data, *args, **kwargs):
+        if isinstance(data, TensorDictBase):
+            self._check_risk_shape(data)
+        return super().extend(data, *args, **kwargs)
+
     def update_tensordict_priority(self, data: TensorDictBase) -> None:
         """Sets the priorities of the items ``data["index"]`` from ``data[priority_key]`` (per agent or per item)."""
         if not isinstance(self.sampler, _RiskPriorities):
             return super().update_tensordict_priority(data)
+        self._check_risk_shape(data)
         priority = data.get(self.priority_key, None)
         if priority is None:
             raise KeyError(f"update_tensordict_priority: the data has no priority at {self.priority_key!r} (the "

@@ -8,6 +8,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
+from drs_torchrl._checks import missing_key
 from drs_torchrl.contract import Keys
 from drs_torchrl.data._priority import check_agent_reduction, check_exponents, refuse_reduction_kwarg
 from drs_torchrl.data.buffers import RiskReplayBuffer, make_risk_replay_buffer
@@ -109,6 +110,11 @@ class RiskRolloutMinibatcher:
 
     def set_rollout(self, rollout: TensorDictBase) -> None:
         """Replaces the buffer content with ``rollout`` (any batch shape; flattened)."""
+        risk_key = self._sampler_kwargs["risk_key"]
+        if rollout.get(risk_key, None) is None:  # else the first draw fails ("written without a risk priority")
+            raise missing_key("RiskRolloutMinibatcher.set_rollout", "risk", risk_key, "Put DCZRiskAnnotator in the "
+                              "env's transforms (make_env(..., transforms=[DCZRiskAnnotator()])), or pass risk_key= "
+                              "naming the entry that holds the risk.", where="the rollout", keys=rollout.keys())
         flat = rollout.reshape(-1)
         n = flat.batch_size[0]
         if n == 0:

@@ -18,6 +18,7 @@ measures the current norms.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 import torch
@@ -33,11 +34,32 @@ DEFAULT_NORM_RATIO = 0.27
 DEFAULT_HEADROOM = 1.5
 
 
-def _params(obj: nn.Module | Iterable[Tensor]) -> list[Tensor]:
+def _params(obj: nn.Module | Iterable[Tensor], name: str = "model") -> list[Tensor]:
     params = list(obj.parameters()) if isinstance(obj, nn.Module) else list(obj)
     if not params:
-        raise ValueError("ParameterNormProjection got a model without parameters")
+        raise ValueError(f"ParameterNormProjection got a {name} without parameters ({type(obj).__name__}): pass the "
+                         f"{name.replace('_', ' ')}'s network itself (e.g. the actor's task or safety net), not a "
+                         "parameter-free wrapper or an empty list.")
+    bad = [type(p).__name__ if not isinstance(p, Tensor) else str(p.dtype) for p in params
+           if not (isinstance(p, Tensor) and p.is_floating_point())]
+    if bad:
+        raise TypeError(f"ParameterNormProjection: the {name} holds {len(bad)} entries that are not floating-point "
+                        f"tensors (first: {bad[0]}); pass the module or its .parameters().")
     return params
+
+
+def _bound(name: str, value) -> float:
+    """A finite number > 0 (an inf bound would never project, silently)."""
+    try:
+        number = None if isinstance(value, (bool, str, bytes)) else float(value)
+    except (TypeError, ValueError):
+        number = None
+    if number is None or not math.isfinite(number) or number <= 0:
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}; " + (
+            "C is the task bound, e.g. max_norm=12.0, or use ParameterNormProjection.from_initial_norms"
+            if name.startswith("max_norm") else "rho is the safety/task norm ratio, e.g. ratio=0.27 (the paper)"
+        ) + ".")
+    return number
 
 
 def _global_norm(params: list[Tensor]) -> Tensor:
@@ -74,12 +96,9 @@ class ParameterNormProjection:
         max_norm: float = DEFAULT_MAX_NORM,
         ratio: float = DEFAULT_NORM_RATIO,
     ) -> None:
-        if not max_norm > 0:
-            raise ValueError(f"max_norm (C) must be > 0, got {max_norm}")
-        if not ratio > 0:
-            raise ValueError(f"ratio (rho) must be > 0, got {ratio}")
-        self.task_params = _params(task_model)
-        self.safety_params = _params(safety_model)
+        max_norm, ratio = _bound("max_norm (C)", max_norm), _bound("ratio (rho)", ratio)
+        self.task_params = _params(task_model, "task_model")
+        self.safety_params = _params(safety_model, "safety_model")
         shared = {id(p) for p in self.task_params} & {id(p) for p in self.safety_params}
         if shared:
             raise ValueError(f"task and safety models share {len(shared)} parameter tensors; they must be disjoint")
@@ -112,11 +131,11 @@ class ParameterNormProjection:
         """
         if not headroom >= 1.0:
             raise ValueError(f"headroom must be >= 1 (the projection must not be active at initialisation), got {headroom}")
-        if not ratio > 0:  # checked here too: the bound below divides by it
-            raise ValueError(f"ratio (rho) must be > 0, got {ratio}")
+        ratio = _bound("ratio (rho)", ratio)  # checked here too: the bound below divides by it
+        task_model, safety_model = _params(task_model, "task_model"), _params(safety_model, "safety_model")
         with torch.no_grad():
-            n_t = float(_global_norm(_params(task_model)))
-            n_s = float(_global_norm(_params(safety_model)))
+            n_t = float(_global_norm(task_model))
+            n_s = float(_global_norm(safety_model))
         return cls(task_model, safety_model, max_norm=headroom * max(n_t, n_s / ratio), ratio=ratio)
 
     @property
