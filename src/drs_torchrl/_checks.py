@@ -8,10 +8,10 @@ with the callers (on ``.shape`` and ``.dtype``: no tensor pass, no host sync).
 
 Examples:
     >>> from drs_torchrl._checks import missing_key, wrong_shape
-    >>> str(missing_key("AlphaScheduler", "risk", ("agents", "risk"), "Put DCZRiskAnnotator before it."))
-    '"AlphaScheduler needs the risk (\\'agents\\', \\'risk\\') in the tensordict, which has none. Put DCZRiskAnnotator before it."'
-    >>> str(wrong_shape("AlphaScheduler", "risk", ("agents", "risk"), (4, 2, 3), "[..., 1]", "Write one risk per agent."))
-    "AlphaScheduler: the risk ('agents', 'risk') has shape (4, 2, 3), expected [..., 1]. Write one risk per agent."
+    >>> print(missing_key("AlphaScheduler", "risk", ("agents", "risk"), "Put DCZRiskAnnotator before it.").args[0])
+    AlphaScheduler needs the risk ('agents', 'risk') in the tensordict, which has none. Put DCZRiskAnnotator before it.
+    >>> print(wrong_shape("AlphaScheduler", "risk", "risk", (4, 2, 3), "[..., 1]", "Write one risk per agent."))
+    AlphaScheduler: the risk 'risk' has shape (4, 2, 3), expected [..., 1]. Write one risk per agent.
 """
 
 from __future__ import annotations

@@ -150,9 +150,10 @@ class SafetyActorNet(nn.Module):
     ) -> Tensor:
         if action_mask.ndim == 0 or action_mask.shape[-1] != self.n_actions:
             raise wrong_shape("SafetyActorNet", "action mask", Keys.action_mask, action_mask.shape,
-                              f"[..., {self.n_actions}] (n_actions={self.n_actions})", "The key is the actor's action_mask_key (the default "
-                              "shown). Give the env's action mask one flag per action (contract.N_ACTIONS = 23 for "
-                              "the MASCS action table), or build both networks with n_actions= the mask's width.")
+                              f"[..., {self.n_actions}] (n_actions={self.n_actions})",
+                              "The key is the actor's action_mask_key (the default shown). Give the env's action "
+                              "mask one flag per action (contract.N_ACTIONS = 23 for the MASCS action table), or "
+                              "build both networks with n_actions= the mask's width.")
         p_task = masked_log_softmax(logits_task.detach(), action_mask.bool()).exp()
         return self.head(torch.cat([self.encoder(nodes, adjacency, node_mask), p_task], -1))
 

@@ -388,7 +388,8 @@ class DualPPOLoss(LossModule):
         amask = self._get(tensordict, k.action_mask, "action_mask").bool()
         logits_t = self._get(tensordict, k.logits_task, "logits_task")
         logits_s = self._get(tensordict, k.logits_safe, "logits_safe")
-        self._check_shapes(shape, amask, logits_t, logits_s, self._get(tensordict, k.sample_log_prob, "sample_log_prob"))
+        old_lp = self._get(tensordict, k.sample_log_prob, "sample_log_prob")
+        self._check_shapes(shape, amask, logits_t, logits_s, old_lp)
 
         # old (behaviour) log-probs, recomputed from the head logits stored at collection time
         with torch.no_grad():
