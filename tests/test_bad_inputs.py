@@ -225,6 +225,21 @@ def test_lagrangian_without_next(lagrangian):
         lagrangian.compute_advantages(td)
 
 
+@pytest.mark.parametrize("what", ["reward", "done", "terminated"])
+def test_cppo_update_gae_without_reward_or_done(cppo, what):
+    """The recipes' CPPO update runs the loss's value estimator on the rollout; before: TorchRL's GAE failed with
+    "'NoneType' object has no attribute 'device'"."""
+    from drs_torchrl.training.updates import PPOUpdate
+
+    update = PPOUpdate({"collector": {"frames_per_batch": T}, "optim": {"minibatch_size": T}}, cppo,
+                       torch.optim.Adam(cppo.parameters()))
+    td = _collected(cppo.actor_network)
+    del td["next", "agents", what]
+    with pytest.raises(KeyError, match=rf"value_estimator needs the {what} \('next', 'agents', '{what}'\) in the "
+                                       rf"rollout.*loss\.set_keys\({what}=\.\.\.\)"):
+        update.advantages(td)
+
+
 @pytest.mark.parametrize("what", ["reward", "done"])
 def test_lagrangian_without_reward_or_done(lagrangian, what):
     td = _collected(lagrangian.actor_network)

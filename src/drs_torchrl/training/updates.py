@@ -97,6 +97,11 @@ class PPOUpdate:
                                              batch_size=int(cfg_get(cfg, "optim.minibatch_size")))
 
     def advantages(self, batch: TensorDictBase) -> None:
+        from drs_torchrl.objectives.masked_ppo import check_rollout_keys
+
+        k = self.loss.tensor_keys  # what TorchRL's GAE reads, named (else: 'NoneType' has no attribute 'device')
+        check_rollout_keys(f"{type(self.loss).__name__}.value_estimator", batch,
+                           {"reward": k.reward, "done": k.done, "terminated": k.terminated})
         self.loss.value_estimator(batch, params=self.loss.critic_network_params,
                                   target_params=self.loss.target_critic_network_params)
 
