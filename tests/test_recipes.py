@@ -1,7 +1,7 @@
 """The recipes end to end on real SUMO (tiny budgets): train, log, checkpoint, evaluate, resume, refuse.
 
 Every recipe runs as a user runs it (``python recipes/<name>.py overrides...`` in a subprocess), two iterations of
-a short LVEB horizon. Resume: 4 iterations in one go, or 2 + resume for 2, give identical final parameters.
+a short LVEB horizon. Two collection workers run in tests/test_reliability.py (the signal and exact-resume tests). Resume: 4 iterations in one go, or 2 + resume for 2, give identical final parameters.
 """
 
 import json
@@ -224,10 +224,12 @@ def test_ppo_lag_end_to_end(tmp_path):
     assert row["train/lagrange_multiplier"] >= 0.0 and row["train/mean_cost"] >= 0.0
 
 
-@pytest.mark.parametrize("algorithm", ["cdqn", "cd3qn"])
-def test_dqn_end_to_end(tmp_path, algorithm):
-    extra = ["buffer.risk_prioritized=true"] if algorithm == "cd3qn" else []
-    proc = run("dqn.py", tmp_path / algorithm, *TINY, f"algorithm={algorithm}", "optim.updates_per_batch=4", *extra)
+def test_dqn_end_to_end(tmp_path):
+    """CD3QN (double + dueling, risk-prioritised replay): the DQN recipe's widest path; CDQN's training steps run in
+    test_dqn_step_guard_stops_a_diverging_run, its networks in tests/test_qnets.py."""
+    algorithm = "cd3qn"
+    proc = run("dqn.py", tmp_path / algorithm, *TINY, f"algorithm={algorithm}", "optim.updates_per_batch=4",
+               "buffer.risk_prioritized=true")
     _check_run(tmp_path / algorithm, proc, algorithm)
     eps = [r["train/epsilon"] for r in history(tmp_path / algorithm) if "train/epsilon" in r]
     assert eps[1] < eps[0] <= 1.0
@@ -240,11 +242,6 @@ def test_dqn_step_guard_stops_a_diverging_run(tmp_path):
     assert proc.returncode != 0
     assert "NonFiniteError: 3 optimiser steps in a row were non-finite" in proc.stderr, proc.stderr[-3000:]
     assert "lower optim.lr" in proc.stderr
-
-
-def test_two_workers(tmp_path):
-    proc = run("ppo.py", tmp_path / "w2", *TINY, *PPO_TINY, "collector.num_workers=2")
-    _check_run(tmp_path / "w2", proc, "cppo")
 
 
 def test_diagnose_reads_a_drs_checkpoint(trained):
