@@ -339,3 +339,21 @@ def test_minibatcher_risk_with_three_values_per_agent():
                          [2, 5])
     with pytest.raises(ValueError, match=r"the risk \('agents', 'risk'\) has shape \(10, 2, 3\)"):
         RiskRolloutMinibatcher(4).set_rollout(rollout)
+
+
+def test_projection_refuses_a_bare_tensor_as_a_model():
+    """Before: the tensor was iterated row by row and each row projected as if it were a parameter, silently."""
+    w = torch.nn.Parameter(torch.randn(4, 3))
+    with pytest.raises(TypeError, match=r"single tensor of shape \(4, 3\) as the task_model: pass the network"):
+        ParameterNormProjection(w, torch.nn.Linear(2, 2), max_norm=1.0, ratio=0.27)
+    ParameterNormProjection([w], torch.nn.Linear(2, 2), max_norm=1.0, ratio=0.27)  # a list of it is fine
+
+
+def test_buffer_risk_of_another_agent_count_than_the_mask():
+    """Before: TorchRL's "Failed to update priority" (the mismatch only in its cause)."""
+    rb = make_risk_replay_buffer(10)
+    data = TensorDict({"agents": {"risk": torch.rand(4, 3, 1), "mask": torch.ones(4, 2, dtype=torch.bool)}}, [4])
+    with pytest.raises(ValueError, match=r"has shape \(4, 3, 1\), expected 2 agents, those of the agent mask "
+                                         r"\('agents', 'mask'\) of shape \(4, 2\)"):
+        rb.extend(data)
+

@@ -59,6 +59,12 @@ class RiskReplayBuffer(TensorDictReplayBuffer):
                               f"{lead + ('A', 1)} or {lead + ('A',)} (one risk per agent, as DCZRiskAnnotator writes "
                               "it)", "Write one risk per agent there (e.g. risk[..., :1] or risk.amax(-1, keepdim="
                               "True)), or build the buffer with risk_key= naming such an entry.")
+        mask = data.get(self.sampler.mask_key, None) if self.sampler.mask_key is not None else None
+        if extra >= 1 and mask is not None and mask.ndim > data.ndim and mask.shape[data.ndim] != risk.shape[data.ndim]:
+            raise wrong_shape(type(self).__name__, "risk", self.priority_key, risk.shape,
+                              f"{mask.shape[data.ndim]} agents, those of the agent mask {self.sampler.mask_key!r} of "
+                              f"shape {tuple(mask.shape)}", "Write the risk and the mask of the same agents (both "
+                              "from one env's output), or build the buffer with mask_key=None.")
 
     def extend(self, data, *args, **kwargs):
         if isinstance(data, TensorDictBase):

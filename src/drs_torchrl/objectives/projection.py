@@ -35,6 +35,9 @@ DEFAULT_HEADROOM = 1.5
 
 
 def _params(obj: nn.Module | Iterable[Tensor], name: str = "model") -> list[Tensor]:
+    if isinstance(obj, Tensor):  # iterating a tensor gives its rows: each would be projected as a parameter
+        raise TypeError(f"ParameterNormProjection got a single tensor of shape {tuple(obj.shape)} as the {name}: pass "
+                        "the network (an nn.Module) or a list of its parameters, e.g. [weight] for one tensor.")
     params = list(obj.parameters()) if isinstance(obj, nn.Module) else list(obj)
     if not params:
         raise ValueError(f"ParameterNormProjection got a {name} without parameters ({type(obj).__name__}): pass the "
