@@ -110,3 +110,48 @@ def test_partner_side_picks_the_touching_av_not_the_nearest_centre():
     kin[1, Kin.X], kin[1, Kin.Y] = 0.73, 4.46
     kin[2, Kin.X], kin[2, Kin.Y] = -4.69, 0.01
     assert soak.partner_side(kin) == "behind"
+
+
+# Found by the soak (issue 18): chunk rpc/4/*/9 at c87bfad, episode seed 47. AVs 1 and 2 drive side by side with
+# 1.76-1.86 m between their centres for 45 steps; AV 1, pinned between the left road edge and AV 2, alternates its
+# only legal actions (steer +-0.025, the road-first fallback of the mask) and drifts 0.05 m towards AV 2 until
+# they touch at step 91, beside each other, although constraint (f) is on. The AVs' actions of the first 92 steps,
+# one letter per AV and step (string.ascii_letters index = action), replay it without the random policy.
+_RPC47_ACTIONS = (
+    "ddgbmunibldhimgmenibaccvonlcwogckvsmfdcukcalsrfhcdlvwafiasdrqeojcklrcaswlhfwghccvagcgicgnawqfibi"
+    "ccdnlrnhhlqnlrhnbhrgbhfpdffgnugcclwkgpsdqrfqflautrgftjacidefjkknhrjaffednhaillkjprfaohbrfdjdkdkb"
+    "ajibaldhurjbjafeedlfddecibdkhhdjbiciulhcdrfatckgcjgbddcajhbfsldhbrekrgcjdbefaehagdieddifedjhrekh"
+    "aidgalcmjrdhjeblhcaredajgibjjacihbfnkeaghcfvibkbglkpdrihccjlbihldkdskhhqjkhgjlgw"
+)
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="known: constraint (f) yields to the road-first fallback of the mask, so an AV squeezed "
+                          "between the road edge and an AV beside it can drift into that AV (docs/reliability.md)")
+def test_no_side_contact_between_avs_squeezed_against_the_road_edge():
+    import string
+
+    import torch
+    from torchrl.envs.utils import step_mdp
+
+    from drs_torchrl.contract import Keys, NodeKind
+    from drs_torchrl.envs import make_env
+    from drs_torchrl.transforms import AlphaScheduler, DCZRiskAnnotator
+
+    env = make_env("rpc", n_av=4, transforms=[DCZRiskAnnotator(), AlphaScheduler()])
+    contacts = []
+    try:
+        td = env.reset(seed=47)
+        for t in range(len(_RPC47_ACTIONS) // 4):
+            action = [string.ascii_letters.index(c) for c in _RPC47_ACTIONS[4 * t:4 * t + 4]]
+            if not td[Keys.action_mask].reshape(4, -1)[range(4), action].all():  # not an AssertionError: not xfail
+                raise RuntimeError(f"step {t}: a replayed action is masked now; the mask changed, record the episode again")
+            td = env.step(td.set(Keys.action, torch.tensor(action)))
+            nxt = td["next"]
+            hit = nxt[(*Keys.info, "collided")].reshape(4) & (nxt[(*Keys.info, "collided_with")].reshape(4) == NodeKind.AV)
+            contacts += [(t, i) for i in hit.nonzero().flatten().tolist()]
+            td = step_mdp(td)
+    finally:
+        env.close()
+    assert contacts == [], f"AV-AV contacts (step, AV) under constraint (f): {contacts}"
+
