@@ -59,7 +59,7 @@ def _child(conn, overrides: list[str], options: dict) -> None:
     actor, _ = build_policy("drs_ppo", cfg)
     fpb = int(cfg.collector.frames_per_batch)
     col = make_collector(make_env_factory(cfg, "drs_ppo", training=True), actor, frames_per_batch=fpb,
-                         total_frames=10**9, num_workers=1, reset_at_each_iter=True, **options)
+                         total_frames=fpb * 10**6, num_workers=1, reset_at_each_iter=True, **options)
     data = iter(col)
     conn.send(fpb)
     try:

@@ -33,6 +33,27 @@ def test_recipe_config_reaches_make_collector():
     assert _collector_kwargs(_cfg())["backend"] == "local"  # the default
 
 
+def test_in_process_collector_skips_trajectory_ids_unless_asked():
+    """track_traj_ids=False by default in process (16 % of collection CPU, benchmarks/collector_options.py): the same
+    data without ("collector", "traj_ids"); asked for, they are back."""
+    cfg = _cfg("env.horizon=10")
+    factory = make_env_factory(cfg, "drs_ppo", training=True)
+    actor, _ = build_policy("drs_ppo", cfg)
+    batches = {}
+    for track in (False, True):
+        col = make_collector(factory, actor, frames_per_batch=10, total_frames=10, num_workers=1,
+                             **({"track_traj_ids": True} if track else {}))
+        try:
+            seed_iteration(col, 0, 0)
+            torch.manual_seed(0)
+            batches[track] = next(iter(col))
+        finally:
+            col.shutdown()
+    leaves = {k: set(b.keys(True, True)) for k, b in batches.items()}
+    assert leaves[True] - leaves[False] == {("collector", "traj_ids")} and leaves[False] <= leaves[True]
+    assert all(torch.equal(batches[False][k], batches[True][k]) for k in leaves[False])
+
+
 def test_unknown_backend_is_refused():
     with pytest.raises(ValueError, match="collector.backend"):
         make_collector(None, None, frames_per_batch=10, total_frames=10, backend="dask")

@@ -106,7 +106,8 @@ def make_collector(
         ray_setup_timeout: seconds the driver waits for the Ray actors to join the weight-sync process group
             (TorchRL's fixed default is 60 s, which a loaded machine once exceeded; see
             :func:`set_ray_weight_sync_timeout`). Defaults to :data:`RAY_SETUP_TIMEOUT`.
-        **kwargs: passed to the TorchRL collector (for ``"ray"``: to each actor's collector).
+        **kwargs: passed to the TorchRL collector (for ``"ray"``: to each actor's collector). The in-process
+            collector gets ``track_traj_ids=False`` unless given (the multi-process workers always track).
 
     Raises:
         ValueError: ``num_workers < 1``, ``frames_per_batch`` not divisible by ``num_workers``, unknown backend.
@@ -135,7 +136,10 @@ def make_collector(
         **kwargs,
     )
     if num_workers == 1:
-        return Collector(env_factory, policy, **common)
+        # TorchRL's per-step trajectory ids cost ~16 % of the in-process collection's CPU time
+        # (benchmarks/collector_options.py) and nothing here reads them (TrainingStats numbers episodes by the
+        # env's own done); pass track_traj_ids=True to have ("collector", "traj_ids") back
+        return Collector(env_factory, policy, **{"track_traj_ids": False, **common})
     with _sigint_blocked_in_workers():
         return MultiSyncCollector([env_factory] * num_workers, policy, **common)
 
