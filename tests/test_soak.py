@@ -155,3 +155,45 @@ def test_no_side_contact_between_avs_squeezed_against_the_road_edge():
         env.close()
     assert contacts == [], f"AV-AV contacts (step, AV) under constraint (f): {contacts}"
 
+
+# Found by the soak (issue 18): chunk ij/2/*/39 at c87bfad, episode seed 196. At step 76 AV 1 (heading 0.18 rad
+# off the road direction near the intersection) has a single legal action, the mask's "least off the road"
+# fallback (steer -0.15), and leaves the road with it: an off-road exit after a legal action. The AVs' actions of the
+# first 77 steps (string.ascii_letters index = action) replay it.
+_IJ196_ACTIONS = (
+    "wwqveahoshwgljncjdbelcmnlqfkbhsqooqhgibpbjqlpwncrhkvkkdiwljghgwvtlrrtfsisdiaajfsbkdcaqejimjohskf"
+    "encqbiioiwfobekddogmeqeleahwapdphbfwgwjaewdwjqcrawdqcpfwiw"
+)
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="known: constraint (a) can let an AV into a state where no action keeps it on the road; "
+                          "the mask's fallback then drives it off (docs/reliability.md)")
+def test_no_off_road_exit_after_a_legal_action_at_the_intersection():
+    import string
+
+    import torch
+    from torchrl.envs.utils import step_mdp
+
+    from drs_torchrl.contract import Keys
+    from drs_torchrl.envs import make_env
+    from drs_torchrl.transforms import AlphaScheduler, DCZRiskAnnotator
+
+    env = make_env("ij", n_av=2, transforms=[DCZRiskAnnotator(), AlphaScheduler()])
+    exits = []
+    try:
+        td = env.reset(seed=196)
+        for t in range(len(_IJ196_ACTIONS) // 2):
+            action = [string.ascii_letters.index(c) for c in _IJ196_ACTIONS[2 * t:2 * t + 2]]
+            legal = td[Keys.action_mask].reshape(2, -1)[range(2), action]
+            if not legal.all():  # not an AssertionError: not xfail
+                raise RuntimeError(f"step {t}: a replayed action is masked now; the mask changed, record the episode again")
+            alive = td[Keys.mask].reshape(2)
+            td = env.step(td.set(Keys.action, torch.tensor(action)))
+            off = td["next", (*Keys.info, "off_road")].reshape(2) & alive
+            exits += [(t, i) for i in off.nonzero().flatten().tolist()]
+            td = step_mdp(td)
+    finally:
+        env.close()
+    assert exits == [], f"off-road exits (step, AV) after legal actions: {exits}"
+
