@@ -125,34 +125,44 @@ _RPC47_ACTIONS = (
 )
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="known: constraint (f) yields to the road-first fallback of the mask, so an AV squeezed "
-                          "between the road edge and an AV beside it can drift into that AV (docs/reliability.md)")
-def test_no_side_contact_between_avs_squeezed_against_the_road_edge():
+def _replay(scenario, n_av, seed, actions):
+    """Replays recorded actions (one ``string.ascii_letters`` letter per AV and step) in the soak's env; yields
+    ``(step, next tensordict, alive before the step)``. A replayed action the mask now forbids raises RuntimeError
+    (not an AssertionError, so a strict xfail below does not swallow it: the mask changed, record the episode again)."""
     import string
 
     import torch
     from torchrl.envs.utils import step_mdp
 
-    from drs_torchrl.contract import Keys, NodeKind
+    from drs_torchrl.contract import Keys
     from drs_torchrl.envs import make_env
     from drs_torchrl.transforms import AlphaScheduler, DCZRiskAnnotator
 
-    env = make_env("rpc", n_av=4, transforms=[DCZRiskAnnotator(), AlphaScheduler()])
-    contacts = []
+    env = make_env(scenario, n_av=n_av, transforms=[DCZRiskAnnotator(), AlphaScheduler()])
     try:
-        td = env.reset(seed=47)
-        for t in range(len(_RPC47_ACTIONS) // 4):
-            action = [string.ascii_letters.index(c) for c in _RPC47_ACTIONS[4 * t:4 * t + 4]]
-            if not td[Keys.action_mask].reshape(4, -1)[range(4), action].all():  # not an AssertionError: not xfail
+        td = env.reset(seed=seed)
+        for t in range(len(actions) // n_av):
+            action = [string.ascii_letters.index(c) for c in actions[n_av * t:n_av * (t + 1)]]
+            if not td[Keys.action_mask].reshape(n_av, -1)[range(n_av), action].all():
                 raise RuntimeError(f"step {t}: a replayed action is masked now; the mask changed, record the episode again")
+            alive = td[Keys.mask].reshape(n_av)
             td = env.step(td.set(Keys.action, torch.tensor(action)))
-            nxt = td["next"]
-            hit = nxt[(*Keys.info, "collided")].reshape(4) & (nxt[(*Keys.info, "collided_with")].reshape(4) == NodeKind.AV)
-            contacts += [(t, i) for i in hit.nonzero().flatten().tolist()]
+            yield t, td["next"], alive
             td = step_mdp(td)
     finally:
         env.close()
+
+
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="known: constraint (f) yields to the road-first fallback of the mask, so an AV squeezed "
+                          "between the road edge and an AV beside it can drift into that AV (docs/reliability.md)")
+def test_no_side_contact_between_avs_squeezed_against_the_road_edge():
+    from drs_torchrl.contract import Keys, NodeKind
+
+    contacts = []
+    for t, nxt, _ in _replay("rpc", 4, 47, _RPC47_ACTIONS):
+        hit = nxt[(*Keys.info, "collided")].reshape(4) & (nxt[(*Keys.info, "collided_with")].reshape(4) == NodeKind.AV)
+        contacts += [(t, i) for i in hit.nonzero().flatten().tolist()]
     assert contacts == [], f"AV-AV contacts (step, AV) under constraint (f): {contacts}"
 
 
@@ -170,30 +180,10 @@ _IJ196_ACTIONS = (
                    reason="known: constraint (a) can let an AV into a state where no action keeps it on the road; "
                           "the mask's fallback then drives it off (docs/reliability.md)")
 def test_no_off_road_exit_after_a_legal_action_at_the_intersection():
-    import string
-
-    import torch
-    from torchrl.envs.utils import step_mdp
-
     from drs_torchrl.contract import Keys
-    from drs_torchrl.envs import make_env
-    from drs_torchrl.transforms import AlphaScheduler, DCZRiskAnnotator
 
-    env = make_env("ij", n_av=2, transforms=[DCZRiskAnnotator(), AlphaScheduler()])
     exits = []
-    try:
-        td = env.reset(seed=196)
-        for t in range(len(_IJ196_ACTIONS) // 2):
-            action = [string.ascii_letters.index(c) for c in _IJ196_ACTIONS[2 * t:2 * t + 2]]
-            legal = td[Keys.action_mask].reshape(2, -1)[range(2), action]
-            if not legal.all():  # not an AssertionError: not xfail
-                raise RuntimeError(f"step {t}: a replayed action is masked now; the mask changed, record the episode again")
-            alive = td[Keys.mask].reshape(2)
-            td = env.step(td.set(Keys.action, torch.tensor(action)))
-            off = td["next", (*Keys.info, "off_road")].reshape(2) & alive
-            exits += [(t, i) for i in off.nonzero().flatten().tolist()]
-            td = step_mdp(td)
-    finally:
-        env.close()
+    for t, nxt, alive in _replay("ij", 2, 196, _IJ196_ACTIONS):
+        off = nxt[(*Keys.info, "off_road")].reshape(2) & alive
+        exits += [(t, i) for i in off.nonzero().flatten().tolist()]
     assert exits == [], f"off-road exits (step, AV) after legal actions: {exits}"
-
