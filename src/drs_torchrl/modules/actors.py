@@ -25,8 +25,12 @@ from torch import Tensor, nn
 from torchrl.modules import MLP, ProbabilisticActor
 
 from drs_torchrl.contract import N_ACTIONS, NODE_FEATURES, Keys
-from drs_torchrl._checks import wrong_shape
-from drs_torchrl.modules.distributions import HybridMaskedCategorical, KeyedMaskedCategorical, masked_log_softmax
+from drs_torchrl.modules.distributions import (
+    HybridMaskedCategorical,
+    KeyedMaskedCategorical,
+    _check_mask_width,
+    masked_log_softmax,
+)
 from drs_torchrl.modules._tdmodule import TensorOutModule
 from drs_torchrl.modules.gcn import DEFAULT_EGO_SKIP, GraphEncoder
 
@@ -148,12 +152,7 @@ class SafetyActorNet(nn.Module):
     def forward(
         self, nodes: Tensor, adjacency: Tensor, node_mask: Tensor, logits_task: Tensor, action_mask: Tensor
     ) -> Tensor:
-        if action_mask.ndim == 0 or action_mask.shape[-1] != self.n_actions:
-            raise wrong_shape("SafetyActorNet", "action mask", Keys.action_mask, action_mask.shape,
-                              f"[..., {self.n_actions}] (n_actions={self.n_actions})",
-                              "The key is the actor's action_mask_key (the default shown). Give the env's action "
-                              "mask one flag per action (contract.N_ACTIONS = 23 for the MASCS action table), or "
-                              "build both networks with n_actions= the mask's width.")
+        _check_mask_width("SafetyActorNet", action_mask, logits_task, Keys.action_mask)  # the task head's width
         p_task = masked_log_softmax(logits_task.detach(), action_mask.bool()).exp()
         return self.head(torch.cat([self.encoder(nodes, adjacency, node_mask), p_task], -1))
 
