@@ -234,39 +234,46 @@ def test_eval_seeds_disjoint_from_training():
 
 
 def test_mask_predicts_with_the_bicycle_model():
-    """Constraint (a) sees exactly the pose bicycle_step gives: legal actions keep every corner on the road, with
-    room to turn back to the road direction."""
+    """Constraint (a) sees exactly the pose bicycle_step gives: every legal action keeps every corner on the road, and
+    from the state it leads to the backup manoeuvre, driven step by step with bicycle_step and the discrete actions
+    (straighten with the steering level nearest the road direction, then brake hardest to a stop), keeps every corner
+    on the road too; an action whose predicted box leaves the road is illegal. Random play, biased to steering."""
     from drs_torchrl.envs.actions import bicycle_step
     from drs_torchrl.geometry import box_corners
 
     sim = MASCSSimulation("lveb", n_av=1, horizon=50, constraints=("a",), brake_time=(100.0, 100.0))
+    vmax, dt = sim.scenario.v_max, 0.1
+
+    def on_road(x, y, psi):
+        cor = box_corners(x, y, psi, sim._av_len[0], sim._av_wid[0])
+        return sim.on_road(cor[..., 0], cor[..., 1]).all(-1)
+
+    def backup_stays_on_road(x, y, psi, v):
+        for _ in range(400):
+            if v <= 1e-3 or x >= sim.scenario.goal_x:
+                return True
+            cand = bicycle_step(x, y, psi, v, ACTION_TABLE[:, 0], ACTION_TABLE[:, 1], dt, vmax)
+            dev = np.where(ACTION_TABLE[:, 1] != 0, np.abs(cand[2]), np.inf)
+            dev[np.sign(cand[2]) * np.sign(psi) < 0] = np.inf  # no turning past the road direction
+            a = int(np.argmin(dev)) if dev.min() < abs(psi) - 1e-9 else 10  # else brake at -5
+            x, y, psi, v = (float(c[a]) for c in cand)
+            if not on_road(x, y, psi):
+                return False
+        return True
+
     try:
         rng = np.random.default_rng(3)
         obs = sim.reset(seed=9)
         for _ in range(50):
             x, y, psi, v = sim._av[0]
-            xn, yn, pn, _ = bicycle_step(x, y, psi, v, ACTION_TABLE[:, 0], ACTION_TABLE[:, 1], 0.1, sim.scenario.v_max)
-            cor = box_corners(xn, yn, pn, sim._av_len[0], sim._av_wid[0])
-            on = sim.on_road(cor[..., 0], cor[..., 1]).all(-1)
-            # the box after turning back to the road direction at full lock (radius R) must be on the road too
-            R = 1.0 / (np.cos(np.arctan(0.5 * np.tan(0.15))) * np.tan(0.15) / 2.7)
-            dev = pn[:, None]
-            side = (R * (1 - np.cos(dev)) + v * 0.1 * np.abs(np.sin(dev)) + 0.05) * np.sign(dev)
-            bx, by = cor[..., 0] + R * np.abs(np.sin(dev)), cor[..., 1] + side
-            back = sim.on_road(bx, by)
-            ahead = sim.on_road(bx + ROAD_LOOKAHEAD, by)  # ... and ROAD_LOOKAHEAD m further along the road
-            want = on & back.all(-1) & ahead.all(-1)
+            xn, yn, pn, vn = bicycle_step(x, y, psi, v, ACTION_TABLE[:, 0], ACTION_TABLE[:, 1], dt, vmax)
             m = obs["action_mask"][0]
-            e_box = sim.off_road_distance(cor[..., 0], cor[..., 1]).sum(-1)
-            cur = box_corners(x, y, psi, sim._av_len[0], sim._av_wid[0])
-            e0 = sim.off_road_distance(cur[:, 0], cur[:, 1]).sum()
-            if e0 > 0:  # a corner already off (after a fallback): only what reduces the off-road extent
-                assert m.any() and ((e_box[m] < e0 - 1e-6).all() or (e_box[m] <= e_box.min() + 1e-9).all())
-            elif want.any():
-                np.testing.assert_array_equal(m, want)
-            else:  # nothing safe: the least off-road predicted boxes, turning most towards the road direction
-                assert m.any() and (e_box[m] <= e_box.min() + 1e-9).all()
-            obs = sim.step(np.array([rng.choice(np.flatnonzero(m))])).obs
+            on = on_road(xn, yn, pn)
+            assert m.any() and not (m & ~on).any()
+            for a in np.flatnonzero(m):
+                assert backup_stays_on_road(xn[a], yn[a], pn[a], vn[a]), f"action {a} at {sim._av[0]}"
+            w = np.where(m, np.where(ACTION_TABLE[:, 1] != 0, 4.0, 1.0), 0.0)
+            obs = sim.step(np.array([rng.choice(23, p=w / w.sum())])).obs
             if not sim.alive.any():
                 break
     finally:

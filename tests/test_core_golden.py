@@ -7,7 +7,8 @@ terminated / truncated, every info field and the ground-truth world kinematics (
 digest unchanged; a change of behaviour must regenerate them on purpose (``python tests/test_core_golden.py`` prints
 the table) and say so in its commit.
 
-The digests were generated from main at ed0c844 (before the core split of issue 11), with the paper's task reward
+The digests were generated from main at ed0c844 (before the core split of issue 11) and regenerated once for the
+action-mask fix of issue 25 (the mask changed on purpose), with the paper's task reward
 (``reward="paper"``, the core's only reward then); the kit reward is checked by its ranking
 (``tests/test_reward_ranking.py``) and its terms' tests.
 """
@@ -38,18 +39,20 @@ CASES: dict[str, tuple[str, int, int, dict]] = {
     "ij_4_di5_flat_fused": ("ij", 6, 50, dict(n_av=4, decision_interval=5, crash_penalty="flat")),
 }
 
-#: name -> (sha256 of the episode, decisions taken, sum of task rewards, sum of safety rewards) from main at ed0c844
+#: name -> (sha256 of the episode, decisions taken, sum of task rewards, sum of safety rewards); regenerated for the
+#: action-mask fix of issue 25 (constraint (a)'s backup manoeuvre, constraint (f)'s lateral bands), which changes
+#: the masks and so every case with (a) or (f), the SUMO-driven one included (its observation holds the mask)
 GOLDEN: dict[str, tuple[str, int, float, float]] = {
-    'lveb_2_di1_sev_fused': ('2fcdb6edcfc00c928804d8638d2570c73cc753762d44f96b22345ce23e57610a', 200, 1281.785, 1282.8),
-    'lveb_2_di5_flat_local': ('912afcd4eea2778423c1382390ddf40042223cfb4c251bd3781a1be2b3ccdf92', 60, 498.743, 498.743),
-    'lveb_2_sumo': ('bf04d0d9f9aac6dc4293dedfb0becca8a3011c5c76c8c0b30a6e98c499037578', 200, 1353.594, 1353.594),
-    'opi_2_di1_flat_local': ('ce95c6a8204fb24c1ab3adc872e22469c3286c2b38950efb26911b70cb8e7ba3', 200, 1206.343, 1207.079),
-    'opi_4_di5_sev_fused': ('a7f64244240b02808db203ae52234a01129f8eacbfc1127b8b6a76bbb86bf647', 60, 925.775, 924.658),
-    'rpc_4_di1_sev_fused': ('b0518c704ea139a46fc7ce65ecf9e378a9d9e5b889ae8f226631b8a2a5c0d493', 200, 1866.865, 1874.416),
-    'rpc_2_di5_flat_local': ('800f8e36c91b0e9c1aa267b1532e23342aef0b09f6e82b9e0aff0f61b4e26e26', 16, 298.548, 296.101),
-    'ij_2_di1_sev_local': ('31a6fa367d9cb1d9d6b5f029a1fcb7e8b4a7abae3415af6e6aa90b4267bb6685', 92, 251.866, 360.145),
+    'lveb_2_di1_sev_fused': ('015bd9dd4fb9736f3411125bea3c9a03a7838a1f3bcb9d5ff8002fa2c5dbebcc', 200, 1009.398, 1009.686),
+    'lveb_2_di5_flat_local': ('37309c2cd9c497de5ab20ce2fb00ba14b4622dde8eedc451adeedb0e0a5098df', 56, 792.515, 792.515),
+    'lveb_2_sumo': ('d1c5664374df763219846889c2bdb1f546552f729165ce0b48920eb6db63c8d4', 200, 1353.594, 1353.594),
+    'opi_2_di1_flat_local': ('ec40f5ab672928a2c1335ff845fdd70b75556a612e62ca1a7ae2446b695f28fa', 200, 261.028, 261.634),
+    'opi_4_di5_sev_fused': ('82b82d3080c0e2a872553485ee0171617667bd46708118a38201adf9781044ce', 60, 1940.298, 1941.213),
+    'rpc_4_di1_sev_fused': ('3ae97ae14bfc39717cf5614ffa2cc91f0acda23682486b39646a694d5c593fdc', 200, 2111.556, 2116.536),
+    'rpc_2_di5_flat_local': ('f50767e46c6b0c2aa778818100ee0c9307bb4cd98fd17d7c81c933df5335311d', 10, 76.475, 67.499),
+    'ij_2_di1_sev_local': ('ea9fef51c50222457fb3525db549f3f221a20d04513b789fff4d6fac9988fb0c', 200, 758.643, 795.154),
     'opi_2_bcd_maxnodes4': ('82b219dc40bf4fdd15f6682ca8d2f8f4039d426545b264de8ce25114b0b2703f', 41, 125.915, 120.602),
-    'ij_4_di5_flat_fused': ('9500b70bf5d05debfe033a480b866988c3214f9d6cdabd25eb69a1bd5d1848c3', 36, 1128.507, 1324.807),
+    'ij_4_di5_flat_fused': ('6feb9bcf50b43e8529d31130a17342032a0735edd75c08345394889670aadbd7', 50, 1064.266, 1313.209),
 }
 
 

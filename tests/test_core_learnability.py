@@ -43,8 +43,8 @@ def test_lane_offset_feature_follows_the_steering():
             legal_right = [a for a in RIGHT if obs["action_mask"][0, a]]
             a = max(legal_left) if legal_left else max(legal_right)
             obs = sim.step(np.array([a])).obs
-        for _ in range(5):
-            obs = sim.step(np.array([HOLD])).obs
+        for _ in range(5):  # hold where the mask lets it (it asks to straighten first when the edge is near)
+            obs = sim.step(np.array([int(_nearest_legal(np.array([HOLD]), obs["action_mask"])[0])])).obs
         off = obs["nodes"][0, 0, NodeFeat.LANE_OFFSET]
         lane_c = sim.lane_y[sim.av_lane_index(sim._av[0, 1])]
         np.testing.assert_allclose(off, (sim._av[0, 1] - lane_c) / sim.lane_width, atol=1e-5)

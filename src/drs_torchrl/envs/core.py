@@ -461,7 +461,7 @@ class MASCSSimulation:
     def _action_mask(self) -> np.ndarray:
         live, avs, sc = np.flatnonzero(self.alive), self.avs, self.scenario
         ms = MaskState(avs.pose[live], avs.length[live], avs.width[live], avs.lc_timer[live], self.world, self.road,
-                       sc.v_max, sc.road_heading, self.step_length)
+                       sc.v_max, sc.road_heading, self.step_length, goal_s=sc.goal_x)  # arrival: x >= goal_x
         mask = action_mask(ms, live, self.n_av, self.constraints)
         if self.action_set == "longitudinal":
             mask[:, STEER_ACTIONS] = False

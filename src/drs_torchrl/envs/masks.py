@@ -62,6 +62,10 @@ ROAD_LOOKAHEAD = 2.5
 RECOVERY_STEPS = 5
 #: maximum heading deviation from the road direction (rad) of constraint (c)
 MAX_HEADING_DEV = math.radians(30.0)
+#: constraint (a): spacing (m of arc) of the samples of the backup manoeuvre's straightening arc
+BACKUP_SPACING = 1.5
+#: constraint (f): clearance (m) kept to a vehicle that does not follow the mask (background vehicles)
+LATERAL_CLEARANCE = 0.1
 _CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
 _ACC, _STEER = ACTION_TABLE[:, 0].copy(), ACTION_TABLE[:, 1].copy()
 _BETA = np.arctan(0.5 * np.tan(_STEER))
@@ -71,6 +75,36 @@ _YAW_GAIN = np.cos(_BETA) * np.tan(_STEER) / WHEELBASE
 _BRAKES, _ACCELERATES, _STEERS = (_ACC < 0)[None], (_ACC > 0)[None], (_STEER != 0)[None]
 #: turning radius of the box centre at full steering lock (m)
 TURN_RADIUS = float(1.0 / _YAW_GAIN.max())
+#: the smallest non-zero yaw gain (rad per m travelled) of the steering levels
+_MIN_YAW_GAIN = float(np.abs(_YAW_GAIN[_YAW_GAIN != 0]).min())
+_A_BRAKE = float(-_ACC.min())
+#: the hardest brake (the backup manoeuvre's stop)
+_HARD_BRAKE = int(np.argmin(_ACC))
+
+
+def stop_distance(v, step_length: float):
+    """Distance (m) to a stop from speed ``v`` braking at the hardest level in steps of ``step_length`` s, as the
+    bicycle model moves (each step with the speed of its start): ``v^2 / 2a + v dt / 2``. One braking step shortens
+    it by exactly the step's travel, so a stop that fits still fits after braking."""
+    return v * v / (2.0 * _A_BRAKE) + 0.5 * v * step_length
+
+
+def backup_drift(dev, v, step_length: float):
+    """Lateral travel (m, towards the side ``dev`` points to) of the backup manoeuvre from heading deviation ``dev``
+    (rad) at speed ``v``: straighten at full lock (``TURN_RADIUS (1 - cos dev)``, plus one step of drift for the
+    turning lag of the discrete steps), then brake at the hardest level to a stop with the residual deviation the
+    discrete steering levels cannot remove (``< v dt`` times the smallest yaw gain). It bounds the backup's real
+    drift and does not grow along it (each backup step travels sideways no more than the bound falls), which is
+    what makes the masks' guarantees hold step after step (:func:`backup_action`)."""
+    a = np.abs(np.sin(dev))
+    vdt = v * step_length
+    stop = stop_distance(v, step_length)
+    return TURN_RADIUS * (1.0 - np.cos(dev)) + vdt * a + stop * np.minimum(a, np.sin(vdt * _MIN_YAW_GAIN))
+
+
+def _half_extent(dev, length, width):
+    """Lateral half-extent (m) of a box at heading deviation ``dev`` from the road direction."""
+    return 0.5 * length * np.abs(np.sin(dev)) + 0.5 * width * np.cos(dev)
 
 
 @dataclass
@@ -82,6 +116,8 @@ class MaskState:
         pose: ``[L, 4]`` box centre x, y, heading, speed. length, width, lc_timer: ``[L]``.
         world: the ground-truth world (constraint (f)); road: the drivable area (constraint (a)).
         v_max, road_heading, step_length: the scenario's speed cap (m/s), road direction (rad) and step (s).
+        goal_s: where the AVs arrive (m along the road direction; they leave there, so the backup manoeuvre's stop
+            need not fit past it).
 
     Examples:
         >>> import numpy as np
@@ -103,6 +139,7 @@ class MaskState:
     v_max: float
     road_heading: float
     step_length: float
+    goal_s: float = math.inf
 
     def __post_init__(self) -> None:
         x, y, psi, v = (self.pose[:, i : i + 1] for i in range(4))
@@ -118,6 +155,38 @@ class MaskState:
         self.dev_s = wrap(self.pn - self.road_heading)
         self.dev_now = np.abs(self.dev_s0)
         self.dev_new = np.abs(self.dev_s)
+        rc, rs = math.cos(self.road_heading), math.sin(self.road_heading)
+        self.frame = rc, rs
+        #: the predicted speed of every action (the pose prediction moves with the speed of the start of the step)
+        self.vn = clip(v + _ACC * self.step_length, 0.0, self.v_max)
+
+    @cached_property
+    def beside(self) -> tuple[np.ndarray, np.ndarray]:
+        """Constraint (f): which participants are beside each live AV ``[n_live, M]`` and their lateral offsets
+        (:func:`_beside`), from the ground truth."""
+        w, na = self.world.w, self.world.n_live
+        if not na or len(w) < 2:
+            return np.zeros((na, len(w)), dtype=bool), np.zeros((na, len(w)))
+        return _beside(w, na, self.road_heading, self.road.lane_width)
+
+    @cached_property
+    def bands(self) -> dict[str, np.ndarray]:
+        """Constraint (f)'s lateral bands (road frame, left positive): ``lo0, hi0 [L, 1]`` the extent of the current
+        box and of the backup manoeuvre from it; ``lo, hi [L, 23]`` the same after each action, joined with the
+        current box (the step sweeps from one to the other)."""
+        rc, rs = self.frame
+        dt, ln, wd = self.step_length, self.length[:, None], self.width[:, None]
+        u0 = -self.x * rs + self.y * rc
+        e0 = _half_extent(self.dev_s0, ln, wd)
+        t0 = backup_drift(self.dev_s0, self.v, dt)
+        lo0 = u0 - e0 - np.where(self.dev_s0 < 0, t0, 0.0)
+        hi0 = u0 + e0 + np.where(self.dev_s0 > 0, t0, 0.0)
+        un = -self.xn * rs + self.yn * rc
+        en = _half_extent(self.dev_s, ln, wd)
+        tn = backup_drift(self.dev_s, self.vn, dt)
+        lo = np.minimum(u0 - e0, un - en - np.where(self.dev_s < 0, tn, 0.0))
+        hi = np.maximum(u0 + e0, un + en + np.where(self.dev_s > 0, tn, 0.0))
+        return {"lo0": lo0, "hi0": hi0, "lo": lo, "hi": hi}
 
     @cached_property
     def boxes(self) -> dict[str, np.ndarray]:
@@ -143,25 +212,79 @@ class MaskState:
         return {"px": px, "py": py, "qx": px + sx, "qy": py + sy, "ax": ax, "ay": ay, "dl": dl, "dw": dw}
 
 
+def backup_fits(ms: MaskState) -> np.ndarray:
+    """``[L, 23]``: whether the backup manoeuvre from the state each action leads to stays on the drivable area:
+    straighten at full lock (its arc sampled every :data:`BACKUP_SPACING` m, the samples anchored at the arc's end so
+    that the next step's arc is sampled at the same places), then brake at the hardest level to a stop (``v^2 / 2a``
+    further, at least ``ROAD_LOOKAHEAD`` m, not past ``goal_s``: the AV arrives there). A state stopped after the
+    action needs no manoeuvre; at low speed braking straight ahead at once is the other backup. The boxes are tested
+    as their road-frame bounding boxes on :meth:`~drs_torchrl.envs.road.Road.box_fits`."""
+    rc, rs = ms.frame
+    dt, R = ms.step_length, TURN_RADIUS
+    ln, wd = ms.length[:, None, None], ms.width[:, None, None]
+    d, v = ms.dev_s, ms.vn  # [L, 23]
+    sn = ms.xn * rc + ms.yn * rs
+    un = -ms.xn * rs + ms.yn * rc
+    sg, ad = np.sign(d), np.abs(d)
+    drift = backup_drift(d, v, dt)
+    s_f, u_f = sn + R * np.sin(ad), un + sg * drift
+    # the arc: remaining turn phi = k * dphi (k = 0 is the straightened box), up to the predicted heading
+    dphi = BACKUP_SPACING / R
+    k = np.arange(int(math.ceil(float(ad.max(initial=0.0)) / dphi)) + 1)
+    phi = np.minimum(k * dphi, ad[..., None])  # [L, 23, K]
+    cs, ss = np.cos(phi), np.sin(phi)
+    ps = s_f[..., None] - R * ss
+    pu = u_f[..., None] - sg[..., None] * R * (1.0 - cs)
+    hs, hu = 0.5 * (ln * cs + wd * ss), 0.5 * (ln * ss + wd * cs)
+    # the stop, straight along the road from the arc's end
+    stop = stop_distance(v, dt)
+    s_end = np.minimum(s_f + np.maximum(stop, ROAD_LOOKAHEAD), np.maximum(ms.goal_s, s_f))
+    res = np.minimum(ad, v * dt * _MIN_YAW_GAIN)  # residual heading while braking
+    hu_stop = 0.5 * (ms.length[:, None] * np.sin(res) + ms.width[:, None])
+    # braking straight ahead at once (the low-speed backup): the box swept along the predicted heading
+    far_s, far_u = sn + stop * np.cos(d), un + stop * np.sin(d)
+    h0s, h0u = 0.5 * (ln[..., 0] * np.cos(ad) + wd[..., 0] * np.sin(ad)), _half_extent(d, ln[..., 0], wd[..., 0])
+    lo_s = np.concatenate([ps - hs, (s_f - 0.5 * ms.length[:, None])[..., None],
+                           (np.minimum(sn, far_s) - h0s)[..., None]], -1)
+    hi_s = np.concatenate([ps + hs, (s_end + 0.5 * ms.length[:, None])[..., None],
+                           (np.maximum(sn, far_s) + h0s)[..., None]], -1)
+    lo_u = np.concatenate([pu - hu, (u_f - hu_stop)[..., None], (np.minimum(un, far_u) - h0u)[..., None]], -1)
+    hi_u = np.concatenate([pu + hu, (u_f + hu_stop)[..., None], (np.maximum(un, far_u) + h0u)[..., None]], -1)
+    fits = ms.road.box_fits(lo_s, hi_s, lo_u, hi_u, ms.road_heading)
+    straighten = fits[..., :-1].all(-1)
+    brake_now = fits[..., -1]
+    return (v <= 1e-3) | straighten | brake_now
+
+
+def backup_action(ms: MaskState) -> np.ndarray:
+    """The first action ``[L]`` of the backup manoeuvre from each AV's current state: the steering level that brings
+    the heading nearest to the road direction without turning past it, if one brings it nearer; else the hardest
+    brake (hold at a stop). From a
+    state the masks allow, this action is always legal under (a)-(d) and (f): that is the masks' guarantee, and what
+    the fallback of :func:`action_mask` falls back to."""
+    steer_dev = np.where(_STEERS & (ms.dev_s * ms.dev_s0 >= 0.0), ms.dev_new, np.inf)  # no overshoot
+    best = steer_dev.argmin(1)
+    nearer = steer_dev[np.arange(len(best)), best] < ms.dev_now[:, 0] - 1e-9
+    return np.where(nearer, best, np.where(ms.v[:, 0] > 1e-3, _HARD_BRAKE, HOLD))
+
+
 def constraint_a(ms: MaskState) -> np.ndarray:
-    """(a) off-road: the whole predicted box stays on the drivable area, and it can still straighten out (the
-    straightened box fits, also ``ROAD_LOOKAHEAD`` m further along the road direction, where the drivable area may
-    narrow, e.g. past a junction's crossing road), so no legal action leads into a departure no later action can
-    avoid. Recovery: a box that already has a corner off the drivable area (only through the fallback of
-    :func:`action_mask`) may only take actions that reduce its off-road extent (summed corner distances; also, by at
-    most 2 cm, one whose extent is smaller after ``RECOVERY_STEPS`` steps of holding it: a turn back first swings the
-    rear corner out a little), or, if none does, those that leave it least off."""
+    """(a) off-road: the whole predicted box stays on the drivable area, and the backup manoeuvre from it (straighten
+    at full lock, then stop: :func:`backup_fits`) stays on it too, so no legal action leads into a departure no later
+    action can avoid (the backup's first action from a state (a) allowed is again allowed). Recovery: a box that
+    already has a corner off the drivable area (only through the fallback of :func:`action_mask`) may only take
+    actions that reduce its off-road extent (summed corner distances; also, by at most 2 cm, one whose extent is
+    smaller after ``RECOVERY_STEPS`` steps of holding it: a turn back first swings the rear corner out a little),
+    or, if none does, those that leave it least off."""
     b, road, dt = ms.boxes, ms.road, ms.step_length
-    px, py, qx, qy, ax, ay, dl, dw = (b[k] for k in ("px", "py", "qx", "qy", "ax", "ay", "dl", "dw"))
+    px, py, dl, dw = (b[k] for k in ("px", "py", "dl", "dw"))
     cc, cs = ms.cp, ms.sp  # cos, sin of the current headings
     dl0, dw0 = dl[:, 0], dw[:, 0]  # [L, 4]
     cx, cy = ms.x + dl0 * cc - dw0 * cs, ms.y + dl0 * cs + dw0 * cc  # the current box's corners
-    # one on-road test of every predicted, straightened and look-ahead corner [L, A, 12] and the 4 current corners
-    # (a corner on the road is exactly a corner 0 m off it, Road.off_road_distance)
-    qxa, qya = np.concatenate([px, qx, qx + ax], -1), np.concatenate([py, qy, qy + ay], -1)
+    # one on-road test of every predicted corner [L, A, 4] and the 4 current corners
     n = len(cx)
-    on = road.on_road(np.concatenate([qxa.reshape(n, -1), cx], -1), np.concatenate([qya.reshape(n, -1), cy], -1))
-    ok_a = on[:, :-4].reshape(qxa.shape).all(-1)
+    on = road.on_road(np.concatenate([px.reshape(n, -1), cx], -1), np.concatenate([py.reshape(n, -1), cy], -1))
+    ok_a = on[:, :-4].reshape(px.shape).all(-1) & backup_fits(ms)
     off_now = np.flatnonzero(~on[:, -4:].all(-1))
     if len(off_now):
         e0 = road.off_road_distance(cx[off_now], cy[off_now]).sum(-1)  # [k] the off-road extent now
@@ -198,13 +321,56 @@ def constraint_d(ms: MaskState) -> np.ndarray:
 
 
 def constraint_f(ms: MaskState) -> np.ndarray:
-    """(f) lateral safety: no heading towards a vehicle beside (now or soon, :func:`side_occupancy`) unless turning
-    away from it (beyond the paper)."""
-    side = side_occupancy(ms.world, len(ms.pose), ms.road_heading, ms.road.lane_width)  # [L, 2] (right, left)
+    """(f) lateral safety, beyond the paper. (1) No heading towards a vehicle beside (now or soon,
+    :func:`side_occupancy`) unless turning away from it; a deviation the steering levels cannot remove (below one
+    step of the smallest level) does not count. (2) Lateral bands (:attr:`MaskState.bands`: the box and the sideways
+    travel of the backup manoeuvre, :func:`backup_drift`): towards an AV beside, an AV's band may grow by at most half
+    of the free gap between their bands (both may, at once), towards another vehicle beside by the gap less
+    ``LATERAL_CLEARANCE``. The backup manoeuvre never grows a band, so it stays legal, and two AVs beside each other
+    never close the gap between their bands: an AV squeezed between the road edge and another AV has a legal action
+    that keeps off both."""
+    beside, lat = ms.beside
+    if not beside.any():
+        return np.ones((len(ms.pose), N_ACTIONS), dtype=bool)
+    side = np.zeros((len(ms.pose), 2), dtype=bool)  # (right, left)
+    side[: len(beside), 0], side[: len(beside), 1] = (beside & (lat < 0)).any(1), (beside & (lat > 0)).any(1)
     dev_s, dev_s0 = ms.dev_s, ms.dev_s0  # signed, left positive
-    right = (-dev_s > 1e-9) & (-dev_s >= -dev_s0 - 1e-9)
-    left = (dev_s > 1e-9) & (dev_s >= dev_s0 - 1e-9)
-    return ~((side[:, 0:1] & right) | (side[:, 1:2] & left))
+    # keeping a deviation the steering levels cannot remove (no steering, below one step of the smallest level) or
+    # standing still does not count as heading towards a vehicle
+    residual = ~_STEERS & (ms.dev_now <= ms.v * ms.step_length * _MIN_YAW_GAIN + 1e-9)
+    counts = (ms.vn > 1e-3) & ~residual
+    right = (-dev_s > 1e-9) & (-dev_s >= -dev_s0 - 1e-9) & counts
+    left = (dev_s > 1e-9) & (dev_s >= dev_s0 - 1e-9) & counts
+    ok = ~((side[:, 0:1] & right) | (side[:, 1:2] & left))
+    lim_lo, lim_hi = lateral_limits(ms)
+    bd = ms.bands
+    return ok & (bd["hi"] <= lim_hi + 1e-9) & (bd["lo"] >= lim_lo - 1e-9)
+
+
+def lateral_limits(ms: MaskState) -> tuple[np.ndarray, np.ndarray]:
+    """Constraint (f)'s band limits ``(lo, hi)``, each ``[L, 1]``: how far right / left each live AV's band may reach
+    after its action (``-inf`` / ``inf`` with nothing beside on that side)."""
+    w, na = ms.world.w, ms.world.n_live
+    L = len(ms.pose)
+    lim_lo, lim_hi = np.full((L, 1), -np.inf), np.full((L, 1), np.inf)
+    beside, lat = ms.beside
+    if not beside.any():
+        return lim_lo, lim_hi
+    rc, rs = ms.frame
+    bd = ms.bands
+    lo0, hi0 = bd["lo0"][:na, 0], bd["hi0"][:na, 0]
+    uj = -w[:, Kin.X] * rs + w[:, Kin.Y] * rc
+    ej = _half_extent(wrap(w[:, Kin.HEADING] - ms.road_heading), w[:, Kin.LENGTH], w[:, Kin.WIDTH])
+    lo_j, hi_j = uj - ej, uj + ej
+    lo_j[:na], hi_j[:na] = lo0, hi0  # the AVs' own bands
+    is_av = np.arange(len(w)) < na
+    # towards an AV beside: half the gap between the bands; towards another vehicle: the gap less the clearance
+    to_left = np.where(is_av[None], 0.5 * (hi0[:, None] + lo_j[None]), lo_j[None] - LATERAL_CLEARANCE)
+    to_right = np.where(is_av[None], 0.5 * (lo0[:, None] + hi_j[None]), hi_j[None] + LATERAL_CLEARANCE)
+    hi_lim = np.where(beside & (lat > 0), np.maximum(hi0[:, None], to_left), np.inf).min(1)
+    lo_lim = np.where(beside & (lat < 0), np.minimum(lo0[:, None], to_right), -np.inf).max(1)
+    lim_lo[:na, 0], lim_hi[:na, 0] = lo_lim, hi_lim
+    return lim_lo, lim_hi
 
 
 #: constraint letter -> function ``(MaskState) -> legal [L, 23]``
@@ -215,9 +381,11 @@ def action_mask(ms: MaskState, live: np.ndarray, n_av: int, constraints) -> np.n
     """The action mask ``[n_av, 23]``: the AND of the enabled constraints for the live AVs (rows ``live``), only
     :data:`~drs_torchrl.envs.actions.HOLD` for the others.
 
-    Where nothing satisfies the constraints: keep (a) if it alone allows something (the road before the other
-    constraints), else the actions whose predicted box, then straightened and look-ahead boxes, are least off the
-    road; among those, the ones that turn most towards the road direction.
+    From a state the masks allowed, the backup manoeuvre's first action (:func:`backup_action`) satisfies every
+    constraint, so the AND is never empty. Only from a state they did not allow (a placement, a vehicle pushed by
+    SUMO) can it be: then keep (a) and (f) together if they allow something, else (a) alone (the road before the
+    other constraints), else the actions whose predicted box, then straightened and look-ahead boxes, are least off
+    the road; among those, the ones that turn most towards the road direction.
     """
     mask = np.zeros((n_av, N_ACTIONS), dtype=bool)
     mask[:, HOLD] = True
@@ -234,6 +402,9 @@ def action_mask(ms: MaskState, live: np.ndarray, n_av: int, constraints) -> np.n
         cand = np.ones((len(rows), N_ACTIONS), dtype=bool)
         if "a" in parts:
             cand = parts["a"][rows].copy()
+            if "f" in parts:
+                both = cand & parts["f"][rows]
+                cand = np.where(both.any(1, keepdims=True), both, cand)
             empty = np.flatnonzero(~cand.any(1))
             if len(empty):
                 b, road = ms.boxes, ms.road
@@ -250,13 +421,10 @@ def action_mask(ms: MaskState, live: np.ndarray, n_av: int, constraints) -> np.n
     return mask
 
 
-def side_occupancy(world: World, n_rows: int, road_heading: float, lane_width: float) -> np.ndarray:
-    """Constraint (f): whether a vehicle is beside each of the first ``n_rows`` live AVs (or will be within
-    ``LATERAL_HORIZON`` s), per side ``[n_rows, 2]`` (right, left), in the road frame, from the ground truth."""
-    w, na = world.w, world.n_live
-    out = np.zeros((n_rows, 2), dtype=bool)
-    if not na or len(w) < 2:
-        return out
+def _beside(w: np.ndarray, na: int, road_heading: float, lane_width: float) -> tuple[np.ndarray, np.ndarray]:
+    """Which participants are beside each of the ``na`` live AVs ``[na, M]`` (now or within ``LATERAL_HORIZON`` s,
+    vehicles only, centres 0.25..1.5 lane widths to one side), and their lateral offsets ``[na, M]`` (road frame,
+    left positive)."""
     rh = road_heading
     cr, sr = math.cos(rh), math.sin(rh)
     x, y, ln = w[:, Kin.X], w[:, Kin.Y], w[:, Kin.LENGTH]
@@ -270,6 +438,17 @@ def side_occupancy(world: World, n_rows: int, road_heading: float, lane_width: f
     beside = ((closest < 0.5 * (ln[:na, None] + ln[None, :]) + LATERAL_MARGIN) & (alat >= 0.25 * lw) & (alat < 1.5 * lw)
               & (w[:, Kin.KIND] != NodeKind.PED)[None, :])
     beside[np.arange(na), np.arange(na)] = False
+    return beside, lat
+
+
+def side_occupancy(world: World, n_rows: int, road_heading: float, lane_width: float) -> np.ndarray:
+    """Constraint (f): whether a vehicle is beside each of the first ``n_rows`` live AVs (or will be within
+    ``LATERAL_HORIZON`` s), per side ``[n_rows, 2]`` (right, left), in the road frame, from the ground truth."""
+    w, na = world.w, world.n_live
+    out = np.zeros((n_rows, 2), dtype=bool)
+    if not na or len(w) < 2:
+        return out
+    beside, lat = _beside(w, na, road_heading, lane_width)
     out[:, 0] = (beside & (lat < 0)).any(1)
     out[:, 1] = (beside & (lat > 0)).any(1)
     return out

@@ -26,7 +26,12 @@ import numpy as np
 
 from drs_torchrl.envs._util import wrap
 
-__all__ = ["Road"]
+__all__ = ["Road", "RASTER_CELL", "RASTER_MARGIN"]
+
+#: cell size (m) of the raster behind :meth:`Road.box_fits` (its answers are conservative by at most this much)
+RASTER_CELL = 0.1
+#: the raster covers the drivable area up to this far (m) beside the AV road's lanes
+RASTER_MARGIN = 30.0
 
 
 class Road:
@@ -49,6 +54,7 @@ class Road:
         self._fast = (r[:, 0], r[:, 1], np.cos(r[:, 2]), np.sin(r[:, 2]), 0.5 * r[:, 3] + 1e-9, 0.5 * r[:, 4] + 1e-9)
         self.lane_y = np.asarray(lane_y)
         self.lane_width = float(lane_width)
+        self._rasters: dict = {}
 
     @classmethod
     def from_net(cls, net_file: str | pathlib.Path, av_edge: str, vclass: str = "passenger") -> "Road":
@@ -109,6 +115,80 @@ class Road:
         u = np.maximum(np.abs(dx * c + dy * s) - hl, 0.0)
         w = np.maximum(np.abs(dy * c - dx * s) - hw, 0.0)
         return np.sqrt(u * u + w * w).min(-1)
+
+    def box_fits(self, s_lo, s_hi, u_lo, u_hi, heading: float = 0.0) -> np.ndarray:
+        """Whether axis-aligned boxes of the road frame (``s`` along ``heading``, ``u`` to its left) lie wholly on the
+        drivable area (conservative by at most :data:`RASTER_CELL` m, exact at the outer edges of an AV road along x:
+        a raster of cells wholly inside a rectangle, summed once per heading, answers each box in O(1)). Boxes outside the raster (more than
+        :data:`RASTER_MARGIN` m beside the lanes of an AV road along x) do not fit.
+
+        Examples:
+            >>> import numpy as np
+            >>> road = Road(np.array([[50.0, 0.0, 0.0, 100.0, 6.4]]), lane_y=np.array([-1.6, 1.6]), lane_width=3.2)
+            >>> road.box_fits(np.array([10.0, 10.0]), np.array([30.0, 30.0]), np.array([-3.0, 2.0]),
+            ...               np.array([-1.0, 3.5])).tolist()  # the second box sticks out past y = 3.2
+            [True, False]
+        """
+        key = round(float(heading), 9)
+        ras = self._rasters.get(key)
+        if ras is None:
+            ras = self._rasters[key] = self._raster(float(heading))
+        sat, s0, u0, ns, nu = ras
+        h = RASTER_CELL
+        # a box touching a cell's edge does not reach into the next cell (as on_road's tolerance)
+        q = np.stack(np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (s_lo, s_hi, u_lo, u_hi))))
+        q = (q - np.array([s0, s0, u0, u0]).reshape((4,) + (1,) * (q.ndim - 1))) * (1.0 / h)
+        q += np.array([1e-6, -1e-6, 1e-6, -1e-6]).reshape((4,) + (1,) * (q.ndim - 2 + 1))
+        i0, i1, j0, j1 = np.floor(q).astype(np.int64)
+        inside = (i0 >= 0) & (j0 >= 0) & (i1 < ns) & (j1 < nu) & (i1 >= i0) & (j1 >= j0)
+        a0, a1 = np.minimum(np.maximum(i0, 0), ns - 1), np.minimum(np.maximum(i1, 0), ns - 1) + 1
+        b0, b1 = np.minimum(np.maximum(j0, 0), nu - 1), np.minimum(np.maximum(j1, 0), nu - 1) + 1
+        count = sat[a1, b1] - sat[a0, b1] - sat[a1, b0] + sat[a0, b0]
+        return inside & (count == (a1 - a0) * (b1 - b0))
+
+    def _raster(self, heading: float):
+        """The summed-area table of the drivable cells of the road frame at ``heading``: a cell counts when it lies
+        wholly inside one rectangle (for a rectangle along or across the frame, exactly; else its centre inside the
+        rectangle shrunk by the cell's circumradius). For a road along x the grid is aligned with the AV road's outer
+        lane edges, so that the answers are exact there."""
+        h, tol = RASTER_CELL, 1e-6
+        c, sn = math.cos(heading), math.sin(heading)
+        r = self.rects
+        rs, ru = r[:, 0] * c + r[:, 1] * sn, -r[:, 0] * sn + r[:, 1] * c
+        rel = r[:, 2] - heading
+        rc, rsn = np.cos(rel), np.sin(rel)
+        ext_s = 0.5 * (np.abs(rc) * r[:, 3] + np.abs(rsn) * r[:, 4])
+        ext_u = 0.5 * (np.abs(rsn) * r[:, 3] + np.abs(rc) * r[:, 4])
+        u_lo, u_hi = float((ru - ext_u).min()), float((ru + ext_u).max())
+        if abs(sn) < 1e-9 and len(self.lane_y):  # a road along x: lane_y are the lanes' offsets in its frame (x c)
+            lanes_u = self.lane_y * c
+            u_lo, u_hi = max(u_lo, float(lanes_u.min()) - RASTER_MARGIN), min(u_hi, float(lanes_u.max()) + RASTER_MARGIN)
+            edge = float(lanes_u.min()) - 0.5 * self.lane_width
+            u_lo = edge - h * math.ceil((edge - u_lo) / h - tol)
+        s0, u0 = float((rs - ext_s).min()) - h, u_lo - h
+        ns = int(math.ceil((float((rs + ext_s).max()) + h - s0) / h))
+        nu = max(int(math.ceil((u_hi + h - u0) / h)), 1)
+        grid = np.zeros((ns, nu), dtype=bool)
+        aligned = np.minimum(np.abs(rc), np.abs(rsn)) < 1e-9
+        for k in range(len(r)):
+            a0 = max(int((rs[k] - ext_s[k] - s0) / h), 0)
+            a1 = min(int((rs[k] + ext_s[k] - s0) / h) + 1, ns)
+            b0 = max(int((ru[k] - ext_u[k] - u0) / h), 0)
+            b1 = min(int((ru[k] + ext_u[k] - u0) / h) + 1, nu)
+            if a1 <= a0 or b1 <= b0:
+                continue
+            ds = (s0 + (np.arange(a0, a1) + 0.5) * h - rs[k])[:, None]
+            du = (u0 + (np.arange(b0, b1) + 0.5) * h - ru[k])[None, :]
+            if aligned[k]:  # the cell's extent inside the rectangle's
+                inside = (np.abs(ds) + 0.5 * h <= ext_s[k] + tol) & (np.abs(du) + 0.5 * h <= ext_u[k] + tol)
+            else:
+                along, across = ds * rc[k] + du * rsn[k], du * rc[k] - ds * rsn[k]
+                shrink = h / math.sqrt(2.0)
+                inside = (np.abs(along) <= 0.5 * r[k, 3] - shrink) & (np.abs(across) <= 0.5 * r[k, 4] - shrink)
+            grid[a0:a1, b0:b1] |= inside
+        sat = np.zeros((ns + 1, nu + 1), dtype=np.int32)
+        sat[1:, 1:] = grid.cumsum(0, dtype=np.int32).cumsum(1, dtype=np.int32)
+        return sat, s0, u0, ns, nu
 
     def lane_index(self, y) -> np.ndarray:
         """Driving-lane index (0 = rightmost) of the AV road nearest to ``y``."""
