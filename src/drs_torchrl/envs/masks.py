@@ -190,26 +190,29 @@ class MaskState:
 
     @cached_property
     def boxes(self) -> dict[str, np.ndarray]:
-        """Constraint (a)'s boxes: corners ``px, py [L, 23, 4]`` of the predicted box, ``qx, qy`` of it straightened
-        (turning back to the road direction at full lock), the look-ahead shift ``ax, ay`` and the corner offsets
+        """Constraint (a)'s boxes: corners ``px, py [L, 23, 4]`` of the predicted box and the corner offsets
         ``dl, dw [L, 1, 4]``."""
         c, sn = np.cos(self.pn)[..., None], np.sin(self.pn)[..., None]
         dl = _CORNERS[:, 0] * self.length[:, None, None]  # [L, 1, 4]
         dw = _CORNERS[:, 1] * self.width[:, None, None]
         px = self.xn[..., None] + dl * c - dw * sn  # [L, 23, 4]
         py = self.yn[..., None] + dl * sn + dw * c
-        # turning back to the road direction at full lock shifts the box by R (1 - cos dev) sideways and R sin|dev|
-        # forwards (R the turning radius at full lock), + one step of drift along the old heading per step of turning
-        # lag, and 5 cm
+        return {"px": px, "py": py, "dl": dl, "dw": dw}
+
+    def straightened(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Corners ``[k, 23, 8]`` of the predicted boxes of AV rows ``rows`` straightened (turning back to the road
+        direction at full lock shifts a box by ``R (1 - cos dev)`` sideways and ``R sin|dev|`` forwards, + one step
+        of drift for the turning lag, and 5 cm) and of those ``ROAD_LOOKAHEAD`` m further along the road (the
+        fallback's ranking)."""
         rh = self.road_heading
-        dev = self.dev_s[..., None]
+        dev = self.dev_s[rows][..., None]
         asin = np.abs(np.sin(dev))
-        side = (TURN_RADIUS * (1.0 - np.cos(dev)) + self.vdt[..., None] * asin + 0.05) * np.sign(dev)
+        side = (TURN_RADIUS * (1.0 - np.cos(dev)) + self.vdt[rows][..., None] * asin + 0.05) * np.sign(dev)
         fwd = TURN_RADIUS * asin
-        sx = fwd * math.cos(rh) - side * math.sin(rh)
-        sy = fwd * math.sin(rh) + side * math.cos(rh)
+        qx = self.boxes["px"][rows] + fwd * math.cos(rh) - side * math.sin(rh)
+        qy = self.boxes["py"][rows] + fwd * math.sin(rh) + side * math.cos(rh)
         ax, ay = ROAD_LOOKAHEAD * math.cos(rh), ROAD_LOOKAHEAD * math.sin(rh)
-        return {"px": px, "py": py, "qx": px + sx, "qy": py + sy, "ax": ax, "ay": ay, "dl": dl, "dw": dw}
+        return np.concatenate([qx, qx + ax], -1), np.concatenate([qy, qy + ay], -1)
 
 
 def backup_fits(ms: MaskState) -> np.ndarray:
@@ -244,13 +247,15 @@ def backup_fits(ms: MaskState) -> np.ndarray:
     # braking straight ahead at once (the low-speed backup): the box swept along the predicted heading
     far_s, far_u = sn + stop * np.cos(d), un + stop * np.sin(d)
     h0s, h0u = 0.5 * (ln[..., 0] * np.cos(ad) + wd[..., 0] * np.sin(ad)), _half_extent(d, ln[..., 0], wd[..., 0])
-    lo_s = np.concatenate([ps - hs, (s_f - 0.5 * ms.length[:, None])[..., None],
-                           (np.minimum(sn, far_s) - h0s)[..., None]], -1)
-    hi_s = np.concatenate([ps + hs, (s_end + 0.5 * ms.length[:, None])[..., None],
-                           (np.maximum(sn, far_s) + h0s)[..., None]], -1)
-    lo_u = np.concatenate([pu - hu, (u_f - hu_stop)[..., None], (np.minimum(un, far_u) - h0u)[..., None]], -1)
-    hi_u = np.concatenate([pu + hu, (u_f + hu_stop)[..., None], (np.maximum(un, far_u) + h0u)[..., None]], -1)
-    fits = ms.road.box_fits(lo_s, hi_s, lo_u, hi_u, ms.road_heading)
+    K = phi.shape[-1]
+    q = np.empty((4,) + phi.shape[:-1] + (K + 2,))  # (s_lo, s_hi, u_lo, u_hi) of every sampled box
+    q[0, ..., :K], q[1, ..., :K], q[2, ..., :K], q[3, ..., :K] = ps - hs, ps + hs, pu - hu, pu + hu
+    half_l = 0.5 * ms.length[:, None]
+    q[0, ..., K], q[1, ..., K] = s_f - half_l, s_end + half_l
+    q[2, ..., K], q[3, ..., K] = u_f - hu_stop, u_f + hu_stop
+    q[0, ..., K + 1], q[1, ..., K + 1] = np.minimum(sn, far_s) - h0s, np.maximum(sn, far_s) + h0s
+    q[2, ..., K + 1], q[3, ..., K + 1] = np.minimum(un, far_u) - h0u, np.maximum(un, far_u) + h0u
+    fits = ms.road.box_fits(*q, ms.road_heading)
     straighten = fits[..., :-1].all(-1)
     brake_now = fits[..., -1]
     return (v <= 1e-3) | straighten | brake_now
@@ -410,8 +415,7 @@ def action_mask(ms: MaskState, live: np.ndarray, n_av: int, constraints) -> np.n
                 b, road = ms.boxes, ms.road
                 r_ = rows[empty]
                 e_box = road.off_road_distance(b["px"][r_], b["py"][r_]).sum(-1)
-                e_ahead = road.off_road_distance(np.concatenate([b["qx"][r_], b["qx"][r_] + b["ax"]], -1),
-                                                 np.concatenate([b["qy"][r_], b["qy"][r_] + b["ay"]], -1)).sum(-1)
+                e_ahead = road.off_road_distance(*ms.straightened(r_)).sum(-1)
                 least = e_box <= e_box.min(1, keepdims=True) + 1e-9
                 e_ahead = np.where(least, e_ahead, np.inf)
                 cand[empty] = e_ahead <= e_ahead.min(1, keepdims=True) + 1e-9
