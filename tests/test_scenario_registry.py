@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import shutil
 import textwrap
 
 import numpy as np
@@ -13,10 +15,10 @@ import pytest
 
 from drs_torchrl.contract import Kin
 from drs_torchrl.envs.core import EVAL_SEEDS, SCENARIOS, MASCSSimulation
-from drs_torchrl.envs.road import Road
+from drs_torchrl.envs.road import Road, driving_lane_widths
 from drs_torchrl.envs.scenarios import (
-    CAR_LEN, SCENARIO_CLASSES, Placement, Scenario, ScenarioAPI, ScenarioSpec, Variant, eval_seeds, formation,
-    get_scenario, register_scenario, scenario_names, unregister_scenario,
+    CAR_LEN, SCENARIO_CLASSES, Placement, Scenario, ScenarioAPI, ScenarioSpec, Variant, check_lane_width, eval_seeds,
+    formation, get_scenario, register_scenario, scenario_names, unregister_scenario,
 )
 from drs_torchrl.sumo_nets import NETS_DIR
 from drs_torchrl.sumo_nets.build import SCENARIO_NETS, build_net
@@ -242,3 +244,126 @@ def test_unregister_gives_the_class_its_attributes_back(spec):
     assert "probe" not in SCENARIO_NETS and registry_state() == before
     with pytest.raises(KeyError):
         EVAL_SEEDS["probe"]
+
+
+def _width_error(name, declared, found, net_name):
+    """The start of check_lane_width's message, as a regex: both widths, the net, the fix."""
+    return (rf"scenario '{name}' declares lane_width={declared} m, but the driving lanes of its net {net_name} "
+            rf"\(AV-route edges \('AB',\), lanes open to passenger cars\) are {found} wide: the DCZ annotator .* "
+            rf"Fix: ")
+
+
+def test_a_lane_width_the_net_does_not_have_is_refused_at_registration(spec):
+    """straight2's net has 3.5 m lanes: a spec of that net declaring 3.2 m (what the annotator and the hazard events
+    would measure lanes in) is refused, the message naming both widths and the two fixes; nothing is registered."""
+
+    class Narrow(BrakingLead):
+        pass
+
+    before = registry_state()
+    wrong = dataclasses.replace(spec, name="narrow", scenario=Narrow, lane_width=3.2, eval_offset=940_000)
+    found = r"3\.5 m \(AB_0, AB_1\)"
+    with pytest.raises(ValueError, match=_width_error("narrow", r"3\.2", found, r"straight2\.net\.xml")
+                       + r'declare lane_width=3\.5 in its ScenarioSpec, or give those lanes width="3\.2" in the '
+                         r"net's sources and rebuild it \(python -m drs_torchrl\.sumo_nets\.build\)"):
+        register_scenario(wrong)
+    assert registry_state() == before and "narrow" not in scenario_names() and "spec" not in Narrow.__dict__
+    # the net's widths are written to 0.01 m: a declared 3.502 m is the net's 3.50 m
+    with registered_scenario(dataclasses.replace(wrong, lane_width=3.502)):
+        assert get_scenario("narrow").scenario is Narrow
+
+
+def test_a_net_built_after_registration_is_checked_when_a_simulation_loads_it(spec, tmp_path):
+    """A net that does not exist at registration (built later from its sources) is checked when a simulation loads
+    it, before SUMO starts; so is a simulation's own ``net_file=``."""
+
+    class Late(BrakingLead):
+        pass
+
+    late = dataclasses.replace(spec, name="late", scenario=Late, lane_width=3.2, eval_offset=950_000,
+                               net_file=tmp_path / "late.net.xml")
+    with registered_scenario(late):  # no net yet: nothing to check
+        shutil.copy(spec.net_file, late.net_file)  # "built": 3.5 m lanes
+        with pytest.raises(ValueError, match=_width_error("late", r"3\.2", r"3\.5 m \(AB_0, AB_1\)",
+                                                          r"late\.net\.xml")):
+            MASCSSimulation("late", n_av=2)
+    with pytest.raises(ValueError, match=_width_error("lveb", r"3\.2", r"3\.5 m \(AB_0, AB_1\)",
+                                                      r"straight2\.net\.xml")):
+        MASCSSimulation("lveb", n_av=2, net_file=spec.net_file)  # lveb's AV edge AB, in straight2's 3.5 m
+
+
+_NET = """<net>
+    <edge id=":A_0" function="internal"><lane id=":A_0_0" index="0" width="9.00"/></edge>
+    <edge id="AB" from="A" to="B">
+        <lane id="AB_0" index="0" allow="pedestrian" width="2.00"/>
+        <lane id="AB_1" index="1" disallow="pedestrian" width="{w1}"/>
+        <lane id="AB_2" index="2"/>
+        <lane id="AB_3" index="3" disallow="all" width="3.00"/>
+    </edge>
+    <edge id="S" from="B" to="C"><lane id="S_0" index="0" allow="pedestrian bicycle" width="2.00"/></edge>
+</net>
+"""
+
+
+def test_lane_widths_of_a_net_and_the_mixed_width_message(tmp_path):
+    """The driving lanes are those sumolib says allow passenger cars (no width: SUMO's 3.2 m); a net with driving
+    lanes of two widths gets the one-width fix; a rebuilt net is read again, not served from the cache."""
+    net = tmp_path / "mixed.net.xml"
+    net.write_text(_NET.format(w1="3.50"))
+    assert driving_lane_widths(net, ["AB"]) == {"AB_1": 3.5, "AB_2": 3.2}
+    with pytest.raises(ValueError, match=r"edge 'S' of the net .* has no lane that allows 'passenger'"):
+        driving_lane_widths(net, ["S"])
+    with pytest.raises(ValueError, match=r"edge ':A_0' is not in the net .*; its edges are \['AB', 'S'\]"):
+        driving_lane_widths(net, [":A_0"])
+    mixed = dataclasses.replace(get_scenario("lveb"), net_file=net)  # LVEB drives on edge AB
+    with pytest.raises(ValueError, match=_width_error("lveb", r"3\.2", r"3\.5 m \(AB_1\), 3\.2 m \(AB_2\)",
+                                                      r"mixed\.net\.xml")
+                       + r"give the AV route's driving lanes one width \(width=\"3\.2\" in the net's sources\)"):
+        check_lane_width(mixed)
+    st = net.stat()
+    net.write_text(_NET.format(w1="3.20"))  # rebuilt, same size: the new modification time reads it again
+    os.utime(net, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))
+    assert driving_lane_widths(net, ["AB"]) == {"AB_1": 3.2, "AB_2": 3.2}
+    check_lane_width(mixed)
+
+
+@pytest.mark.parametrize("name", ["lveb", "opi", "rpc", "ij"])
+def test_lane_widths_are_the_lanes_sumolib_reads(name):
+    """driving_lane_widths (standard-library XML, no sumolib import at registration) finds, on every plain edge of
+    the shipped nets, the lanes and widths sumolib's ``allows('passenger')`` finds (what Road.from_net uses)."""
+    import sumolib
+
+    path = get_scenario(name).net_file
+    edges = sumolib.net.readNet(str(path)).getEdges()
+    assert edges
+    for edge in edges:
+        want = {ln.getID(): ln.getWidth() for ln in edge.getLanes() if ln.allows("passenger")}
+        if want:
+            assert driving_lane_widths(path, [edge.getID()]) == want, edge.getID()
+        else:
+            with pytest.raises(ValueError, match="no lane that allows 'passenger'"):
+                driving_lane_widths(path, [edge.getID()])
+
+
+def test_ttc_mask_reads_the_road_of_its_parent_env(spec):
+    """LowTTCActionMask follows the env's scenario as the DCZ annotator does: on a road of heading 0.25 rad both
+    judge "ahead" along 0.25 (LowTTCActionMask used to stay at 0 on every env); an explicit value still wins."""
+    from drs_torchrl.envs import make_env
+    from drs_torchrl.transforms import DCZRiskAnnotator, LowTTCActionMask
+
+    class TiltedRoad(BrakingLead):
+        pass
+
+    tilted = dataclasses.replace(spec, name=NAME + "_tilted2", scenario=TiltedRoad, road_heading=0.25,
+                                 eval_offset=960_000)
+    with registered_scenario(tilted):
+        env = make_env(tilted.name, n_av=2, horizon=10, transforms=[
+            DCZRiskAnnotator(), LowTTCActionMask(1.2), LowTTCActionMask(1.2, road_heading=0.0)])
+        try:
+            ann, mask, explicit = env.transform[0], env.transform[1], env.transform[2]
+            assert ann.road_heading == mask.road_heading == 0.25 and explicit.road_heading == 0.0
+            assert mask._road_dir == pytest.approx((math.cos(0.25), math.sin(0.25)))
+            td = env.reset(seed=eval_seeds(tilted.name, 1)[0])
+            assert td["agents", "action_mask"].any(-1).all()
+        finally:
+            env.close()

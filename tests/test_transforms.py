@@ -338,21 +338,38 @@ def test_numpy_and_torch_backends_agree():
     assert (fast["risk"] > 0.1).any() and torch.isfinite(fast["pet"]).any() and fast["events"].any()
 
 
+def _random_traffic(seed=0, batch=64):
+    """``[batch, 2, 6]`` views of traffic along +x (headings within a few degrees of 0) and a random action mask."""
+    g = torch.Generator().manual_seed(seed)
+    kin = torch.zeros(batch, 2, 6, KIN_FEATURES)
+    kin[..., Kin.KIND] = torch.randint(0, 4, (batch, 2, 6), generator=g).float()
+    kin[..., 0, Kin.KIND] = NodeKind.AV
+    kin[..., Kin.X] = torch.rand(batch, 2, 6, generator=g) * 60 - 10
+    kin[..., Kin.Y] = torch.rand(batch, 2, 6, generator=g) * 6 - 3
+    kin[..., Kin.SPEED] = torch.rand(batch, 2, 6, generator=g) * 20
+    kin[..., Kin.HEADING] = torch.randn(batch, 2, 6, generator=g) * 0.1
+    kin[..., Kin.LENGTH], kin[..., Kin.WIDTH] = L, W
+    amask = torch.rand(batch, 2, N_ACTIONS, generator=g) < 0.6
+    amask[..., 0] = True
+    return kin, amask
+
+
+def _rotated(kin, theta):
+    """The same scene on a road of heading ``theta``: positions and headings turned by ``theta`` about the origin
+    (the road-frame columns, lateral offset and yaw rate, are unchanged)."""
+    out = kin.clone()
+    c, s = math.cos(theta), math.sin(theta)
+    x, y = kin[..., Kin.X], kin[..., Kin.Y]
+    out[..., Kin.X], out[..., Kin.Y] = c * x - s * y, s * x + c * y
+    out[..., Kin.HEADING] = kin[..., Kin.HEADING] + theta
+    return out
+
+
 def test_low_ttc_action_mask_alone_masks_as_the_annotator():
     """Constraint (e) as its own transform after a non-masking annotator = the annotator's own masking."""
     from drs_torchrl.transforms import LowTTCActionMask
 
-    g = torch.Generator().manual_seed(0)
-    kin = torch.zeros(64, 2, 6, KIN_FEATURES)
-    kin[..., Kin.KIND] = torch.randint(0, 4, (64, 2, 6), generator=g).float()
-    kin[..., 0, Kin.KIND] = NodeKind.AV
-    kin[..., Kin.X] = torch.rand(64, 2, 6, generator=g) * 60 - 10
-    kin[..., Kin.Y] = torch.rand(64, 2, 6, generator=g) * 6 - 3
-    kin[..., Kin.SPEED] = torch.rand(64, 2, 6, generator=g) * 20
-    kin[..., Kin.HEADING] = torch.randn(64, 2, 6, generator=g) * 0.1
-    kin[..., Kin.LENGTH], kin[..., Kin.WIDTH] = L, W
-    amask = torch.rand(64, 2, N_ACTIONS, generator=g) < 0.6
-    amask[..., 0] = True
+    kin, amask = _random_traffic()
     for front_only in (True, False):
         both = DCZRiskAnnotator(ttc_mask_threshold=1.5, mask_front_only=front_only, action_table=_table())
         ref = both(_td(kin.clone(), amask.clone()))["agents", "action_mask"]
@@ -364,6 +381,35 @@ def test_low_ttc_action_mask_alone_masks_as_the_annotator():
         assert torch.equal(alone(DCZRiskAnnotator()(td))["agents", "action_mask"], ref)
     with pytest.raises(ValueError, match="threshold"):
         LowTTCActionMask(0.0)
+
+
+def test_constraint_e_on_a_road_not_along_x_masks_as_on_the_unrotated_road():
+    """On a road of heading 2 rad (the scene of a road along +x, turned), LowTTCActionMask and the annotator's own
+    constraint (e) mask exactly as on the unrotated road once they are given the road's heading, and agree with each
+    other; judged along x (road heading 0, what LowTTCActionMask used to default to on any env) the mask differs."""
+    from drs_torchrl.transforms import LowTTCActionMask
+
+    theta = 2.0
+    kin, amask = _random_traffic(seed=1)
+    kin[..., Kin.LAT_OFFSET], kin[..., Kin.ON_ROAD] = kin[..., Kin.Y], 1.0  # the ego lane centred on y = 0
+    kin[..., Kin.ACCEL] = torch.linspace(-8.0, 1.0, kin[..., 0].numel()).reshape(kin.shape[:-1])  # some brake hard
+    turned = _rotated(kin, theta)
+    ref = LowTTCActionMask(1.5, action_table=_table())(_td(kin.clone(), amask.clone()))["agents", "action_mask"]
+    assert not torch.equal(ref, amask)  # the sample exercises the constraint
+    alone = LowTTCActionMask(1.5, road_heading=theta, action_table=_table())
+    assert torch.equal(alone(_td(turned.clone(), amask.clone()))["agents", "action_mask"], ref)
+    own = DCZRiskAnnotator(road_heading=theta, ttc_mask_threshold=1.5, action_table=_table())
+    out = own(_td(turned.clone(), amask.clone()))["agents"]
+    assert torch.equal(out["action_mask"], ref)
+    unrotated = DCZRiskAnnotator(ttc_mask_threshold=1.5, action_table=_table())(_td(kin.clone(), amask.clone()))
+    assert torch.equal(out["events"], unrotated["agents", "events"]) and unrotated["agents", "events"].any()
+    torch.testing.assert_close(out["risk"], unrotated["agents", "risk"])
+    along_x = LowTTCActionMask(1.5, road_heading=0.0, action_table=_table())
+    assert not torch.equal(along_x(_td(turned.clone(), amask.clone()))["agents", "action_mask"], ref)
+    # offline (no env to follow) both default to a road along +x
+    assert LowTTCActionMask().road_heading == DCZRiskAnnotator().road_heading == 0.0
+    with pytest.raises(ValueError, match=r"road_heading must be .* got 'north'"):
+        LowTTCActionMask(road_heading="north")
 
 
 def test_a_new_hazard_event_is_one_spec():

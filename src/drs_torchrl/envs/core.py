@@ -55,7 +55,7 @@ from drs_torchrl.envs.observation import (
 )
 from drs_torchrl.envs.road import Road
 from drs_torchrl.envs.scenarios import (  # noqa: F401 - SCENARIOS and the seeds are re-exported
-    EVAL_BASE, EVAL_SEEDS, SCENARIOS, Scenario, ScenarioAPI, eval_seeds, get_scenario, train_seed,
+    EVAL_BASE, EVAL_SEEDS, SCENARIOS, Scenario, ScenarioAPI, check_lane_width, eval_seeds, get_scenario, train_seed,
 )
 from drs_torchrl.envs.stepping import StepResult, repeat_action
 from drs_torchrl.envs.validation import as_action_array, check_choice, check_count, check_horizon, check_legal_actions
@@ -203,6 +203,7 @@ class MASCSSimulation:
                 f"net file {self.net_file} does not exist; rebuild the nets with "
                 "`python -m drs_torchrl.sumo_nets.build` or pass an existing net_file"
             )
+        check_lane_width(spec, self.net_file)  # a net built after registration, or a net_file= of its own
         self.n_av = int(n_av)
         self.agents: tuple[str, ...] = tuple(f"av_{i}" for i in range(self.n_av))
         self.constraints = tuple(constraints)

@@ -3,7 +3,8 @@
 The drivable area is a set of oriented rectangles, one per straight lane piece open to passenger cars (contiguous
 straight lanes of one edge merge into one rectangle; curved turning lanes inside junctions are left out: they bulge
 past the straight lanes, and an AV on them could be trapped where the exit lanes are narrower). Built once per
-net with ``sumolib`` (no SUMO process).
+net with ``sumolib`` (no SUMO process). :func:`driving_lane_widths` reads the widths of a route's driving lanes
+(what :func:`~drs_torchrl.envs.scenarios.register_scenario` checks a scenario's declared lane width against).
 
 Examples:
     >>> from drs_torchrl.envs.road import Road
@@ -19,14 +20,16 @@ Examples:
 
 from __future__ import annotations
 
+import functools
 import math
+import os
 import pathlib
 
 import numpy as np
 
 from drs_torchrl.envs._util import wrap
 
-__all__ = ["Road"]
+__all__ = ["Road", "driving_lane_widths"]
 
 
 class Road:
@@ -117,3 +120,58 @@ class Road:
     def lane_centre(self, lane) -> np.ndarray:
         """y of the centre of driving lane ``lane`` (clipped to the existing lanes)."""
         return self.lane_y[np.minimum(np.maximum(lane, 0), len(self.lane_y) - 1)]
+
+
+def driving_lane_widths(net_file: str | pathlib.Path, edges, vclass: str = "passenger") -> dict[str, float]:
+    """``{lane id: width (m)}`` of the lanes of ``edges`` that allow ``vclass`` (the driving lanes the env uses).
+
+    Reads the lanes' ``width``, ``allow`` and ``disallow`` attributes with the standard library's XML parser and
+    ``sumolib``'s rules (a lane without ``width`` is 3.2 m; ``disallow`` wins over ``allow``; neither allows
+    every class), so it finds the lanes :meth:`Road.from_net` finds without importing ``sumolib`` (about 75 ms).
+    Cached per net file (its path, size and modification time: a rebuilt net is read again), so checking a
+    scenario at registration costs one parse of its net per process (under 1 ms for the shipped nets).
+
+    Args:
+        net_file: a SUMO ``.net.xml``.
+        edges: edge ids (e.g. a scenario's ``av_edges``).
+        vclass: the vehicle class whose lanes count.
+
+    Raises:
+        FileNotFoundError: ``net_file`` does not exist.
+        ValueError: an edge is not in the net, or has no lane that allows ``vclass``.
+
+    Examples:
+        >>> from drs_torchrl.envs.road import driving_lane_widths
+        >>> from drs_torchrl.sumo_nets import net_path
+        >>> driving_lane_widths(net_path("rpc"), ["AB"])  # AB_0 is the parking strip (custom1 only)
+        {'AB_1': 3.2, 'AB_2': 3.2}
+    """
+    path = pathlib.Path(net_file).resolve()
+    st = os.stat(path)  # FileNotFoundError names the path
+    return dict(_lane_widths(str(path), st.st_size, st.st_mtime_ns, tuple(edges), vclass))
+
+
+def _allows(lane, vclass: str) -> bool:
+    """Whether a ``<lane>`` element allows ``vclass`` (the rule of ``sumolib.net.lane.get_allowed``)."""
+    allow, disallow = lane.get("allow"), lane.get("disallow")
+    if disallow is not None:
+        return disallow != "all" and vclass not in disallow.split()
+    return allow is None or vclass in allow.split()
+
+
+@functools.lru_cache(maxsize=64)
+def _lane_widths(path: str, size: int, mtime_ns: int, edges: tuple[str, ...], vclass: str):
+    from xml.etree import ElementTree
+
+    found = {e.get("id"): e for e in ElementTree.parse(path).getroot().iterfind("edge")
+             if e.get("function", "") == ""}  # the plain edges (no internal, crossing or walking-area ones)
+    out = []
+    for eid in edges:
+        if eid not in found:
+            raise ValueError(f"edge {eid!r} is not in the net {path}; its edges are {sorted(found)}")
+        lanes = [(ln.get("id"), float(ln.get("width", 3.2))) for ln in found[eid].iterfind("lane")
+                 if _allows(ln, vclass)]
+        if not lanes:
+            raise ValueError(f"edge {eid!r} of the net {path} has no lane that allows {vclass!r}")
+        out += lanes
+    return tuple(out)

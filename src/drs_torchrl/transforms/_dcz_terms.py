@@ -240,6 +240,12 @@ def resolve_terms(ttc: TTCTerm | None, pet: PETTerm | None, flat: Mapping[str, A
     return out["ttc"], out["pet"], parts["events"]
 
 
+def attached_env(transform: Any) -> Any:
+    """The container ``transform`` is attached to (its env or a ``Compose`` inside one), else None."""
+    ref = transform.__dict__.get("_container")
+    return ref() if ref is not None else None
+
+
 def road_of_env(env: Any) -> tuple[float, float] | None:
     """``(lane_width, road_heading)`` of the registered scenario a MASCS env runs, else None.
 

@@ -32,6 +32,7 @@ from drs_torchrl.transforms._dcz_terms import (
     FROM_ENV,
     TERM_ARGUMENTS,
     HazardEvent,
+    attached_env,
     check_action_mask,
     check_kinematics,
     PETTerm,
@@ -261,10 +262,7 @@ class DCZRiskAnnotator(Transform):
         """
         unset_w, unset_h = self._lane_width_arg == FROM_ENV, self._road_heading_arg == FROM_ENV
         if unset_w or unset_h:
-            if env is None:
-                ref = self.__dict__.get("_container")
-                env = ref() if ref is not None else None
-            road = road_of_env(env)
+            road = road_of_env(attached_env(self) if env is None else env)
             if road is not None:
                 self._road_from_env = True
                 width = road[0] if unset_w else self.lane_width

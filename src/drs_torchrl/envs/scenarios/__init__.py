@@ -33,8 +33,8 @@ from drs_torchrl.envs.scenarios.base import (
     CAR_LEN, Placement, Scenario, ScenarioAPI, Variant, add_parked, formation, parked_row, rear_bvs, two_lane_traffic,
 )
 from drs_torchrl.envs.scenarios.registry import (
-    EVAL_BASE, EVAL_RANGE, ScenarioSpec, _LiveMapping, _Names, eval_seeds, get_scenario, register_scenario, scenario_names,
-    shipped_net, train_seed, unregister_scenario,
+    EVAL_BASE, EVAL_RANGE, ScenarioSpec, _LiveMapping, _Names, check_lane_width, eval_seeds, get_scenario,
+    register_scenario, scenario_names, shipped_net, train_seed, unregister_scenario,
 )
 from drs_torchrl.envs.scenarios.lveb import LVEB, LVEBVariant  # noqa: E402 - registration order = index order
 from drs_torchrl.envs.scenarios.opi import OPI, OPIVariant
@@ -45,7 +45,7 @@ from drs_torchrl.sumo_nets import NETS_DIR
 __all__ = [
     "Scenario", "LVEB", "OPI", "RPC", "IJ", "SCENARIO_CLASSES", "NETS_DIR", "PRESETS", "SCENARIOS", "EVAL_SEEDS",
     "ScenarioSpec", "register_scenario", "unregister_scenario", "get_scenario", "scenario_names", "shipped_net",
-    "eval_seeds", "train_seed", "EVAL_BASE", "EVAL_RANGE", "ScenarioAPI", "Variant", "Placement", "LVEBVariant",
+    "check_lane_width", "eval_seeds", "train_seed", "EVAL_BASE", "EVAL_RANGE", "ScenarioAPI", "Variant", "Placement", "LVEBVariant",
     "OPIVariant", "RPCVariant", "IJVariant", "CAR_LEN", "formation", "rear_bvs", "two_lane_traffic", "parked_row",
     "add_parked",
 ]

@@ -31,13 +31,15 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "ScenarioSpec", "register_scenario", "unregister_scenario", "get_scenario", "scenario_names", "shipped_net",
-    "eval_seeds", "train_seed", "EVAL_BASE", "EVAL_RANGE",
+    "check_lane_width", "eval_seeds", "train_seed", "EVAL_BASE", "EVAL_RANGE",
 ]
 
 #: evaluation seeds start here; training seeds are below
 EVAL_BASE = 1_000_000
 #: evaluation seeds per scenario (``eval_offset`` values must be this far apart)
 EVAL_RANGE = 10_000
+#: how far (m) a declared lane width may be from the net's (netconvert writes widths to 0.01 m)
+LANE_WIDTH_TOL = 0.005
 
 
 @dataclass(frozen=True)
@@ -49,7 +51,9 @@ class ScenarioSpec:
         scenario: the :class:`~.base.Scenario` subclass (sampling, insertion, triggers).
         net_file: the built SUMO ``.net.xml``.
         additional_files: SUMO additionals (vehicle/person types, routes) loaded with the net.
-        lane_width: width (m) of the AV road's lanes (what the net has; the DCZ annotator and recipes read it).
+        lane_width: width (m) of the AV road's lanes: the DCZ annotator, its hazard events and the recipes read it;
+            it must be the width of the driving lanes of ``net_file`` (what the env drives in), which
+            :func:`register_scenario` checks (:func:`check_lane_width`).
         horizon: default episode length (simulation steps).
         eval_offset: the evaluation seeds are ``EVAL_BASE + eval_offset + k``; a multiple of ``EVAL_RANGE``,
             unique per scenario.
@@ -127,13 +131,70 @@ def shipped_net(name: str, netconvert_options: tuple[str, ...] = ()) -> dict[str
                 netconvert_options=tuple(netconvert_options))
 
 
+def check_lane_width(spec: ScenarioSpec, net_file: str | pathlib.Path | None = None) -> None:
+    """Check that the lane width ``spec`` declares is the width of its net's driving lanes.
+
+    The declared ``spec.lane_width`` is what the DCZ annotator and its hazard events measure lanes in; the env (its
+    road, masks and observations, :meth:`~drs_torchrl.envs.road.Road.from_net`) reads the net's. The driving
+    lanes are the lanes of the scenario's AV route (``spec.scenario.av_edges``) open to passenger cars (a
+    parking strip or sidewalk does not count); every one must be ``spec.lane_width`` wide (to 0.01 m).
+    :func:`register_scenario` calls this when the net is built; a simulation calls it when it loads its net.
+
+    Args:
+        spec: the scenario.
+        net_file: the net to check (default ``spec.net_file``; ``MASCSSimulation(net_file=...)`` passes its own).
+
+    Raises:
+        ValueError: a driving lane of another width (the message names both widths and the fix), or an AV-route
+            edge missing from the net.
+        FileNotFoundError: the net does not exist.
+
+    Examples:
+        >>> import dataclasses
+        >>> from drs_torchrl.envs.scenarios import check_lane_width, get_scenario
+        >>> check_lane_width(get_scenario("rpc"))  # 3.2 m declared, 3.2 m lanes: silent
+        >>> check_lane_width(dataclasses.replace(get_scenario("rpc"), lane_width=3.5))  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        ...
+        ValueError: scenario 'rpc' declares lane_width=3.5 m, but the driving lanes of its net rpc.net.xml ...
+    """
+    from drs_torchrl.envs.road import driving_lane_widths  # the road module needs sumolib only when called
+
+    net = pathlib.Path(net_file) if net_file is not None else spec.net_file
+    widths = driving_lane_widths(net, spec.scenario.av_edges)
+    if all(abs(w - spec.lane_width) <= LANE_WIDTH_TOL for w in widths.values()):
+        return
+    by_width: dict[float, list[str]] = {}
+    for lane, w in widths.items():
+        by_width.setdefault(w, []).append(lane)
+    found = ", ".join(f"{w:g} m ({', '.join(lanes)})" for w, lanes in by_width.items())
+    if len(by_width) == 1:
+        (w,) = by_width
+        fix = (f"declare lane_width={w:g} in its ScenarioSpec, or give those lanes width=\"{spec.lane_width:g}\" in "
+               f"the net's sources and rebuild it (python -m drs_torchrl.sumo_nets.build)")
+    else:
+        fix = (f"give the AV route's driving lanes one width (width=\"{spec.lane_width:g}\" in the net's sources) "
+               f"and rebuild the net (python -m drs_torchrl.sumo_nets.build)")
+    raise ValueError(
+        f"scenario {spec.name!r} declares lane_width={spec.lane_width:g} m, but the driving lanes of its net "
+        f"{net.name} (AV-route edges {tuple(spec.scenario.av_edges)}, lanes open to passenger cars) are {found} "
+        f"wide: the DCZ annotator and its hazard events would measure lanes in {spec.lane_width:g} m while the env "
+        f"drives in the net's. Fix: {fix}. (net: {net})")
+
+
 def register_scenario(spec: ScenarioSpec, *, replace: bool = False) -> ScenarioSpec:
     """Register ``spec`` (and bind it to its class: ``cls.spec``, and ``cls.name``, ``cls.horizon``,
     ``cls.road_heading``, ``cls.defaults`` from the spec); returns it. :func:`unregister_scenario` undoes both.
 
+    The declared ``lane_width`` is checked against the driving lanes of ``net_file`` (:func:`check_lane_width`;
+    one parse of each net per process, about 1 ms for the shipped nets, plus ``sumolib``'s import the first time).
+    A net that is not built yet (e.g. one :func:`drs_torchrl.sumo_nets.build.build_net` builds from
+    ``net_sources`` after registration) is checked when a simulation loads it.
+
     Raises:
         ValueError: the name is taken by a different spec (unless ``replace``), the evaluation seeds overlap
-            another scenario's, or the class is already bound to another registered scenario.
+            another scenario's, the class is already bound to another registered scenario, or the declared lane
+            width is not the net's (the message names both and the fix).
 
     Examples:
         >>> from drs_torchrl.envs.scenarios import get_scenario, register_scenario
@@ -146,6 +207,8 @@ def register_scenario(spec: ScenarioSpec, *, replace: bool = False) -> ScenarioS
     clash = [s.name for s in _REGISTRY.values() if s.name != spec.name and s.eval_offset == spec.eval_offset]
     if clash:
         raise ValueError(f"eval_offset {spec.eval_offset} of {spec.name!r} is taken by {clash[0]!r}")
+    if spec.net_file.is_file():
+        check_lane_width(spec)
     cls = spec.scenario
     bound = cls.__dict__.get("spec")
     if bound is not None and bound.name != spec.name and bound.name in _REGISTRY:
