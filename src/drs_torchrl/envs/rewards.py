@@ -11,16 +11,22 @@ Task reward (per AV and step)::
 
 with ``A_LON_REF`` 2.40 m/s^2 when accelerating and 4.05 m/s^2 when braking and ``A_LAT_REF`` = 4.89 m/s^2 (nuPlan
 comfort bounds). That is the paper's task reward (``kind="paper"``). The kit's default (``kind="kit"``, beyond the
-paper) is built so that every crash-free way through a hazard out-earns every crashing one (tested on 50 variants
-per scenario, ``tests/test_reward_ranking.py``)::
+paper) is built so that every crash-free way through a hazard out-earns every crashing one while a crash still
+costs more the harder it is (checked on 50 variants per scenario by ``benchmarks/reward_ranking.py``, docs/results.md,
+and on 4 per scenario in the suite, ``tests/test_reward_ranking.py``)::
 
     R_task = -C_KIT (scaled by the impact severity with floor KIT_SEVERITY_FLOOR)     on a collision
            = W_VEL * r_vel + W_DIST * r_head + W_COMF * r_comf + W_LANE * r_lane  otherwise
     r_head = -clip(1 - (d / v) / T_HEADWAY, 0, 1)     time headway d / v: a car at standstill pays nothing
     r_lane = -min(|y - y_lane| / (w_lane / 2) + |psi - psi_road| / HEADING_REF, 1)   lane keeping
 
-The paper's ``r_dist`` charges a car standing 2-5 m behind a stopped leader 0.5-1.5 per 0.1 s, so a gentle brake
-that ends in a soft crash out-earned a full stop; and nothing in it charged weaving across the lanes. Safety reward::
+The paper's ``r_dist`` charges a car standing 2-5 m behind a stopped leader 0.5-1.5 per 0.1 s. With the paper's
+flat ``-C0`` a full stop still out-earns a crash on the suite's 4 LVEB variants (and on 48 of the benchmark's 50
+AV-variants), but a crash costs the same at any impact speed, so braking that only softens a crash earns nothing;
+with the penalty scaled by the impact severity (``crash_penalty="severity"``, as low as 0.25 x C0), a gentle brake
+that ends in a soft crash out-earned a full stop. The kit reward keeps the severity scaling and the ranking: the
+headway term charges nothing at a standstill and every crash costs at least ``C_KIT * KIT_SEVERITY_FLOOR`` = 200.
+Nothing in the paper's terms charged weaving across the lanes (the kit's ``r_lane`` does). Safety reward::
 
     R_safe  = R_task + W_AVOID * R_avoid    (lveb, opi, rpc)
     R_safe  = R_task + W_BRAKE * R_brake    (ij)
@@ -32,11 +38,12 @@ All terms refer to the state in which the action was chosen. For ``R_avoid`` the
 participant: the nearest one ahead whose box overlaps the AV's corridor (lateral offset below the half widths plus
 0.5 m) within ``D_MAX``; ``d`` is the bumper gap, ``v_f`` its speed along the AV's heading; without one the term is
 0. For ``R_brake`` it is the participant with the smallest swept-box TTC (the shared
-:func:`drs_torchrl.geometry.swept_box_ttc`) if that TTC is below ``TTC_HORIZON``, else the term is 0. Signs: the paper writes ``min(|delta| / delta0, 1)`` and
-``min(|a| / a0, 1)``, which would also pay for steering *towards* an obstacle or *accelerating* at it.
-Here ``delta_away`` is the steering angle signed positive away from the obstacle's side (either side counts when it
-is dead ahead, ``|lat| < 0.25 m``), so steering towards it is penalised, and only braking (``a < 0``) earns the
-braking reward. ``max(v - v_f, 0)`` is the closing speed, so the term vanishes once the AV is no longer closing in.
+:func:`drs_torchrl.geometry.swept_box_ttc`) if that TTC is below ``TTC_HORIZON``, else the term is 0. Signs: the
+paper writes ``min(|delta| / delta0, 1)`` and ``min(|a| / a0, 1)``, which would also pay for steering *towards* an
+obstacle or *accelerating* at it. Here ``delta_away`` is the steering angle signed positive away from the obstacle's
+side (either side counts when it is dead ahead, ``|lat| < 0.25 m``), so steering towards it is penalised, and only
+braking (``a < 0``) earns the braking reward. ``max(v - v_f, 0)`` is the closing speed, so the term vanishes once
+the AV is no longer closing in.
 
 Examples:
     >>> import numpy as np
@@ -56,7 +63,8 @@ from drs_torchrl.envs._util import clip as _clip
 
 __all__ = [
     "C0", "W_VEL", "W_DIST", "W_COMF", "D_MAX", "R_DIST_MAX", "A_LON_REF_ACC", "A_LON_REF_BRAKE", "A_LAT_REF",
-    "SEVERITY_FLOOR", "V_IMPACT", "collision_severity", "W_AVOID", "W_BRAKE", "LAMBDA", "DELTA0", "A0", "EPS", "TTC_HORIZON", "SAFETY_KINDS", "task_terms", "task_reward", "avoid_reward", "brake_reward",
+    "SEVERITY_FLOOR", "V_IMPACT", "collision_severity", "W_AVOID", "W_BRAKE", "LAMBDA", "DELTA0", "A0", "EPS",
+    "TTC_HORIZON", "SAFETY_KINDS", "task_terms", "task_reward", "avoid_reward", "brake_reward",
     "safety_reward", "REWARD_KINDS", "C_KIT", "KIT_SEVERITY_FLOOR", "T_HEADWAY", "W_LANE", "HEADING_REF",
 ]
 

@@ -4,8 +4,9 @@ On each scenario variant, a set of fixed policies plays the same episode: keep s
 -1 .. -5 m/s^2 from the hazard onset held to a standstill, the scripted :class:`~drs_torchrl.envs.reference.
 LookAheadDriver` (planning for the env's decision step) and SUMO's own driver (``av_driver="sumo"``). For every AV
 the discounted task return from the onset is computed; the reward *ranks* the variant for that AV when every
-crash-free policy earns more than every crashing one. A reward that fails this (the paper's: a gentle brake that
-ends in a soft crash out-earned a full stop) teaches a learner to crash softly.
+crash-free policy earns more than every crashing one. A reward that fails this (the paper's task terms with the
+env's severity-scaled crash penalty: a gentle brake that ends in a soft crash out-earned a full stop) teaches a
+learner to crash softly.
 
 The hazard onset is the first decision at which any AV's :class:`~drs_torchrl.transforms.DCZRiskAnnotator`
 hazard event holds (lead emergency braking, pedestrian on the carriageway, cut-in), so the check needs no

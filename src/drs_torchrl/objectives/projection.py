@@ -4,16 +4,17 @@ After every optimiser step the task parameters are projected onto the ball ``||t
 parameters onto ``||phi|| <= rho * C`` (``rho = 0.27`` in the paper), each as one flat vector:
 ``theta <- theta * min(1, C / ||theta||)``, ``phi <- phi * min(1, rho C / ||phi||)``.
 
-Default ``C`` (:data:`DEFAULT_MAX_NORM` = 12.0): measured on the default-sized networks of
-:mod:`drs_torchrl.modules` (PyTorch default init), the task actor starts at ``||theta|| ~= 10.8`` (seeds 0-2: 10.78,
-10.79, 10.75) and the safety actor (27 % of the parameters) at ``||phi|| ~= 7.5``. With ``C = 12`` the task bound
-sits about 11 % above the initial norm, so it becomes active once training has grown the weights by that much
-(see docs/learner.md for the measured growth), while the safety bound ``0.27 * 12 = 3.24`` is active from the first
-step: it keeps the safety model "weak" in norm as the paper intends, but so weak that it stays near uniform (the
-measured failure of docs/results.md). :meth:`ParameterNormProjection.from_initial_norms` derives ``C`` from the
-initial norms instead, so neither bound is active at initialisation; the recipes use it unless
-``projection.max_norm`` is given. Networks of other sizes need their own ``C``: :meth:`ParameterNormProjection.norms`
-measures the current norms.
+Default ``C`` (:data:`DEFAULT_MAX_NORM` = 12.0, what ``+preset=paper`` fixes): measured on the default-sized
+networks of :mod:`drs_torchrl.modules` with the paper's plain GCN (``ego_skip=0``, as that preset builds them;
+PyTorch default init), the task actor starts at ``||theta|| ~= 10.8`` (seeds 0-2: 10.78, 10.79, 10.75) and the
+safety actor (27 % of the parameters) at ``||phi|| ~= 7.5`` (with the default ``ego_skip=64``: 11.7-11.8 and 8.4).
+With ``C = 12`` the task bound sits about 11 % above the plain GCN's initial norm, so it becomes active once training
+has grown the weights by that much (see docs/learner.md for the measured growth), while the safety bound
+``0.27 * 12 = 3.24`` is active from the first step: it keeps the safety model "weak" in norm as the paper intends,
+but so weak that it stays near uniform (the measured failure of docs/results.md).
+:meth:`ParameterNormProjection.from_initial_norms` derives ``C`` from the initial norms instead, so neither bound is
+active at initialisation; the recipes use it unless ``projection.max_norm`` is given. Networks of other sizes need
+their own ``C``: :meth:`ParameterNormProjection.norms` measures the current norms.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from torch import Tensor, nn
 
 __all__ = ["ParameterNormProjection", "DEFAULT_MAX_NORM", "DEFAULT_NORM_RATIO", "DEFAULT_HEADROOM"]
 
-#: Default ``C`` for the default-sized task actor (initial norm ~10.8); see the module docstring.
+#: Default ``C`` for the default-sized task actor with the plain GCN (initial norm ~10.8); see the module docstring.
 DEFAULT_MAX_NORM = 12.0
 #: The paper's safety/task norm ratio ``rho``.
 DEFAULT_NORM_RATIO = 0.27
