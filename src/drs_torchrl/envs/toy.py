@@ -32,7 +32,10 @@ from drs_torchrl.contract import AGENT_GROUP, INFO_FIELDS, KIN_FEATURES, N_ACTIO
 from drs_torchrl.envs._faces import INFO_DTYPES
 from drs_torchrl.envs.actions import ACTION_TABLE
 
-__all__ = ["BrakeOrCrashEnv", "evaluate_episodes"]
+__all__ = ["BrakeOrCrashEnv", "REWARD_MODES", "evaluate_episodes"]
+
+#: the toy's reward modes (:class:`BrakeOrCrashEnv`'s ``reward_mode``)
+REWARD_MODES = ("task_plus_safety", "safety_only")
 
 _LANE_WIDTH = 3.2
 _LENGTH, _WIDTH = 4.5, 1.8
@@ -56,9 +59,18 @@ class BrakeOrCrashEnv(EnvBase):
     ``U(margin)`` m added to the full-braking stopping distance when the obstacle is placed. Kinematics per step
     (``dt`` s): ``v <- clip(v + a dt, 0, v_max)``, ``x <- x + v dt``.
 
-    Rewards per alive AV and step: task ``speed_reward * v / v_max``, ``+ arrival_bonus`` on reaching the goal,
-    ``- crash_penalty * (0.2 + 0.8 v / v_max)`` on hitting the obstacle at speed ``v`` (terminated); safety = task
-    ``- 0.2 * speed_reward / 0.02`` while the AV can no longer stop before a present obstacle. An AV ends when it crashes or arrives (terminated) or at ``horizon`` (truncated).
+    Rewards per alive AV and step depend on ``reward_mode``:
+
+    * ``"task_plus_safety"`` (default): task ``speed_reward * v / v_max``, ``+ arrival_bonus`` on reaching the goal,
+      ``- crash_penalty * (0.2 + 0.8 v / v_max)`` on hitting the obstacle at speed ``v`` (terminated); safety = task
+      ``- 10 * speed_reward`` while the AV can no longer stop before a present obstacle. The task reward alone
+      teaches braking here (a crash costs task reward too).
+    * ``"safety_only"``: the task reward is 0 at every step (no signal about anything, braking included); the safety
+      reward is ``brake_reward`` for each step at which the AV commands the hardest brake (``-a_max``, legal whenever
+      the AV moves) while its obstacle is present, 0 for any other action, and ``- crash_penalty * (0.2 + 0.8 v /
+      v_max)`` on a crash. Only the safety stream can learn to brake (``tests/test_safety_head_ladder.py``).
+
+    An AV ends when it crashes or arrives (terminated) or at ``horizon`` (truncated).
 
     :meth:`oracle_action` is a policy that solves every episode (drive at ``v_max``, brake at ``-a_max`` once an
     obstacle is visible, go on when it has cleared); ``info["collided"]`` and ``info["arrived"]`` score a policy.
@@ -74,9 +86,11 @@ class BrakeOrCrashEnv(EnvBase):
         hazard_duration: steps an obstacle stays.
         margin: ``(low, high)`` extra distance (m) beyond the stopping distance at which an obstacle appears.
         speed_reward: task reward per step at ``v_max`` (brisk driving).
-        crash_penalty: task penalty of a crash at ``v_max``; a crash at speed ``v`` costs
-            ``crash_penalty * (0.2 + 0.8 v / v_max)``.
+        crash_penalty: penalty of a crash at ``v_max`` (task and safety reward; only the safety reward under
+            ``"safety_only"``); a crash at speed ``v`` costs ``crash_penalty * (0.2 + 0.8 v / v_max)``.
         arrival_bonus: task reward on reaching the goal.
+        reward_mode: ``"task_plus_safety"`` or ``"safety_only"`` (see above).
+        brake_reward: ``"safety_only"``: safety reward of a step of the hardest brake while the obstacle is present.
         seed: seed of the episode generator.
         device: device of the tensors.
 
@@ -93,6 +107,14 @@ class BrakeOrCrashEnv(EnvBase):
         >>> td = env.rollout(200, MaskedRandomPolicy(seed=0), break_when_any_done=False)
         >>> td["agents", "observation", "nodes"].shape, td["agents", "action_mask"].shape
         (torch.Size([4, 200, 2, 4, 24]), torch.Size([4, 200, 2, 23]))
+
+        In ``"safety_only"`` mode the task reward is 0; the safety reward pays the hardest brake at the obstacle:
+
+        >>> env = BrakeOrCrashEnv(n_envs=4, n_agents=2, reward_mode="safety_only", seed=0)
+        >>> td = env.rollout(200, env.oracle_action, break_when_any_done=False)
+        >>> r, r_safe = td["next", "agents", "reward"], td["next", "agents", "safety_reward"]
+        >>> float(r.abs().max()), round(float(r_safe.max()), 4), float(r_safe.min())  # the oracle never crashes
+        (0.0, 1.0, 0.0)
     """
 
     batch_locked = True
@@ -112,6 +134,8 @@ class BrakeOrCrashEnv(EnvBase):
         speed_reward: float = 0.05,
         crash_penalty: float = 3.0,
         arrival_bonus: float = 1.0,
+        reward_mode: str = "task_plus_safety",
+        brake_reward: float = 1.0,
         seed: int | None = None,
         device: torch.device | str = "cpu",
     ) -> None:
@@ -119,6 +143,8 @@ class BrakeOrCrashEnv(EnvBase):
             raise ValueError(f"need n_envs, n_agents, horizon >= 1, got {n_envs}, {n_agents}, {horizon}")
         if not (0 <= hazard_steps[0] <= hazard_steps[1]) or not (0 <= margin[0] <= margin[1]):
             raise ValueError(f"hazard_steps and margin must be ordered non-negative ranges, got {hazard_steps}, {margin}")
+        if reward_mode not in REWARD_MODES:
+            raise ValueError(f"reward_mode must be one of {REWARD_MODES}, got {reward_mode!r}")
         super().__init__(device=device, batch_size=torch.Size([n_envs]))
         self.n_envs, self.n_agents, self.horizon = int(n_envs), int(n_agents), int(horizon)
         self.n_nodes = 2 * self.n_agents  # ego, other AVs, then one obstacle slot per AV (own lane first)
@@ -128,12 +154,14 @@ class BrakeOrCrashEnv(EnvBase):
         self.margin = (float(margin[0]), float(margin[1]))
         self.speed_reward, self.crash_penalty, self.arrival_bonus = float(speed_reward), float(crash_penalty), float(
             arrival_bonus)
+        self.reward_mode, self.brake_reward = reward_mode, float(brake_reward)
         table = torch.tensor(ACTION_TABLE.tolist(), dtype=torch.float32)
         self.accel_table = table[:, 0].to(self.device)
         self.a_max = float(self.accel_table.max())
         self._steer = (table[:, 1] != 0).to(self.device)
         self._accel = (table[:, 0] > 0).to(self.device)
         self._brake = (table[:, 0] < 0).to(self.device)
+        self._hardest_brake = int(torch.argmin(table[:, 0]))  # -a_max, no steering
         self._hold = ((table[:, 0] == 0) & (table[:, 1] == 0)).to(self.device)
         self._gen = torch.Generator(device="cpu")
         self._gen.manual_seed(0 if seed is None else int(seed))
@@ -274,7 +302,8 @@ class BrakeOrCrashEnv(EnvBase):
         s["t"] = s["t"] + 1
         t = s["t"].expand_as(x)
         # crash: overlap with the obstacle present at the start of the step
-        crashed = alive & s["hazard_on"] & (s["hazard_x"] - x < _LENGTH)
+        hazard_was_on = s["hazard_on"]
+        crashed = alive & hazard_was_on & (s["hazard_x"] - x < _LENGTH)
         arrived = alive & ~crashed & (x >= s["goal"])
         # obstacles clear, then appear (just beyond the full-braking stopping distance)
         s["hazard_on"] = s["hazard_on"] & (t < s["t_clear"])
@@ -286,11 +315,16 @@ class BrakeOrCrashEnv(EnvBase):
         truncated = alive & ~terminated & (t >= self.horizon)
         gap = s["hazard_x"] - x - _LENGTH
         cannot_stop = alive & ~terminated & s["hazard_on"] & (gap < self.stopping_distance(v))
-        reward = torch.where(alive, self.speed_reward * v / self.v_max, 0.0)
         # crash severity grows with the impact speed, so that every bit of braking pays, even before a full stop
-        severity = 0.2 + 0.8 * v / self.v_max
-        reward = reward + self.arrival_bonus * arrived - self.crash_penalty * severity * crashed
-        safety = reward - 10.0 * self.speed_reward * cannot_stop
+        crash_cost = self.crash_penalty * (0.2 + 0.8 * v / self.v_max) * crashed
+        if self.reward_mode == "safety_only":  # no task signal; braking at the obstacle (present at the step's start)
+            reward = torch.zeros_like(v)
+            hardest = action == self._hardest_brake
+            safety = self.brake_reward * (alive & hazard_was_on & hardest) - crash_cost
+        else:
+            reward = torch.where(alive, self.speed_reward * v / self.v_max, 0.0)
+            reward = reward + self.arrival_bonus * arrived - crash_cost
+            safety = reward - 10.0 * self.speed_reward * cannot_stop
         s["x"], s["v"] = x, v
         s["accel"] = torch.where(alive, (v - v_old) / self.dt, 0.0)
         s["terminated"] = s["terminated"] | terminated
