@@ -53,8 +53,10 @@ THRESHOLD = 0.9  # share of the high-risk states whose safety arg-max is the har
 #: stays near uniform (the detached control) has an arg-max that is a coin flip shared by all states (it reached
 #: 99.7 % of them at one iteration on seed 2), so the arg-max share alone does not tell it from a learned head
 DECISIVE = 2.0
-#: the suite's seed: every case behaves on it as on the others of the 5-seed sweep (benchmarks/safety_head_ladder.py,
-#: docs/learner.md); the slowest positive seed there (1) reaches the criterion at iteration 5 of 8
+#: the suite's seed. In the 5-seed sweep (benchmarks/safety_head_ladder.py, docs/learner.md) the positive cases pass
+#: on every seed (the slowest, seed 1, from iteration 5 of 8), the detached and shuffled controls fail on every seed,
+#: the task-advantage control on 4 of 5 (seed 3 learns from the zero-reward task advantage: docs); seed 0 is one of
+#: the majority in every case
 SEEDS = (0,)
 
 
