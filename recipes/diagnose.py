@@ -28,6 +28,7 @@ def main(cfg: DictConfig) -> None:
 
     from drs_torchrl.contract import Keys
     from drs_torchrl.evaluation import env_step_length, evaluation_seeds, play_episode
+    from drs_torchrl.evaluation.counterfactual import warning_start
     from drs_torchrl.training import build_policy, hydra_run_dir, load_checkpoint, make_env_factory
 
     torch.set_num_threads(int(cfg.torch_threads))
@@ -72,15 +73,9 @@ def main(cfg: DictConfig) -> None:
                 t = int(hits[0])
                 sl = slice(max(0, t - w + 1), t + 1)
                 pre.append({k: v[sl, a] for k, v in rows.items()})
-                high = (risk[: t + 1, a] >= tau).nonzero()
                 # warning time: start of the last uninterrupted high-risk stretch ending at the crash
-                if len(high) and int(high[-1]) == t:
-                    start = t
-                    while start > 0 and risk[start - 1, a] >= tau:
-                        start -= 1
-                    lead_times.append((t - start + 1) * dt)
-                else:
-                    lead_times.append(0.0)
+                start = warning_start(risk[:, a], t, tau)
+                lead_times.append(0.0 if start is None else (t - start + 1) * dt)
     env.close()
 
     def agg(rows):
