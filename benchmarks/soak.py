@@ -368,8 +368,9 @@ def play_episode(env, policy, seed: int, n_av: int, stats: ChunkStats) -> None:
 
 
 def run_chunk(scenario: str, n_av: int, obs_mode: str, chunk: int, chunk_episodes: int, horizon: int | None,
-              capture: FdCapture | None, on_episode=None) -> dict[str, Any]:
-    """Play one chunk (episodes ``chunk * chunk_episodes ...`` of the cell, seeded by their index) in a fresh env.
+              capture: FdCapture | None, on_episode=None, first_seed: int = 0) -> dict[str, Any]:
+    """Play one chunk (episodes ``first_seed + chunk * chunk_episodes ...`` of the cell, seeded by their index) in a
+    fresh env.
 
     Args:
         scenario, n_av, obs_mode: the cell.
@@ -378,6 +379,7 @@ def run_chunk(scenario: str, n_av: int, obs_mode: str, chunk: int, chunk_episode
         horizon: the env's horizon (steps), ``None`` for the scenario's default.
         capture: the descriptor capture whose new text is scanned for SUMO warnings, or ``None``.
         on_episode: called after every episode (the progress bar).
+        first_seed: the seed of the cell's first episode (a fresh soak on seeds no earlier soak played).
 
     Returns:
         The chunk's JSON record (without the run-level fields).
@@ -385,7 +387,7 @@ def run_chunk(scenario: str, n_av: int, obs_mode: str, chunk: int, chunk_episode
     from drs_torchrl.envs import MaskedRandomPolicy
 
     stats = ChunkStats()
-    first = chunk * chunk_episodes
+    first = first_seed + chunk * chunk_episodes
     sumo = Counter()
     samples: list[str] = []
     if capture is not None:
@@ -427,7 +429,7 @@ def run_chunk(scenario: str, n_av: int, obs_mode: str, chunk: int, chunk_episode
     return {
         "chunk_id": chunk_id(scenario, n_av, obs_mode, chunk),
         "scenario": scenario, "n_av": n_av, "obs_mode": obs_mode, "chunk": chunk, "chunk_episodes": chunk_episodes,
-        "horizon": horizon, "horizon_is_env_default": horizon is None,
+        "horizon": horizon, "horizon_is_env_default": horizon is None, "first_seed": first_seed,
         "episode_seeds": [first, first + chunk_episodes - 1],
         "episodes": stats.episodes, "steps": stats.steps, "agent_steps": stats.agent_steps,
         "errors": stats.errors, "error_tracebacks": stats.error_tracebacks,
@@ -461,7 +463,7 @@ def plan(scenarios, n_avs, obs_modes, episodes_per_cell: int, chunk_episodes: in
 
 def run_soak(out: pathlib.Path, scenarios=SCENARIOS, n_avs=N_AVS, obs_modes=OBS_MODES, episodes_per_cell: int = 10,
              chunk_episodes: int = 5, horizon: int | None = None, sumo_warnings: bool = True,
-             progress: bool = True) -> list[dict[str, Any]]:
+             progress: bool = True, first_seed: int = 0) -> list[dict[str, Any]]:
     """Run every chunk of the soak not yet in ``out/soak.jsonl``; append one record per finished chunk.
 
     Args:
@@ -472,6 +474,7 @@ def run_soak(out: pathlib.Path, scenarios=SCENARIOS, n_avs=N_AVS, obs_modes=OBS_
         horizon: env horizon in steps; ``None`` keeps each scenario's own.
         sumo_warnings: turn SUMO's warnings on and capture SUMO's console output.
         progress: show a tqdm bar of the episodes still to run.
+        first_seed: the seed of every cell's first episode (must match the records already in ``out``).
 
     Returns:
         The records written by this call.
@@ -489,11 +492,12 @@ def run_soak(out: pathlib.Path, scenarios=SCENARIOS, n_avs=N_AVS, obs_modes=OBS_
     path = out / JSONL
     done = {}
     for r in read_records(path):
-        if r.get("chunk_episodes") != chunk_episodes or r.get("horizon") != horizon:
+        if (r.get("chunk_episodes") != chunk_episodes or r.get("horizon") != horizon
+                or r.get("first_seed", 0) != first_seed):
             raise ValueError(
-                f"{path} holds chunks of {r.get('chunk_episodes')} episodes with horizon {r.get('horizon')}; this run "
-                f"asks for --chunk-episodes {chunk_episodes} --horizon {horizon}. Resume with the same values, or "
-                "use another --out.")
+                f"{path} holds chunks of {r.get('chunk_episodes')} episodes with horizon {r.get('horizon')} from seed "
+                f"{r.get('first_seed', 0)}; this run asks for --chunk-episodes {chunk_episodes} --horizon {horizon} "
+                f"--first-seed {first_seed}. Resume with the same values, or use another --out.")
         done[r["chunk_id"]] = r
     todo = [c for c in plan(scenarios, n_avs, obs_modes, episodes_per_cell, chunk_episodes)
             if chunk_id(*c) not in done]
@@ -514,7 +518,7 @@ def run_soak(out: pathlib.Path, scenarios=SCENARIOS, n_avs=N_AVS, obs_modes=OBS_
             for scenario, n_av, obs_mode, chunk in todo:
                 bar.set_postfix_str(chunk_id(scenario, n_av, obs_mode, chunk))
                 rec = run_chunk(scenario, n_av, obs_mode, chunk, chunk_episodes, horizon, capture,
-                                on_episode=lambda: bar.update(1))
+                                on_episode=lambda: bar.update(1), first_seed=first_seed)
                 rec.update({"commit": commit, "pid": os.getpid(), "run_rss_start_mib": round(run_rss, 2)})
                 with open(path, "a") as f:
                     f.write(json.dumps(rec) + "\n")
@@ -665,13 +669,15 @@ def main(argv: list[str] | None = None) -> int:
                    help="keep the core's --no-warnings and do not capture SUMO's console output")
     p.add_argument("--figure", type=pathlib.Path, default=None, help="draw the figure of out/soak.jsonl here")
     p.add_argument("--summary", action="store_true", help="print the per-cell markdown table of out/soak.jsonl")
+    p.add_argument("--first-seed", type=int, default=0,
+                   help="seed of every cell's first episode (a fresh soak: seeds no earlier soak played)")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     horizon_note = "the env's own horizon per scenario" if a.horizon is None else f"episodes cut at horizon={a.horizon}"
     print(f"soak: {len(a.scenarios) * len(a.n_av) * len(a.obs_modes)} cells x {a.episodes_per_cell} episodes "
           f"({horizon_note}), out {a.out}", flush=True)
     written = run_soak(a.out, a.scenarios, a.n_av, a.obs_modes, a.episodes_per_cell, a.chunk_episodes, a.horizon,
-                       sumo_warnings=not a.no_sumo_warnings, progress=not a.no_progress)
+                       sumo_warnings=not a.no_sumo_warnings, progress=not a.no_progress, first_seed=a.first_seed)
     records = read_records(a.out / JSONL)
     print(f"soak: {len(written)} chunk(s) run now, {len(records)} in {a.out / JSONL}", flush=True)
     if a.summary:

@@ -42,9 +42,15 @@ def test_one_chunk_is_recorded_and_a_rerun_resumes(tmp_path):
     table = soak.markdown_table(records)
     assert "| lveb | 2 | local | 2 |" in table
 
-    # chunks of another size (or another horizon) would not line up with the ones recorded
+    # chunks of another size (or another horizon, or other seeds) would not line up with the ones recorded
     with pytest.raises(ValueError, match="Resume with the same values"):
         soak.run_soak(tmp_path, **CELL, episodes_per_cell=4, chunk_episodes=2, horizon=5, progress=False)
+    with pytest.raises(ValueError, match="--first-seed 100000"):
+        soak.run_soak(tmp_path, **CELL, episodes_per_cell=2, chunk_episodes=1, horizon=5, progress=False,
+                      first_seed=100000)
+    fresh = soak.run_soak(tmp_path / "fresh", **CELL, episodes_per_cell=1, chunk_episodes=1, horizon=5,
+                          progress=False, first_seed=100000)
+    assert fresh[0]["episode_seeds"] == [100000, 100000] and fresh[0]["first_seed"] == 100000
 
 
 def test_an_error_is_recorded_with_its_traceback_not_swallowed():
