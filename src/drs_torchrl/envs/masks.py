@@ -4,16 +4,19 @@ Each constraint function takes a :class:`MaskState` (the live AVs' poses and the
 all 23 actions, computed once) and returns the legal actions ``[L, 23]`` under that constraint alone:
 
 ======  ==============================================================================================
-``a``   off-road: the predicted box, its straightened box and that box ``ROAD_LOOKAHEAD`` m ahead stay on the
-        drivable area (recovery rule for a box already off it)
+``a``   off-road: the predicted box and the backup manoeuvre from it (straighten at full lock, then stop) stay
+        on the drivable area (recovery rule for a box already off it)
 ``b``   no reversing: no braking at standstill, no accelerating beyond ``v_max``
 ``c``   no U-turns: heading within ``MAX_HEADING_DEV`` of the road (or turning back to it)
 ``d``   lane-change cool-down: ``LANE_CHANGE_COOLDOWN`` s after a lane change only straightening steering
-``f``   lateral safety: no heading towards a vehicle beside (now or within ``LATERAL_HORIZON`` s)
+``f``   lateral safety: no heading towards a vehicle beside (now or within ``LATERAL_HORIZON`` s), and lateral
+        bands (box + the backup's sideways travel) that never close towards an AV beside
 ======  ==============================================================================================
 
-:data:`CONSTRAINT_FNS` maps the letters to the functions. :func:`action_mask` ANDs the enabled ones; where nothing
-is left it falls back to (a) alone, then to the actions least off the road, turning most towards the road direction.
+:data:`CONSTRAINT_FNS` maps the letters to the functions. :func:`action_mask` ANDs the enabled ones. The backup
+manoeuvre's first action (:func:`backup_action`) is legal under all of them in every state they allowed, so the AND is
+never empty there; from another state (a placement, a vehicle pushed by SUMO) it falls back to (a) and (f), then (a)
+alone, then to the actions least off the road, turning most towards the road direction.
 
 Examples:
     >>> import numpy as np
@@ -47,8 +50,9 @@ from drs_torchrl.envs.world import World
 
 __all__ = [
     "LANE_CHANGE_COOLDOWN", "LATERAL_HORIZON", "LATERAL_MARGIN", "ROAD_LOOKAHEAD", "RECOVERY_STEPS", "MAX_HEADING_DEV",
-    "TURN_RADIUS", "MaskState", "constraint_a", "constraint_b", "constraint_c", "constraint_d", "constraint_f",
-    "CONSTRAINT_FNS", "action_mask", "side_occupancy", "nearest_legal",
+    "TURN_RADIUS", "BACKUP_SPACING", "LATERAL_CLEARANCE", "MaskState", "constraint_a", "constraint_b", "constraint_c",
+    "constraint_d", "constraint_f", "CONSTRAINT_FNS", "action_mask", "backup_action", "backup_drift", "backup_fits",
+    "lateral_limits", "side_occupancy", "stop_distance", "nearest_legal",
 ]
 
 #: lane-change cool-down (s) of constraint (d) (the authors' 5 s)
