@@ -6,8 +6,11 @@ import os
 import pathlib
 import re
 import shutil
+import site
 import subprocess
 import sys
+import sysconfig
+import tomllib
 import zipfile
 
 import pytest
@@ -95,17 +98,50 @@ env.close()
 """
 
 
+def _running_site_dirs() -> list[str]:
+    # where this interpreter imports packages from: a virtualenv's site-packages (with the base's when it was made
+    # with --system-site-packages), the system's site/dist-packages, the user site when it is on
+    dirs = [*site.getsitepackages(), sysconfig.get_path("purelib"), sysconfig.get_path("platlib")]
+    if site.ENABLE_USER_SITE:
+        dirs.append(site.getusersitepackages())
+    return [d for d in dict.fromkeys(dirs) if os.path.isdir(d)]
+
+
+def _venv_on_this_interpreter(venv: pathlib.Path) -> pathlib.Path:
+    """A fresh venv (its own pip, from ensurepip) that also sees the running interpreter's packages (torch, SUMO...).
+
+    ``--system-site-packages`` would not do: from inside a virtualenv it adds the *base* interpreter's packages, not
+    the virtualenv's. A ``.pth`` in the new venv's site-packages adds the running interpreter's site dirs instead
+    (with ``site.addsitedir``, so their own ``.pth`` files apply, as ``--system-site-packages`` does), after the
+    venv's own site-packages: what is installed in the venv wins over the running environment's copy.
+    """
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
+    py = venv / "bin" / "python"
+    purelib = subprocess.run([py, "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"], check=True,
+                             capture_output=True, text=True, timeout=60).stdout.strip()
+    calls = "; ".join(f"site.addsitedir({d!r})" for d in _running_site_dirs())
+    (pathlib.Path(purelib) / "_running_interpreter.pth").write_text(f"import site; {calls}\n")
+    return py
+
+
 def test_wheel_installs_and_runs_without_the_source_tree(tmp_path):
-    # build the wheel from a copy of what the build reads (no build/ or egg-info left in the checkout)
+    # build the wheel from a copy of what the build reads (no build/ or egg-info left in the checkout), with the build
+    # backend of pyproject.toml called directly (PEP 517): no pip needed in the running environment (a virtualenv
+    # made with --without-pip, or by a tool that installs no pip), no network; the dev extra lists the backend
     tree = tmp_path / "tree"
     tree.mkdir()
     for f in ("pyproject.toml", "README.md"):
         shutil.copy(REPO / f, tree / f)
     shutil.copytree(REPO / "src", tree / "src", ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
     wheels = tmp_path / "wheels"
+    wheels.mkdir()
     env = {**{k: v for k, v in os.environ.items() if k != "PYTHONPATH"}, "OMP_NUM_THREADS": "1"}
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(wheels),
-                    str(tree)], check=True, env=env, cwd=tmp_path, timeout=120)
+    backend = tomllib.loads((REPO / "pyproject.toml").read_text())["build-system"]["build-backend"]
+    build = f"import sys, {backend} as b; print(b.build_wheel(sys.argv[1]))"
+    res = subprocess.run([sys.executable, "-c", build, str(wheels)], capture_output=True, text=True, env=env,
+                         cwd=tree, timeout=180)
+    assert res.returncode == 0, (f"building the wheel with {backend} of {sys.executable} failed (the dev extra "
+                                 f"installs it: pip install -e '.[dev]'):\n{res.stderr[-3000:]}")
     (whl,) = wheels.glob("drs_torchrl-*.whl")
     names = set(zipfile.ZipFile(whl).namelist())
     for s in SCENARIO_NETS:
@@ -116,15 +152,13 @@ def test_wheel_installs_and_runs_without_the_source_tree(tmp_path):
 
     # a venv on top of this interpreter's packages (torch, SUMO...), with the wheel, not the checkout, installed
     venv = tmp_path / "venv"
-    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", str(venv)], check=True,
-                   timeout=60)
-    py = venv / "bin" / "python"
-    subprocess.run([py, "-m", "pip", "install", "--no-deps", "-q", str(whl)], check=True, env=env, cwd=tmp_path,
-                   timeout=120)
+    py = _venv_on_this_interpreter(venv)
+    subprocess.run([py, "-m", "pip", "install", "--no-deps", "--no-index", "-q", str(whl)], check=True, env=env,
+                   cwd=tmp_path, timeout=120)
     run = tmp_path / "elsewhere"
     run.mkdir()
     res = subprocess.run([py, "-c", _RUN_FROM_WHEEL], capture_output=True, text=True, env=env, cwd=run, timeout=120)
-    assert res.returncode == 0, res.stderr[-3000:]
+    assert res.returncode == 0, f"(the venv sees {_running_site_dirs()})\n{res.stderr[-3000:]}"
     out = dict(line.split(" ", 1) for line in res.stdout.splitlines() if line[:1].isupper() and " " in line)
     assert pathlib.Path(out["FILE"]).resolve().is_relative_to(venv.resolve()), out["FILE"]
     assert out["SOURCES"] == "None" and out["OBS"] == "2 False"
