@@ -806,6 +806,25 @@ def _rows(run_dir):
     return [json.loads(r) for r in p.read_text().splitlines()] if p.exists() else []
 
 
+def _collection_workers(pid):
+    """The process ids of the collection workers of the recipe process ``pid`` (its children started by
+    multiprocessing's spawn, not its resource tracker), in start order."""
+    pids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+            cmd = (stat.parent / "cmdline").read_bytes()
+        except (OSError, IndexError, ValueError):
+            continue
+        if ppid == pid and b"spawn_main" in cmd:
+            pids.append(int(stat.parent.name))
+    return sorted(pids)
+
+
+def _last_iteration(run_dir):
+    return max((int(r["iteration"]) for r in _rows(run_dir) if "iteration" in r), default=0)
+
+
 def _model_state(path):
     ckpt = torch.load(path, weights_only=True)
     return {f"{name}.{k}": v for name, sd in ckpt["state"].items() if name.startswith("model.") for k, v in sd.items()}
@@ -823,16 +842,39 @@ def test_signal_checkpoints_and_resume_is_checked(tmp_path, sig):
     proc = _recipe(run_dir, "collector.total_frames=8000", workers, start_new_session=True)
     deadline = time.time() + 240
     while not _rows(run_dir) and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.2)
+        time.sleep(0.01)
+    expected = None
     if sig == signal.SIGINT:
-        os.killpg(proc.pid, sig)
+        # The workers are stopped (SIGSTOP) right after an iteration's row is written, so in the middle of the next
+        # batch, which the main process then waits for (the rows stay put; an iteration whose batch had come and
+        # been acknowledged just before the stop would still be written: the wait below lets it). The iteration in
+        # progress can only be finished if the workers outlive the SIGINT: blocked in them, it is, and the run stops
+        # with its checkpoint; not blocked, they end on the SIGINT once continued and the run stops with the
+        # checkpoint of the iteration before. The expectation is fixed here, before the signal, not read back.
+        pids = _collection_workers(proc.pid)
+        assert len(pids) == 2, pids
+        for pid in pids:
+            os.kill(pid, signal.SIGSTOP)
+        seen, still = _last_iteration(run_dir), time.time()
+        while time.time() - still < 2:
+            time.sleep(0.1)
+            if _last_iteration(run_dir) != seen:
+                seen, still = _last_iteration(run_dir), time.time()
+        expected = seen + 1
+        os.killpg(proc.pid, sig)  # the main process handles it now; the stopped workers hold it pending
+        for pid in pids:
+            os.kill(pid, signal.SIGCONT)
     else:
         proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + sig, err[-3000:]  # 130 for SIGINT, 143 for SIGTERM: the recipe's exit
     assert f"{sig.name} received" in err and f"stopped by {sig.name}" in out and "resume with:" in out
     assert "Traceback" not in err  # TrainingInterrupted is handled by the recipe, not printed as a crash
-    done = int(_rows(run_dir)[-1]["iteration"])
+    done = _last_iteration(run_dir)
+    if expected is not None:
+        assert done == expected, (f"the run stopped at iteration {done}, not at the iteration in progress when SIGINT "
+                                  f"reached the process group ({expected}): the workers ended on it and that "
+                                  f"iteration was lost.\n{out[-1500:]}")
     ckpt = run_dir / "checkpoints" / f"ckpt_{done:06d}.pt"
     assert ckpt.is_file() and f"resume={ckpt}" in out
     state = torch.load(ckpt, weights_only=True)
