@@ -26,9 +26,9 @@ def main(cfg: DictConfig) -> None:
         # leaving the block (an error included) restores the signal handlers and torch's thread count
         with Run.start(cfg, recipe="drs_ppo") as run:
             train(cfg, run)
-    except TrainingStopped as stop:  # SIGINT/SIGTERM or a dead collection worker: a checkpoint is written
+    except TrainingStopped as stop:  # SIGINT/SIGTERM, a dead or hung collection worker: a checkpoint is written
         print(stop, flush=True)  # why, the checkpoint and the resume command
-        raise SystemExit(stop.exit_code) from None  # 128 + signal (the shell's convention), 1 for a dead worker
+        raise SystemExit(stop.exit_code) from None  # 128 + signal (the shell's convention), 1 for a dead or hung worker
 
 
 def train(cfg: DictConfig, run) -> None:

@@ -29,7 +29,7 @@ def _collector_kwargs(cfg):
 def test_recipe_config_reaches_make_collector():
     cfg = _cfg("collector.num_workers=2", "collector.backend=ray", "collector.ray_num_cpus=2")
     assert _collector_kwargs(cfg) == {"num_workers": 2, "reset_at_each_iter": True, "backend": "ray",
-                                      "ray_address": None, "ray_num_cpus": 2}
+                                      "ray_address": None, "ray_num_cpus": 2, "worker_timeout_s": 300}
     assert _collector_kwargs(_cfg())["backend"] == "local"  # the default
 
 

@@ -4,6 +4,7 @@ safe behaviour. The table in docs/reliability.md lists every case of this file."
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -646,11 +647,11 @@ def _tiny_run_cfg(total_frames=20):
             "logger": {"backend": "none"}, "checkpoint": {"interval": 0}, "eval": {"episodes": 0}}
 
 
-def _start_tiny_run(tmp_path, total_frames=20, num_workers=1):
+def _start_tiny_run(tmp_path, total_frames=20, num_workers=1, **collector):
     from drs_torchrl.training import Run, make_env_factory
 
     cfg = _tiny_run_cfg(total_frames)
-    cfg["collector"]["num_workers"] = num_workers
+    cfg["collector"].update(num_workers=num_workers, **collector)
     run = Run.start(cfg, recipe="ppo", run_dir=tmp_path)
     actor, modules = run.algorithm.build_policy(cfg)
     run.make_collector(make_env_factory(cfg, "cppo"), actor, {"model.critic": modules["critic"]})
@@ -745,6 +746,69 @@ def test_a_killed_collection_worker_stops_the_run_with_its_name_and_a_checkpoint
     assert head["iteration"] == 2 and head["frames"] == 20
     assert "At least one process failed: worker 1" in str(died.__cause__)  # TorchRL's error is kept as the cause
     assert signal.getsignal(signal.SIGINT) is process_state and torch.get_num_threads() == 2  # the run is closed
+
+
+@pytest.mark.parametrize("when", ["batch", "seed", "weights"])
+def test_a_stopped_collection_worker_stops_the_run_with_its_name_and_a_checkpoint(tmp_path, process_state, when):
+    """A worker that stops answering (SIGSTOP here; a deadlock in SUMO alike) while the main process waits for its
+    batch, its reply to the per-iteration seed, or its acknowledgement of the new policy weights (which the recipes
+    send after every update): within collector.worker_timeout_s the run writes the checkpoint of its completed
+    iterations, kills the worker and raises CollectorWorkerHung naming it, its pid and its state. Before: TorchRL
+    waited forever (no timeout on the reply or the acknowledgement; "Failed to gather all collector output" only
+    after MAX_IDLE_COUNT seconds, 2**63 by default, naming no worker)."""
+    from drs_torchrl.training import CollectorWorkerHung
+
+    run, _ = _start_tiny_run(tmp_path, total_frames=60, num_workers=2, worker_timeout_s=3)
+    victim = run.collector.procs[1]
+    stop = lambda: os.kill(victim.pid, signal.SIGSTOP)  # noqa: E731
+    waited = None
+    with pytest.raises(CollectorWorkerHung) as info:
+        for it, _batch in run.batches():
+            run.end_iteration({})
+            if it == 1 and when == "seed":
+                stop()  # the next batch's seed gets no reply
+            elif it == 1 and when == "weights":
+                stop()
+                t0 = time.monotonic()
+                run.collector.update_policy_weights_()  # TorchRL's waits for the acknowledgement forever
+                waited = time.monotonic() - t0
+            elif it == 1 and when == "batch":
+                seed = run.collector.set_seed  # the next batch is asked for right after its seed: stop in between
+
+                def set_seed_then_stop(*args, **kwargs):
+                    out = seed(*args, **kwargs)
+                    stop()
+                    return out
+                run.collector.set_seed = set_seed_then_stop
+    hung = info.value
+    what = {"batch": "deliver its batch", "seed": "reply to a seed or reset",
+            "weights": "acknowledge the new policy weights"}[when]
+    msg = str(hung)
+    assert hung.workers == [(1, victim.pid)] and hung.exit_code == 1 and hung.timeout_s == 3.0
+    assert (f"collection worker 1 of 2 (pid {victim.pid}) did not {what} within collector.worker_timeout_s=3 s: its "
+            "process is stopped (SIGSTOP" in msg), msg
+    assert "during iteration 3; it was killed and the 2 completed iterations are kept" in msg
+    assert waited is None or 3 <= waited < 10  # the acknowledgement is waited for the timeout, then the next call says
+    assert hung.checkpoint == tmp_path / "checkpoints" / "ckpt_000002.pt" and hung.checkpoint.is_file()
+    assert f"resume={hung.checkpoint}" in hung.resume and "resume with:" in msg
+    head = torch.load(hung.checkpoint, weights_only=True)
+    assert head["iteration"] == 2 and head["frames"] == 20
+    assert victim.exitcode == -signal.SIGKILL  # killed: a stopped process would never end on the collector's close
+    assert signal.getsignal(signal.SIGINT) is process_state and torch.get_num_threads() == 2  # the run is closed
+
+
+def test_worker_timeout_is_checked():
+    from drs_torchrl.training import make_collector
+
+    for bad in (0, -1.0, float("nan"), float("inf"), "30", True):
+        with pytest.raises(ValueError, match=r"collector.worker_timeout_s=.* is invalid: .*> 0.*or null"):
+            make_collector(None, None, frames_per_batch=10, total_frames=10, num_workers=2, worker_timeout_s=bad)
+    cfg = _tiny_run_cfg()
+    cfg["collector"]["worker_timeout_s"] = 0
+    with pytest.raises(ValueError, match=r"collector.worker_timeout_s=0 is invalid: .*e.g. 300, or null"):
+        validate_run_config(cfg)
+    cfg["collector"]["worker_timeout_s"] = None  # wait forever
+    validate_run_config(cfg)
 
 
 _RO_START = """
@@ -905,3 +969,42 @@ def test_signal_checkpoints_and_resume_is_checked(tmp_path, sig):
     assert a.keys() == b.keys() and len(a) > 10
     assert [k for k in a if not torch.equal(a[k], b[k])] == []
     assert any(not torch.equal(a[k], v) for k, v in _model_state(ckpt).items())  # the last iteration trained
+
+
+def test_a_stopped_worker_stops_a_recipe_named_and_resume_continues(tmp_path):
+    """A real recipe with 2 collection workers, one stopped (SIGSTOP) after the first iteration: the recipe exits
+    with status 1 within collector.worker_timeout_s (plus the shut-down) and prints CollectorWorkerHung naming the
+    worker's pid and that it is stopped, with the checkpoint of the last completed iteration and the resume command;
+    the stopped worker is killed, not left behind; the resume trains on from that checkpoint."""
+    from drs_torchrl.training.collector import describe_process
+
+    run_dir = tmp_path / "run"
+    workers = ("collector.num_workers=2", "collector.worker_timeout_s=10")
+    proc = _recipe(run_dir, "collector.total_frames=8000", *workers)
+    deadline = time.time() + 240
+    while not _rows(run_dir) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.05)
+    pids = _collection_workers(proc.pid)
+    assert len(pids) == 2, pids
+    victim = pids[1]
+    os.kill(victim, signal.SIGSTOP)
+    t0 = time.monotonic()
+    out, err = proc.communicate(timeout=180)
+    took = time.monotonic() - t0
+    assert proc.returncode == 1, err[-3000:]
+    assert "Traceback" not in err  # TrainingStopped is handled by the recipe
+    pattern = (rf"collection worker [01] of 2 \(pid {victim}\) did not (deliver its batch|reply to a seed or reset|"
+               r"acknowledge the new policy weights) within collector.worker_timeout_s=10 s: its process is stopped "
+               r"\(SIGSTOP, a debugger or job control\) during iteration \d+; it was killed")
+    assert re.search(pattern, out), out[-3000:]
+    assert 10 <= took < 10 + 60, took  # the timeout, then the checkpoint, the kill and the shut-down
+    assert describe_process(victim) in ("", "its process has ended (a zombie)")  # not left stopped
+    done = _last_iteration(run_dir)
+    ckpt = run_dir / "checkpoints" / f"ckpt_{done:06d}.pt"
+    assert done >= 1 and ckpt.is_file() and f"resume={ckpt}" in out and "resume with:" in out
+    assert torch.load(ckpt, weights_only=True)["iteration"] == done
+    new = tmp_path / "resumed"
+    ok = _recipe(new, f"collector.total_frames={80 * (done + 1)}", *workers, f"resume={ckpt}")
+    _, err = ok.communicate(timeout=240)
+    assert ok.returncode == 0, err[-3000:]
+    assert [r["iteration"] for r in _rows(new) if "iteration" in r] == list(range(1, done + 2))

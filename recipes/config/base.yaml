@@ -25,6 +25,8 @@ collector:
   backend: local        # local (this machine's processes) | ray (RayCollector actors, the [ray] extra)
   ray_address: null     # backend=ray: a running cluster (auto, ray://head:10001); null = start a local instance
   ray_num_cpus: null    # CPUs of that local instance; null = num_workers
+  worker_timeout_s: 300 # num_workers>1 (local): seconds a worker may take to answer (its batch, a reply); a stopped
+                        # or deadlocked one then stops the run, named, after a checkpoint; null = wait forever
 model:
   gcn_hidden: [64, 128]
   mlp_hidden: [128]

@@ -30,6 +30,7 @@ from drs_torchrl.training.guard import NonFiniteError, StepGuard, nonfinite_tens
 from drs_torchrl.training.reliability import (
     INTERRUPT,
     CollectorWorkerDied,
+    CollectorWorkerHung,
     GracefulInterrupt,
     ResumeError,
     TrainingInterrupted,
@@ -49,6 +50,7 @@ __all__ = [
     "TrainingInterrupted",
     "TrainingStopped",
     "CollectorWorkerDied",
+    "CollectorWorkerHung",
     "check_resume",
     "continue_history",
     "nonfinite_tensors",

@@ -13,7 +13,9 @@
   :meth:`~drs_torchrl.training.Run.end_iteration`); a second signal stops at once.
 * A collection worker that dies (killed, out of memory, crashed) stops the run with :class:`CollectorWorkerDied`,
   naming the worker and how it ended, after a checkpoint of the last completed iteration
-  (:meth:`~drs_torchrl.training.Run.batches`). Both are :class:`TrainingStopped`, which the recipes catch.
+  (:meth:`~drs_torchrl.training.Run.batches`); one that stops answering (SIGSTOP, a deadlock in SUMO) for
+  ``collector.worker_timeout_s`` stops it with :class:`CollectorWorkerHung` the same way. All are
+  :class:`TrainingStopped`, which the recipes catch.
 """
 
 from __future__ import annotations
@@ -36,7 +38,8 @@ from drs_torchrl.training.checkpoint import CheckpointError
 __all__ = [
     "RESUME_MUST_MATCH", "RESUME_IGNORED", "ResumeError", "validate_run_config", "check_resume", "check_writable",
     "continue_history",
-    "GracefulInterrupt", "INTERRUPT", "TrainingStopped", "TrainingInterrupted", "CollectorWorkerDied", "dead_workers",
+    "GracefulInterrupt", "INTERRUPT", "TrainingStopped", "TrainingInterrupted", "CollectorWorkerDied",
+    "CollectorWorkerHung", "dead_workers",
     "describe_exit", "resume_command",
 ]
 
@@ -47,7 +50,9 @@ RESUME_MUST_MATCH = ("algorithm", "seed", "env", "model", "risk", "alpha", "coll
 RESUME_IGNORED = ("resume", "collector.total_frames", "eval", "logger", "progress", "checkpoint", "torch_threads",
                   "device", "hydra",
                   # where the same worker processes run (the Ray actors seed and collect as the local workers do)
-                  "collector.backend", "collector.ray_address", "collector.ray_num_cpus")
+                  "collector.backend", "collector.ray_address", "collector.ray_num_cpus",
+                  # how long a hung worker is waited for: not the data
+                  "collector.worker_timeout_s")
 
 
 class ResumeError(CheckpointError):
@@ -124,6 +129,8 @@ _REAL = {
     "optim.max_grad_norm": (0.0, None, "it clips the gradient norm: a finite number > 0, e.g. optim.max_grad_norm=1.0."),
     "loss.gamma": (0.0, 1.0, "a discount is in (0, 1], e.g. loss.gamma=0.9."),
     "loss.gamma_per_second": (0.0, 1.0, "a discount per second is in (0, 1], e.g. 0.9, or null."),
+    "collector.worker_timeout_s": (0.0, None, "it is the seconds a collection worker may take to answer (longer than "
+                                   "its slowest batch), e.g. 300, or null to wait forever."),
 }
 
 
@@ -383,6 +390,35 @@ class CollectorWorkerDied(TrainingStopped):
         dead = "; ".join(f"collection worker {i} of {num_workers} {describe_exit(code)}" for i, code in self.workers)
         super().__init__(f"{dead} during iteration {iteration + 1}; the {iteration} completed iterations are kept",
                          checkpoint, argv)
+
+
+class CollectorWorkerHung(TrainingStopped):
+    """Raised by :meth:`~drs_torchrl.training.Run.batches` when a collection worker did not answer within
+    ``collector.worker_timeout_s`` (stopped by SIGSTOP or a debugger, deadlocked in SUMO), once the checkpoint of the
+    last completed iteration is written, the worker killed and the collector shut down.
+
+    Attributes:
+        workers (list[tuple[int, int | None]]): ``(worker index, process id)`` of each worker that did not answer.
+        timeout_s (float): the timeout (``collector.worker_timeout_s``).
+        checkpoint (Path): the checkpoint of the last completed iteration (written if the interval had not).
+        resume (str): the command line that resumes the run from :attr:`checkpoint`.
+
+    Examples:
+        >>> from drs_torchrl.training.collector import CollectorWorkerTimeout
+        >>> err = CollectorWorkerTimeout([(1, None)], 2, 30.0, "deliver its batch")
+        >>> hung = CollectorWorkerHung(err, 3, "run/checkpoints/ckpt_000003.pt", argv=["recipes/ppo.py"])
+        >>> print(hung)  # doctest: +NORMALIZE_WHITESPACE
+        collection worker 1 of 2 did not deliver its batch within collector.worker_timeout_s=30 s during iteration
+        4; it was killed and the 3 completed iterations are kept; checkpoint: run/checkpoints/ckpt_000003.pt
+        resume with:
+          python recipes/ppo.py resume=run/checkpoints/ckpt_000003.pt
+    """
+
+    def __init__(self, timeout: Any, iteration: int, checkpoint: str | Path, argv: list[str] | None = None) -> None:
+        self.workers, self.timeout_s = list(timeout.workers), float(timeout.timeout_s)
+        killed = "it was" if len(self.workers) == 1 else "they were"
+        super().__init__(f"{timeout} during iteration {iteration + 1}; {killed} killed and the {iteration} completed "
+                         "iterations are kept", checkpoint, argv)
 
 
 def dead_workers(collector: Any, wait: float = 0.0) -> list[tuple[int, int | None]]:

@@ -27,12 +27,13 @@ import torch
 from drs_torchrl.training.algorithms import ALGORITHMS, AlgorithmSpec, get_algorithm
 from drs_torchrl.training.builders import _plain, cfg_get, cfg_kwargs
 from drs_torchrl.training.checkpoint import load_checkpoint
-from drs_torchrl.training.collector import make_collector, seed_iteration
+from drs_torchrl.training.collector import CollectorWorkerTimeout, make_collector, seed_iteration
 from drs_torchrl.training.media import periodic_evaluation, run_summary
 from drs_torchrl.training.recipe import Checkpointer, final_evaluation, hydra_run_dir, seed_everything
 from drs_torchrl.training.reliability import (
     INTERRUPT,
     CollectorWorkerDied,
+    CollectorWorkerHung,
     TrainingInterrupted,
     check_resume,
     check_writable,
@@ -202,6 +203,11 @@ class Run:
         """Yields ``(iteration, batch)`` for the iterations left, each batch seeded from ``(cfg.seed, iteration)``.
 
         ``iteration`` counts from 0; :attr:`frames` already includes the batch.
+
+        Raises:
+            CollectorWorkerDied: a collection worker process died; the completed iterations are checkpointed.
+            CollectorWorkerHung: a collection worker did not answer within ``collector.worker_timeout_s``; the
+                completed iterations are checkpointed and the worker is killed.
         """
         from tqdm.auto import tqdm
 
@@ -214,6 +220,9 @@ class Run:
             try:
                 seed_iteration(self.collector, int(cfg_get(self.cfg, "seed")), it)
                 batch = next(data)
+            except CollectorWorkerTimeout as err:  # a worker that stopped answering (collector.worker_timeout_s)
+                self._stop_on_hung_workers(err)
+                raise
             except (RuntimeError, OSError, EOFError) as err:  # TorchRL's "process failed", a broken pipe
                 self._stop_on_dead_workers(err)
                 raise
@@ -241,6 +250,21 @@ class Run:
             try:
                 self.close()
             except Exception:  # noqa: BLE001 - TorchRL already closed the other workers; the cause is raised below
+                pass
+        raise stop from err
+
+    def _stop_on_hung_workers(self, err: CollectorWorkerTimeout) -> None:
+        """After :class:`~drs_torchrl.training.collector.CollectorWorkerTimeout` (the collector killed the workers that
+        did not answer): checkpoints the completed iterations, closes the run and raises
+        :class:`~drs_torchrl.training.CollectorWorkerHung`."""
+        self._pbar.close()
+        try:
+            ckpt = self.checkpointer.save(self.iteration, self.frames)
+            stop = CollectorWorkerHung(err, self.iteration, ckpt)
+        finally:
+            try:
+                self.close()
+            except Exception:  # noqa: BLE001 - the cause is raised below
                 pass
         raise stop from err
 
