@@ -781,7 +781,7 @@ def test_a_stopped_collection_worker_stops_the_run_with_its_name_and_a_checkpoin
                     return out
                 run.collector.set_seed = set_seed_then_stop
     hung = info.value
-    what = {"batch": "deliver its batch", "seed": "reply to a seed or reset",
+    what = {"batch": "deliver its batch", "seed": "reply to a command (seed, reset)",
             "weights": "acknowledge the new policy weights"}[when]
     msg = str(hung)
     assert hung.workers == [(1, victim.pid)] and hung.exit_code == 1 and hung.timeout_s == 3.0
@@ -993,9 +993,9 @@ def test_a_stopped_worker_stops_a_recipe_named_and_resume_continues(tmp_path):
     took = time.monotonic() - t0
     assert proc.returncode == 1, err[-3000:]
     assert "Traceback" not in err  # TrainingStopped is handled by the recipe
-    pattern = (rf"collection worker [01] of 2 \(pid {victim}\) did not (deliver its batch|reply to a seed or reset|"
-               r"acknowledge the new policy weights) within collector.worker_timeout_s=10 s: its process is stopped "
-               r"\(SIGSTOP, a debugger or job control\) during iteration \d+; it was killed")
+    pattern = (rf"collection worker [01] of 2 \(pid {victim}\) did not (deliver its batch|reply to a command "
+               r"\(seed, reset\)|acknowledge the new policy weights) within collector.worker_timeout_s=10 s: its "
+               r"process is stopped \(SIGSTOP, a debugger or job control\) during iteration \d+; it was killed")
     assert re.search(pattern, out), out[-3000:]
     assert 10 <= took < 10 + 60, took  # the timeout, then the checkpoint, the kill and the shut-down
     assert describe_process(victim) in ("", "its process has ended (a zombie)")  # not left stopped

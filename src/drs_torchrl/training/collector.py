@@ -203,8 +203,8 @@ class CollectorWorkerTimeout(RuntimeError):
         workers (list[tuple[int, int | None]]): ``(worker index, process id)`` of each worker that did not answer.
         num_workers (int): the collector's workers.
         timeout_s (float): the timeout.
-        waiting_for (str): what the worker did not do (``"deliver its batch"``, ``"reply to a seed or reset"``,
-            ``"acknowledge the new policy weights"``).
+        waiting_for (str): what the worker did not do (``"deliver its batch"``, ``"reply to a command (seed,
+            reset)"``, ``"acknowledge the new policy weights"``).
 
     Examples:
         >>> err = CollectorWorkerTimeout([(1, None)], 2, 30.0, "deliver its batch")
@@ -253,6 +253,11 @@ class _TimedWeightSync(SharedMemWeightSyncScheme):
                     if time.monotonic() >= deadline:
                         self.unacknowledged.append(idx)
                         break
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = super().__getstate__()
+        state["procs"] = []  # the main process's handles of the workers: not theirs (and not picklable)
+        return state
 
 
 class _TimedQueue:
@@ -353,7 +358,7 @@ class _WatchedMultiSyncCollector(MultiSyncCollector):
                                            worker_idx=worker_idx)
         except TimeoutError:
             idx = worker_idx if worker_idx is not None else next(i for i, p in enumerate(self.pipes) if p is pipe)
-            raise self._timed_out([idx], "reply to a seed or reset") from None
+            raise self._timed_out([idx], "reply to a command (seed, reset)") from None
 
 
 @contextlib.contextmanager
