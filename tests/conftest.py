@@ -10,6 +10,14 @@ import torch  # noqa: E402
 
 torch.set_num_threads(1)
 
+# property-based tests: the suite's examples are fixed ("ci": derandomized, the same every run, so CI cannot flake);
+# --hypothesis-profile=explore searches new ones (random, more examples)
+from hypothesis import settings  # noqa: E402
+
+settings.register_profile("ci", max_examples=20, derandomize=True)
+settings.register_profile("explore", max_examples=300, derandomize=False)
+settings.load_profile("ci")
+
 
 # ---------------------------------------------------------------------------------------------- global registries
 import contextlib  # noqa: E402

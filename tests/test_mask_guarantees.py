@@ -25,6 +25,9 @@ from drs_torchrl.envs.scenarios import get_scenario
 from drs_torchrl.envs.world import World
 from drs_torchrl.geometry.boxes import boxes_overlap
 
+# the suite's examples are fixed (the "ci" profile of tests/conftest.py: derandomized, 20 per scenario, the same every
+# run); a search for new counterexamples: pytest tests/test_mask_guarantees.py --hypothesis-profile=explore
+
 CONSTRAINTS = ("a", "b", "c", "d", "f")
 LENGTH, WIDTH = 4.5, 1.8  # the AV vType
 _CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
@@ -143,7 +146,7 @@ CHOICES = st.lists(st.tuples(st.integers(0, 3), st.integers(0, 1000)), min_size=
 
 
 @pytest.mark.parametrize("name", ["lveb", "rpc", "opi", "ij"])
-@settings(max_examples=20, deadline=None, phases=(Phase.explicit, Phase.reuse, Phase.generate),  # no slow shrinking
+@settings(deadline=None, phases=(Phase.explicit, Phase.reuse, Phase.generate),  # no slow shrinking
           suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 @given(data=st.data())
 def test_legal_actions_keep_every_av_on_the_road_and_off_the_avs_beside(name, data):

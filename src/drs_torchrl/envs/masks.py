@@ -174,6 +174,13 @@ class MaskState:
         return _beside(w, na, self.road_heading, self.road.lane_width)
 
     @cached_property
+    def backups(self) -> tuple[np.ndarray, np.ndarray]:
+        """Constraint (a)'s backup manoeuvres from the state each action leads to, ``(straighten, brake_now)``
+        ``[L, 23]``: whether straightening at full lock then stopping fits the road (or the AV is stopped), and
+        whether braking straight ahead at once does (:func:`backup_fits`)."""
+        return _backup_paths(self)
+
+    @cached_property
     def bands(self) -> dict[str, np.ndarray]:
         """Constraint (f)'s lateral bands (road frame, left positive): ``lo0, hi0 [L, 1]`` the extent of the current
         box and of the backup manoeuvre from it; ``lo, hi [L, 23]`` the same after each action, joined with the
@@ -220,8 +227,15 @@ class MaskState:
 
 
 def backup_fits(ms: MaskState) -> np.ndarray:
-    """``[L, 23]``: whether the backup manoeuvre from the state each action leads to stays on the drivable area:
-    straighten at full lock (its arc sampled every :data:`BACKUP_SPACING` m, the samples anchored at the arc's end so
+    """``[L, 23]``: whether a backup manoeuvre from the state each action leads to stays on the drivable area (either
+    of :attr:`MaskState.backups`)."""
+    straighten, brake_now = ms.backups
+    return straighten | brake_now
+
+
+def _backup_paths(ms: MaskState) -> tuple[np.ndarray, np.ndarray]:
+    """``(straighten, brake_now)`` ``[L, 23]``: whether the backup manoeuvre from the state each action leads to stays
+    on the drivable area: straighten at full lock (its arc sampled every :data:`BACKUP_SPACING` m, the samples anchored at the arc's end so
     that the next step's arc is sampled at the same places), then brake at the hardest level to a stop (``v^2 / 2a``
     further, at least ``ROAD_LOOKAHEAD`` m, not past ``goal_s``: the AV arrives there). A state stopped after the
     action needs no manoeuvre; at low speed braking straight ahead at once is the other backup. The boxes are tested
@@ -262,18 +276,23 @@ def backup_fits(ms: MaskState) -> np.ndarray:
     fits = ms.road.box_fits(*q, ms.road_heading)
     straighten = fits[..., :-1].all(-1)
     brake_now = fits[..., -1]
-    return (v <= 1e-3) | straighten | brake_now
+    return (v <= 1e-3) | straighten, brake_now
 
 
 def backup_action(ms: MaskState) -> np.ndarray:
     """The first action ``[L]`` of the backup manoeuvre from each AV's current state: the steering level that brings
     the heading nearest to the road direction without turning past it, if one brings it nearer; else the hardest
-    brake (hold at a stop). From a
-    state the masks allow, this action is always legal under (a)-(d) and (f): that is the masks' guarantee, and what
-    the fallback of :func:`action_mask` falls back to."""
+    brake (hold at a stop); where straightening no longer fits the road but braking straight ahead does (slow, near
+    an edge), the hardest brake. From a state the masks allow, this action is always legal under (a)-(d) and (f):
+    that is the masks' guarantee (of safety, not of progress: an AV stopped at a steep angle to a near edge may have
+    no way to move on). Without any (a state the masks did not allow), the fallback of :func:`action_mask` applies."""
     steer_dev = np.where(_STEERS & (ms.dev_s * ms.dev_s0 >= 0.0), ms.dev_new, np.inf)  # no overshoot
     best = steer_dev.argmin(1)
-    nearer = steer_dev[np.arange(len(best)), best] < ms.dev_now[:, 0] - 1e-9
+    rows = np.arange(len(best))
+    nearer = steer_dev[rows, best] < ms.dev_now[:, 0] - 1e-9
+    straighten, brake_now = ms.backups
+    # straighten where that manoeuvre fits; where only braking straight ahead does (slow, near an edge), brake
+    nearer &= straighten[rows, best] | ~brake_now[rows, _HARD_BRAKE]
     return np.where(nearer, best, np.where(ms.v[:, 0] > 1e-3, _HARD_BRAKE, HOLD))
 
 
