@@ -14,10 +14,14 @@ import hydra
 import torch
 from omegaconf import DictConfig
 
+from drs_torchrl.training.config import to_schema  # importing it registers the YAML's schema before Hydra composes
+
 
 @hydra.main(config_path="config", config_name="dqn", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     from drs_torchrl.training import Run, TrainingStopped
+
+    to_schema(cfg, recipe="dqn")  # every section's range checks (Hydra refused typos, wrong types, missing values)
 
     try:
         # algorithm=cdqn or cd3qn; validate, seed, run folder, logger, resume point;

@@ -16,10 +16,14 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
+from drs_torchrl.training.config import to_schema  # importing it registers the YAML's schema before Hydra composes
+
 
 @hydra.main(config_path="config", config_name="drs_ppo", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     from drs_torchrl.training import Run, TrainingStopped
+
+    to_schema(cfg, recipe="drs_ppo")  # every section's range checks (Hydra refused typos, wrong types, missing values)
 
     try:
         # validate, seed, run folder, logger, resume point;

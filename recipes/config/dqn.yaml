@@ -1,5 +1,6 @@
 # CDQN / CD3QN (double + dueling) over the same GCN: `algorithm=cdqn` (default) or `algorithm=cd3qn`.
 defaults:
+  - dqn_schema        # the schema (src/drs_torchrl/training/config.py): typos, types, missing values refused
   - base
   - _self_
 algorithm: cdqn           # cdqn | cd3qn

@@ -1,6 +1,7 @@
 # DRS-PPO: DCZ risk + alpha schedule, hybrid task/safety actor, DualPPOLoss on risk-prioritised minibatches,
 # parameter-norm projection after each step. `python recipes/drs_ppo.py` = the README's main job.
 defaults:
+  - drs_ppo_schema        # the schema (src/drs_torchrl/training/config.py): typos, types, missing values refused
   - base
   - _self_
 algorithm: drs_ppo

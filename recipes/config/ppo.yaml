@@ -1,5 +1,6 @@
 # CPPO: centralised PPO on the same GCN task network, stock TorchRL ClipPPOLoss.
 defaults:
+  - ppo_schema        # the schema (src/drs_torchrl/training/config.py): typos, types, missing values refused
   - base
   - _self_
 algorithm: cppo

@@ -1,5 +1,6 @@
 # PPO-Lagrangian: the constrained-RL baseline (cost = collision + low-TTC steps), same GCN networks as CPPO.
 defaults:
+  - ppo_lag_schema        # the schema (src/drs_torchrl/training/config.py): typos, types, missing values refused
   - base
   - _self_
 algorithm: ppo_lag

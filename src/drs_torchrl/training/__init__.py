@@ -21,6 +21,7 @@ from drs_torchrl.training.checkpoint import (
     save_checkpoint,
     set_rng_state,
 )
+from drs_torchrl.training.config import SCHEMAS, to_plain, to_schema  # registers the recipes' YAML schema
 from drs_torchrl.training.collector import DeterministicEpisodes, iteration_seed, make_collector, seed_iteration
 from drs_torchrl.training.logger import BACKENDS, RunLogger, make_logger, run_name
 from drs_torchrl.training.recipe import Checkpointer, ReplayContents, evaluate_checkpoint, final_evaluation, hydra_run_dir, seed_everything
@@ -91,4 +92,7 @@ __all__ = [
     "set_rng_state",
     "scale_rewards_",
     "step_discount",
+    "SCHEMAS",
+    "to_plain",
+    "to_schema",
 ]
