@@ -306,9 +306,9 @@ def test_every_shipped_recipe_config_is_valid(recipe):
 
 
 @pytest.mark.parametrize(("override", "match"), [
-    ("optim.lrr=1e-3", r"Key 'lrr' is not in struct"),  # a typo in a key: Hydra names it (and the + to append)
-    ("optimm.lr=1e-3", r"Key 'optimm' is not in struct"),
-    ("env.n_av=[2]", r"env.n_av=\[2\] is invalid"),  # a list where a number goes: ours
+    ("optim.lrr=1e-3", r"Key 'lrr' not in 'PPOOptimConfig'"),  # a typo in a key: Hydra names it (the schema's)
+    ("optimm.lr=1e-3", r"Key 'optimm' not in 'DRSPPOConfig'"),
+    ("env.n_av=[2]", r"full_key: env.n_av"),  # a list where a number goes: refused by the schema (config.py)
 ])
 def test_unknown_key_or_wrong_type_in_a_recipe_override(override, match):
     from hydra import compose, initialize_config_dir

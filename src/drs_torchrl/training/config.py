@@ -32,6 +32,7 @@ from typing import Any, Dict, Optional
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import MissingMandatoryValue
 
 from drs_torchrl.training.sections import (
     BufferConfig, CheckpointConfig, CollectorConfig, DQNLossConfig, DQNOptimConfig, DRSModelConfig, DRSPPOLossConfig,
@@ -185,6 +186,7 @@ def to_schema(cfg: Any, algorithm: str | None = None, *, recipe: str | None = No
         recipe: the calling recipe's config name (``"dqn"``); an algorithm another recipe trains is refused.
 
     Raises:
+        MissingMandatoryValue: a value left ``???``, naming its path.
         ValueError: an unknown algorithm, an unknown key, a wrong type (``omegaconf.ValidationError`` and
             ``ConfigKeyError`` are ``ValueError``/``KeyError`` subclasses naming ``full_key``) or a value out of range.
 
@@ -210,6 +212,9 @@ def to_schema(cfg: Any, algorithm: str | None = None, *, recipe: str | None = No
         theirs = next(node[: -len("_schema")] for node, schema in _STORE_NODES.items() if issubclass(SCHEMAS[name], schema))
         raise ValueError(f"recipes/{recipe}.py trains algorithm={' or algorithm='.join(ours)}, got algorithm={name!r} "
                          f"(trained by recipes/{theirs}.py).")
+    # a ??? merged onto a default keeps the default: look for them before
+    if missing := sorted(OmegaConf.missing_keys(OmegaConf.create(cfg))):
+        raise MissingMandatoryValue(f"missing value(s) of {', '.join(missing)} (???): set them, e.g. {missing[0]}=...")
     merged: DictConfig = OmegaConf.merge(OmegaConf.structured(SCHEMAS[name]), {**cfg, "algorithm": name})
     return OmegaConf.to_object(merged)
 
