@@ -209,7 +209,8 @@ def to_schema(cfg: Any, algorithm: str | None = None, *, recipe: str | None = No
         raise ValueError(f"algorithm={name!r} is invalid: it must be one of {tuple(SCHEMAS)}; e.g. algorithm=drs_ppo.")
     if recipe is not None and not issubclass(SCHEMAS[name], _STORE_NODES[f"{recipe}_schema"]):
         ours = [a for a, schema in SCHEMAS.items() if issubclass(schema, _STORE_NODES[f"{recipe}_schema"])]
-        theirs = next(node[: -len("_schema")] for node, schema in _STORE_NODES.items() if issubclass(SCHEMAS[name], schema))
+        theirs = next(node[: -len("_schema")] for node, schema in _STORE_NODES.items()
+                      if issubclass(SCHEMAS[name], schema))
         raise ValueError(f"recipes/{recipe}.py trains algorithm={' or algorithm='.join(ours)}, got algorithm={name!r} "
                          f"(trained by recipes/{theirs}.py).")
     # a ??? merged onto a default keeps the default: look for them before

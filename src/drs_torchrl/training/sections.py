@@ -205,7 +205,8 @@ class EvalConfig:
     gif_max_frames: int = 60
 
     def __post_init__(self) -> None:
-        _whole("eval.episodes", self.episodes, 0, "it is the final evaluation's episodes (0: skip), e.g. eval.episodes=20.")
+        _whole("eval.episodes", self.episodes, 0,
+               "it is the final evaluation's episodes (0: skip), e.g. eval.episodes=20.")
         _whole("eval.interval", self.interval, 0, "it is the number of iterations between evaluations during "
                "training (0: only the final one), e.g. eval.interval=10.")
         if len(self.gif_size) != 2 or min(self.gif_size) < 16:
@@ -222,7 +223,8 @@ def _check_optim(cfg: Any) -> None:
     _real("optim.lr", cfg.lr, 0.0, "a learning rate is a finite number > 0, e.g. optim.lr=7.5e-4.")
     _real("optim.max_grad_norm", cfg.max_grad_norm, 0.0,
           "it clips the gradient norm: a finite number > 0, e.g. optim.max_grad_norm=1.0.")
-    _whole("optim.max_bad_steps", cfg.max_bad_steps, 1, "it is the number of non-finite steps in a row tolerated, e.g. 3.")
+    _whole("optim.max_bad_steps", cfg.max_bad_steps, 1,
+           "it is the number of non-finite steps in a row tolerated, e.g. 3.")
 
 
 @dataclass
@@ -419,5 +421,5 @@ class ExplorationConfig:
 
     def __post_init__(self) -> None:
         for name in ("eps_init", "eps_end"):
-            _real(f"exploration.{name}", getattr(self, name), -1e-12, f"a probability, e.g. 0.05.", hi=1.0)
+            _real(f"exploration.{name}", getattr(self, name), -1e-12, "a probability, e.g. 0.05.", hi=1.0)
         _whole("exploration.annealing_frames", self.annealing_frames, 1, "frames, e.g. 12000.")
