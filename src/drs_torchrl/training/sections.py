@@ -117,9 +117,14 @@ class CollectorConfig:
     backend: str = "local"
     ray_address: Optional[str] = None
     ray_num_cpus: Optional[int] = None
+    worker_timeout_s: Optional[float] = 300.0
 
     def __post_init__(self) -> None:
         fpb, total = self.frames_per_batch, self.total_frames
+        t = self.worker_timeout_s
+        if t is not None and (isinstance(t, bool) or not isinstance(t, (int, float)) or not t > 0):
+            raise ValueError(f"collector.worker_timeout_s={t!r} is invalid: it is the seconds a collection worker may "
+                             "take to answer (longer than its slowest batch), e.g. 300, or null to wait forever.")
         _whole("collector.frames_per_batch", fpb, 1,
                "it is the number of env steps per iteration over all workers, e.g. collector.frames_per_batch=600.")
         if isinstance(total, bool) or not isinstance(total, (int, float)) or float(total) != int(total) or total < fpb:
