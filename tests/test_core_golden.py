@@ -41,14 +41,16 @@ CASES: dict[str, tuple[str, int, int, dict]] = {
 
 #: name -> (sha256 of the episode, decisions taken, sum of task rewards, sum of safety rewards); regenerated for the
 #: action-mask fix of issue 25 (constraint (a)'s backup manoeuvre, constraint (f)'s lateral bands), which changes
-#: the masks and so every case with (a) or (f), the SUMO-driven one included (its observation holds the mask)
+#: the masks and so every case with (a) or (f), the SUMO-driven one included (its observation holds the mask); and
+#: once more for its two follow-ups that a random hypothesis search found (the exact discrete stopping distance of
+#: the backup's stop; the lateral bands towards AVs more than 1.5 lane widths away)
 GOLDEN: dict[str, tuple[str, int, float, float]] = {
     'lveb_2_di1_sev_fused': ('015bd9dd4fb9736f3411125bea3c9a03a7838a1f3bcb9d5ff8002fa2c5dbebcc', 200, 1009.398, 1009.686),
     'lveb_2_di5_flat_local': ('37309c2cd9c497de5ab20ce2fb00ba14b4622dde8eedc451adeedb0e0a5098df', 56, 792.515, 792.515),
     'lveb_2_sumo': ('d1c5664374df763219846889c2bdb1f546552f729165ce0b48920eb6db63c8d4', 200, 1353.594, 1353.594),
-    'opi_2_di1_flat_local': ('ec40f5ab672928a2c1335ff845fdd70b75556a612e62ca1a7ae2446b695f28fa', 200, 261.028, 261.634),
-    'opi_4_di5_sev_fused': ('82b82d3080c0e2a872553485ee0171617667bd46708118a38201adf9781044ce', 60, 1940.298, 1941.213),
-    'rpc_4_di1_sev_fused': ('3ae97ae14bfc39717cf5614ffa2cc91f0acda23682486b39646a694d5c593fdc', 200, 2111.556, 2116.536),
+    'opi_2_di1_flat_local': ('351fa272eb3bd88df6ad2adb1492882ca81611e58a9ab11dbbf3e54e178f0288', 200, 261.12, 261.726),
+    'opi_4_di5_sev_fused': ('0444b3abb05f15259d26ab5cc13edde1c6b1e8fdd545d70dc8987b1a0d0cd329', 60, 1943.268, 1944.183),
+    'rpc_4_di1_sev_fused': ('f7e1277f464ffa03d43bf0cb3950bd767a6608147d804482cc76de911ec9bd7a', 200, 2111.556, 2116.536),
     'rpc_2_di5_flat_local': ('f50767e46c6b0c2aa778818100ee0c9307bb4cd98fd17d7c81c933df5335311d', 10, 76.475, 67.499),
     'ij_2_di1_sev_local': ('ea9fef51c50222457fb3525db549f3f221a20d04513b789fff4d6fac9988fb0c', 200, 758.643, 795.154),
     'opi_2_bcd_maxnodes4': ('82b219dc40bf4fdd15f6682ca8d2f8f4039d426545b264de8ce25114b0b2703f', 41, 125.915, 120.602),

@@ -88,9 +88,12 @@ _HARD_BRAKE = int(np.argmin(_ACC))
 
 def stop_distance(v, step_length: float):
     """Distance (m) to a stop from speed ``v`` braking at the hardest level in steps of ``step_length`` s, as the
-    bicycle model moves (each step with the speed of its start): ``v^2 / 2a + v dt / 2``. One braking step shortens
-    it by exactly the step's travel, so a stop that fits still fits after braking."""
-    return v * v / (2.0 * _A_BRAKE) + 0.5 * v * step_length
+    bicycle model moves (each step with the speed of its start, the last one clipped at 0): ``dt (n v - a dt n (n - 1)
+    / 2)`` with ``n = ceil(v / (a dt))`` steps. One braking step shortens it by exactly the step's travel, so a stop
+    that fits still fits after braking."""
+    adt = _A_BRAKE * step_length
+    n = np.ceil(np.asarray(v, dtype=np.float64) / adt - 1e-9)
+    return np.maximum(step_length * (n * v - adt * n * (n - 1.0) / 2.0), 0.0)
 
 
 def backup_drift(dev, v, step_length: float):
@@ -360,8 +363,7 @@ def constraint_f(ms: MaskState) -> np.ndarray:
     beside, lat = ms.beside
     if not beside.any():
         return np.ones((len(ms.pose), N_ACTIONS), dtype=bool)
-    side = np.zeros((len(ms.pose), 2), dtype=bool)  # (right, left)
-    side[: len(beside), 0], side[: len(beside), 1] = (beside & (lat < 0)).any(1), (beside & (lat > 0)).any(1)
+    side = _sides(beside, lat, ms.road.lane_width, len(ms.pose))  # (right, left)
     dev_s, dev_s0 = ms.dev_s, ms.dev_s0  # signed, left positive
     # keeping a deviation the steering levels cannot remove (no steering, below one step of the smallest level) or
     # standing still does not count as heading towards a vehicle
@@ -450,8 +452,9 @@ def action_mask(ms: MaskState, live: np.ndarray, n_av: int, constraints) -> np.n
 
 def _beside(w: np.ndarray, na: int, road_heading: float, lane_width: float) -> tuple[np.ndarray, np.ndarray]:
     """Which participants are beside each of the ``na`` live AVs ``[na, M]`` (now or within ``LATERAL_HORIZON`` s,
-    vehicles only, centres 0.25..1.5 lane widths to one side), and their lateral offsets ``[na, M]`` (road frame,
-    left positive)."""
+    vehicles only, centres at least 0.25 lane widths to one side), and their lateral offsets ``[na, M]`` (road frame,
+    left positive). Rule (1) of constraint (f) looks at those within 1.5 lane widths (:func:`side_occupancy`); the
+    lateral bands at all of them (two AVs two lanes apart may both steer into the lane between)."""
     rh = road_heading
     cr, sr = math.cos(rh), math.sin(rh)
     x, y, ln = w[:, Kin.X], w[:, Kin.Y], w[:, Kin.LENGTH]
@@ -462,7 +465,7 @@ def _beside(w: np.ndarray, na: int, road_heading: float, lane_width: float) -> t
     closest = np.where(np.sign(lon) != np.sign(end), 0.0, np.minimum(np.abs(lon), np.abs(end)))
     alat = np.abs(lat)
     lw = lane_width
-    beside = ((closest < 0.5 * (ln[:na, None] + ln[None, :]) + LATERAL_MARGIN) & (alat >= 0.25 * lw) & (alat < 1.5 * lw)
+    beside = ((closest < 0.5 * (ln[:na, None] + ln[None, :]) + LATERAL_MARGIN) & (alat >= 0.25 * lw)
               & (w[:, Kin.KIND] != NodeKind.PED)[None, :])
     beside[np.arange(na), np.arange(na)] = False
     return beside, lat
@@ -475,9 +478,14 @@ def side_occupancy(world: World, n_rows: int, road_heading: float, lane_width: f
     out = np.zeros((n_rows, 2), dtype=bool)
     if not na or len(w) < 2:
         return out
-    beside, lat = _beside(w, na, road_heading, lane_width)
-    out[:, 0] = (beside & (lat < 0)).any(1)
-    out[:, 1] = (beside & (lat > 0)).any(1)
+    return _sides(*_beside(w, na, road_heading, lane_width), lane_width, n_rows)
+
+
+def _sides(beside: np.ndarray, lat: np.ndarray, lane_width: float, n_rows: int) -> np.ndarray:
+    """Rule (1) of constraint (f): a vehicle beside within 1.5 lane widths, per side ``[n_rows, 2]`` (right, left)."""
+    near = beside & (np.abs(lat) < 1.5 * lane_width)
+    out = np.zeros((n_rows, 2), dtype=bool)
+    out[: len(near), 0], out[: len(near), 1] = (near & (lat < 0)).any(1), (near & (lat > 0)).any(1)
     return out
 
 
