@@ -64,14 +64,13 @@ class Pipeline:
         self.fpb = int(cfg.collector.frames_per_batch)
         if algorithm == "drs_ppo":
             from drs_torchrl.data import RiskRolloutMinibatcher
-            from drs_torchrl.objectives import DualPPOLoss, ParameterNormProjection
+            from drs_torchrl.objectives import DualPPOLoss
+            from drs_torchrl.training.updates import build_projection
 
             self.loss = DualPPOLoss(self.actor, self.modules["critic"], self.modules.get("safety_critic"),
                                     ratio_mode=lc.ratio_mode, **common)
             self.loss.make_value_estimator(gamma=gamma, lmbda=lc.lmbda)
-            self.projection = ParameterNormProjection.from_initial_norms(
-                self.modules["task_actor"], self.modules["safety_actor"], ratio=cfg.projection.safety_ratio,
-                headroom=cfg.projection.headroom) if cfg.projection.enabled else None
+            self.projection = build_projection(cfg, self.modules)  # the recipe's bounds (cfg.projection)
             sc = cfg.sampler
             self.batches = RiskRolloutMinibatcher(int(cfg.optim.minibatch_size), kappa=sc.kappa, beta=sc.beta,
                                                   floor=sc.floor, without_replacement=sc.without_replacement)

@@ -171,6 +171,28 @@ def test_the_projection_crushing_the_safety_head_breaks_drs_ppo():
     assert last["loss/proj_norm_safe"] == pytest.approx(0.27 * DEFAULT_MAX_NORM, rel=0.02)
 
 
+def test_the_recipe_update_logs_how_often_each_ball_acts_and_warns_when_one_is_pinned():
+    """The recipe's DualPPOUpdate logs the share of each iteration's optimiser steps in which each ball acted
+    (``loss/proj_active_*``) and warns once per actor whose ball acted at every step of
+    ``projection.warn_pinned_iterations`` iterations in a row. A fixed C = 2 (task norm ~8.6 at init, safety 0.54
+    against ~3.5) holds both actors at every step; the recipe's bounds leave both alone at the start. (The paper's
+    C = 12 on this toy: the safety ball acts in 10 of 12, 12 of 12, then 6 of 12 steps of the first 3 iterations.)"""
+    pinned = ["projection.max_norm=2.0", "projection.safety_ratio=0.27", "projection.warn_pinned_iterations=2"]
+    with __import__("warnings").catch_warnings(record=True) as caught:
+        __import__("warnings").simplefilter("always")
+        _, logs = train("drs_ppo", 3, overrides=pinned)
+    assert [(log["loss/proj_active_task"], log["loss/proj_active_safe"]) for log in logs] == [(1.0, 1.0)] * 3
+    pins = [str(w.message) for w in caught if "norm projection" in str(w.message)]
+    assert len(pins) == 2 and all(w.category is RuntimeWarning for w in caught if "norm projection" in str(w.message))
+    assert "of the task actor acted in every optimiser step of 2 iterations in a row" in pins[0]
+    assert "of the safety actor acted in every optimiser step of 2 iterations in a row" in pins[1]
+    with __import__("warnings").catch_warnings(record=True) as caught:
+        __import__("warnings").simplefilter("always")
+        _, logs = train("drs_ppo", 2, overrides=["projection.warn_pinned_iterations=1"])
+    assert not [w for w in caught if "norm projection" in str(w.message)]
+    assert [(log["loss/proj_active_task"], log["loss/proj_active_safe"]) for log in logs] == [(0.0, 0.0)] * 2
+
+
 def test_cppo_solves_the_ladder_at_a_rate_and_logs_live_diagnostics():
     runs = solved("cppo", 55, CPPO_SEEDS)
     assert all(ok for ok, _, _ in runs.values()), {s: r for s, (_, r, _) in runs.items()}

@@ -70,3 +70,140 @@ def test_bad_arguments():
         ParameterNormProjection(a, a)
     with pytest.raises(ValueError, match="without parameters"):
         ParameterNormProjection(a, [])
+
+
+# ------------------------------------------------------------------ the bounds of from_initial_norms (issue 24)
+CONFIG_DIR = __import__("pathlib").Path(__file__).resolve().parents[1] / "recipes" / "config"
+
+
+def _recipe(*overrides):
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        return compose(config_name="drs_ppo", overrides=list(overrides))
+
+
+def _recipe_modules(cfg, seed=0):
+    from drs_torchrl.training import build_policy
+
+    torch.manual_seed(seed)
+    return build_policy("drs_ppo", cfg)[1]
+
+
+def test_from_initial_norms_puts_each_ball_at_its_headroom_times_the_initial_norm():
+    """The recipe's networks at seed 0: ||theta_0|| = 11.752, ||phi_0|| = 8.353, so rho = 0.7108 (not 0.27)."""
+    modules = _recipe_modules(_recipe())
+    task, safe = modules["task_actor"], modules["safety_actor"]
+    proj = ParameterNormProjection.from_initial_norms(task, safe, headroom=2.5, safety_headroom=None)
+    assert proj.norms() == {"norm_task": pytest.approx(11.752, abs=1e-3), "norm_safe": pytest.approx(8.353, abs=1e-3)}
+    assert proj.bounds == (pytest.approx(29.380, abs=1e-3), pytest.approx(20.882, abs=1e-3))
+    assert proj.ratio == pytest.approx(0.7108, abs=1e-4)
+    apart = ParameterNormProjection.from_initial_norms(task, safe, headroom=2.0, safety_headroom=3.0)
+    assert apart.bounds == (pytest.approx(23.504, abs=1e-3), pytest.approx(25.059, abs=1e-3))
+    # inactive at initialisation, even 1 % above the initial norms
+    logs = ParameterNormProjection.from_initial_norms(task, safe, headroom=1.01, safety_headroom=1.01)()
+    assert (logs["active_task"], logs["active_safe"]) == (0.0, 0.0)
+    assert (logs["scale_task"], logs["scale_safe"]) == (pytest.approx(1.0), pytest.approx(1.0))
+
+
+def test_recipe_default_bounds_and_the_paper_preset():
+    """The recipe (seed 0): C = 2.5 x 11.752 = 29.38, rho C = 2.75 x 8.353 = 22.97 (rho 0.782); before issue 24
+    C = 1.5 x 8.353 / 0.27 = 46.4 and rho C = 12.53, a ball the safety actor reached at iteration 11 of 80."""
+    from drs_torchrl.objectives import DEFAULT_HEADROOM, DEFAULT_SAFETY_HEADROOM
+    from drs_torchrl.training.updates import build_projection
+
+    cfg = _recipe()
+    assert (cfg.projection.headroom, cfg.projection.safety_headroom) == (DEFAULT_HEADROOM, DEFAULT_SAFETY_HEADROOM)
+    modules = _recipe_modules(cfg)
+    proj = build_projection(cfg, modules)
+    assert proj.bounds == (pytest.approx(29.380, abs=1e-3), pytest.approx(22.971, abs=1e-3))
+    assert proj.ratio == pytest.approx(0.7819, abs=1e-4)
+    assert ParameterNormProjection.from_initial_norms(modules["task_actor"], modules["safety_actor"]).bounds == \
+        pytest.approx(proj.bounds)  # the library's defaults are the recipe's
+    paper = _recipe("+preset=paper")
+    proj = build_projection(paper, _recipe_modules(paper))
+    assert (proj.max_norm, proj.ratio) == (12.0, 0.27) and proj.bounds == (12.0, pytest.approx(3.24, abs=1e-12))
+    assert proj()["active_safe"] == 1.0  # the paper's safety ball is below the initial norm (8.35 > 3.24)
+    fixed = build_projection(_recipe("projection.max_norm=20"), modules)  # a fixed C alone: the paper's rho
+    assert fixed.bounds == (20.0, pytest.approx(5.4))
+
+
+@pytest.mark.parametrize(("overrides", "match"), [
+    (["projection.safety_ratio=0.27"], r"projection.safety_ratio=0.27 is only used with a fixed projection.max_norm"),
+    (["projection.headroom=0.9"], r"headroom must be a finite number >= 1 .* got 0.9"),
+    (["projection.safety_headroom=0.5"], r"safety_headroom must be a finite number >= 1 .* got 0.5"),
+    (["projection.headroom=inf"], r"headroom must be a finite number >= 1 .* got inf"),
+])
+def test_bad_bound_settings_are_named(overrides, match):
+    from drs_torchrl.training.updates import build_projection
+
+    cfg = _recipe(*overrides)
+    with pytest.raises(ValueError, match=match):
+        build_projection(cfg, _recipe_modules(cfg))
+
+
+# ------------------------------------------------------------------ how often each ball acts (issue 24)
+class _Push(torch.nn.Module):
+    """A loss that moves the task parameter ``w`` by +1 per SGD step (lr 1) and leaves the safety one ``v`` alone."""
+
+    def __init__(self, w0=0.0, v0=0.5):
+        super().__init__()
+        self.w, self.v = torch.nn.Parameter(torch.tensor([w0])), torch.nn.Parameter(torch.tensor([v0]))
+
+    def forward(self, td):
+        from tensordict import TensorDict
+
+        return TensorDict({"loss_push": -self.w.sum() + 0.0 * self.v.sum()}, [])
+
+
+def _iteration(loss, proj, steps):
+    from tensordict import TensorDict
+
+    from drs_torchrl.training import optimise_epochs
+
+    batches = [TensorDict({}, [])] * steps
+    return optimise_epochs(loss, batches, torch.optim.SGD(loss.parameters(), lr=1.0), epochs=1, max_grad_norm=10.0,
+                           after_step=proj)
+
+
+def test_the_share_of_steps_in_which_each_ball_acted_is_logged():
+    """|w| goes 1, 2, 3 -> 2.5, 3.5 -> 2.5: the task ball (C = 2.5) acts in 2 of 4 steps; the safety ball (rho C =
+    1.0 around |v| = 0.5) in none."""
+    loss = _Push()
+    proj = ParameterNormProjection([loss.w], [loss.v], max_norm=2.5, ratio=0.4)
+    logs = _iteration(loss, proj, steps=4)
+    assert logs["loss/proj_active_task"] == 0.5 and logs["loss/proj_active_safe"] == 0.0
+    assert float(loss.w.detach()) == pytest.approx(2.5)
+    assert _iteration(loss, proj, steps=3)["loss/proj_active_task"] == 1.0  # on the bound: every step
+    loss.v.data.fill_(2.0)  # past the safety bound: the first step pulls it back, the others leave it there
+    assert _iteration(loss, proj, steps=4)["loss/proj_active_safe"] == 0.25
+
+
+def test_a_pinned_ball_warns_once_after_ten_iterations_in_a_row():
+    from drs_torchrl.objectives import ProjectionPinMonitor
+
+    loss = _Push(w0=3.0)  # outside the task ball from the start: it acts at every step of every iteration
+    proj = ParameterNormProjection([loss.w], [loss.v], max_norm=2.5, ratio=0.4)
+    monitor = ProjectionPinMonitor()
+    with __import__("warnings").catch_warnings(record=True) as caught:
+        __import__("warnings").simplefilter("always")
+        for it in range(1, 16):
+            logs = _iteration(loss, proj, steps=3)
+            monitor.update(logs["loss/proj_active_task"], logs["loss/proj_active_safe"])
+            assert len(caught) == (0 if it < 10 else 1), it  # at the 10th iteration in a row, then never again
+    assert caught[0].category is RuntimeWarning
+    assert "task actor acted in every optimiser step of 10 iterations in a row" in str(caught[0].message)
+    assert monitor.warned == {"task"}
+
+
+def test_an_iteration_with_room_ends_the_streak():
+    from drs_torchrl.objectives import ProjectionPinMonitor
+
+    monitor = ProjectionPinMonitor(patience=3)
+    with pytest.warns(RuntimeWarning, match="safety actor") as caught:
+        for share in (1.0, 1.0, 0.9, 1.0, 1.0, None, 1.0, 1.0, 1.0):  # streaks 2, 2, 3 (None: every step skipped)
+            monitor.update(0.0, share)
+            assert monitor.warned == (set() if len(caught) == 0 else {"safe"})
+    assert len(caught) == 1 and monitor.streak == {"task": 0, "safe": 3}
+    with pytest.raises(ValueError, match="patience must be an integer >= 1 .* got 0"):
+        ProjectionPinMonitor(patience=0)

@@ -28,11 +28,13 @@ sampler:                # RiskRolloutMinibatcher (on-policy, risk-prioritised mi
   beta: 1.0
   floor: 0.001
   without_replacement: false
-projection:             # ParameterNormProjection
+projection:             # ParameterNormProjection (docs/learner.md: the bounds and how often they act)
   enabled: true
-  max_norm: null        # C; null = headroom x max(|theta_0|, |phi_0| / rho): inactive at initialisation
-  headroom: 1.5         # (the paper's preset fixes C = 12, which crushes the safety head from the first step)
-  safety_ratio: 0.27    # rho
+  max_norm: null        # a fixed C (paper preset: 12); null: C = headroom |theta_0|, rho C = safety_headroom |phi_0|
+  headroom: 2.5         # the task ball over the task actor's initial norm (>= 1: inactive at initialisation)
+  safety_headroom: 2.75 # the safety ball over the safety actor's initial norm; null = headroom: rho = |phi_0|/|theta_0|
+  safety_ratio: null    # rho with a fixed max_norm (null there = 0.27, the paper); must be null without max_norm
+  warn_pinned_iterations: 10  # warn once when a ball acted in every optimiser step of this many iterations in a row
 optim:
   lr: 1.5e-3
   fused: true           # torch's fused Adam kernel (one call for all parameters); false = the per-tensor loop

@@ -26,3 +26,4 @@ model:
   ego_skip: 0                   # the plain GCN
 projection:                     # DRS-PPO only (ignored by the other recipes)
   max_norm: 12.0                # a fixed C: the safety bound 0.27 C = 3.24 is active from the first step
+  safety_ratio: 0.27            # the paper's rho

@@ -3,7 +3,10 @@
 from drs_torchrl.objectives.dual_ppo import RATIO_MODES, DualPPOLoss
 from drs_torchrl.objectives.masked_ppo import MaskedClipPPOLoss, make_cppo_loss, masked_standardize
 from drs_torchrl.objectives.ppo_lagrangian import COST_KEY, COST_VALUE_KEY, PPOLagrangianLoss, make_cost_critic
-from drs_torchrl.objectives.projection import DEFAULT_HEADROOM, DEFAULT_MAX_NORM, DEFAULT_NORM_RATIO, ParameterNormProjection
+from drs_torchrl.objectives.projection import (
+    DEFAULT_HEADROOM, DEFAULT_MAX_NORM, DEFAULT_NORM_RATIO, DEFAULT_PIN_PATIENCE, DEFAULT_SAFETY_HEADROOM,
+    ParameterNormProjection, ProjectionPinMonitor,
+)
 
 __all__ = [
     "COST_KEY",
@@ -11,10 +14,13 @@ __all__ = [
     "DEFAULT_HEADROOM",
     "DEFAULT_MAX_NORM",
     "DEFAULT_NORM_RATIO",
+    "DEFAULT_PIN_PATIENCE",
+    "DEFAULT_SAFETY_HEADROOM",
     "DualPPOLoss",
     "MaskedClipPPOLoss",
     "PPOLagrangianLoss",
     "ParameterNormProjection",
+    "ProjectionPinMonitor",
     "RATIO_MODES",
     "make_cost_critic",
     "make_cppo_loss",

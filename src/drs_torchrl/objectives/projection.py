@@ -4,34 +4,42 @@ After every optimiser step the task parameters are projected onto the ball ``||t
 parameters onto ``||phi|| <= rho * C`` (``rho = 0.27`` in the paper), each as one flat vector:
 ``theta <- theta * min(1, C / ||theta||)``, ``phi <- phi * min(1, rho C / ||phi||)``.
 
-Default ``C`` (:data:`DEFAULT_MAX_NORM` = 12.0): measured on the default-sized networks of
+Default ``C`` (:data:`DEFAULT_MAX_NORM` = 12.0, the paper preset's): measured on the default-sized networks of
 :mod:`drs_torchrl.modules` (PyTorch default init), the task actor starts at ``||theta|| ~= 10.8`` (seeds 0-2: 10.78,
 10.79, 10.75) and the safety actor (27 % of the parameters) at ``||phi|| ~= 7.5``. With ``C = 12`` the task bound
-sits about 11 % above the initial norm, so it becomes active once training has grown the weights by that much
-(see docs/learner.md for the measured growth), while the safety bound ``0.27 * 12 = 3.24`` is active from the first
-step: it keeps the safety model "weak" in norm as the paper intends, but so weak that it stays near uniform (the
-measured failure of docs/results.md). :meth:`ParameterNormProjection.from_initial_norms` derives ``C`` from the
-initial norms instead, so neither bound is active at initialisation; the recipes use it unless
-``projection.max_norm`` is given. Networks of other sizes need their own ``C``: :meth:`ParameterNormProjection.norms`
-measures the current norms.
+sits about 11 % above the initial norm, while the safety bound ``0.27 * 12 = 3.24`` is active from the first step:
+it keeps the safety model "weak" in norm as the paper intends, but so weak that it stays near uniform (the measured
+failure of docs/results.md). :meth:`ParameterNormProjection.from_initial_norms` sets each ball at a multiple (the
+headroom) of its actor's initial norm instead, so ``rho = ||phi_0|| / ||theta_0||`` comes from the two networks'
+initial norms rather than their parameter counts and neither ball is active at initialisation; the recipes use it
+unless ``projection.max_norm`` is given (docs/learner.md has the measured choice of the headroom).
+Networks of other sizes need their own ``C``: :meth:`ParameterNormProjection.norms` measures the current norms.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Iterable
 
 import torch
 from torch import Tensor, nn
 
-__all__ = ["ParameterNormProjection", "DEFAULT_MAX_NORM", "DEFAULT_NORM_RATIO", "DEFAULT_HEADROOM"]
+__all__ = ["ParameterNormProjection", "ProjectionPinMonitor", "DEFAULT_MAX_NORM", "DEFAULT_NORM_RATIO",
+           "DEFAULT_HEADROOM", "DEFAULT_SAFETY_HEADROOM", "DEFAULT_PIN_PATIENCE"]
 
 #: Default ``C`` for the default-sized task actor (initial norm ~10.8); see the module docstring.
 DEFAULT_MAX_NORM = 12.0
 #: The paper's safety/task norm ratio ``rho``.
 DEFAULT_NORM_RATIO = 0.27
-#: Default factor between the initial norms and the bounds of :meth:`ParameterNormProjection.from_initial_norms`.
-DEFAULT_HEADROOM = 1.5
+#: Default task bound over the task actor's initial norm in :meth:`ParameterNormProjection.from_initial_norms`
+#: (docs/learner.md: measured so that the ball acts late in the recipe's budget, if at all, and never pins).
+DEFAULT_HEADROOM = 2.5
+#: Default safety bound over the safety actor's initial norm (the safety actor grows faster: 2.7x against 2.5x
+#: over the recipe's budget on LVEB, docs/learner.md).
+DEFAULT_SAFETY_HEADROOM = 2.75
+#: Iterations in a row with the projection acting in every optimiser step before :class:`ProjectionPinMonitor` warns.
+DEFAULT_PIN_PATIENCE = 10
 
 
 def _params(obj: nn.Module | Iterable[Tensor], name: str = "model") -> list[Tensor]:
@@ -65,6 +73,19 @@ def _bound(name: str, value) -> float:
     return number
 
 
+def _headroom(name: str, value) -> float:
+    """A finite number >= 1 (below 1 the ball would be active at initialisation)."""
+    try:
+        number = None if isinstance(value, (bool, str, bytes)) else float(value)
+    except (TypeError, ValueError):
+        number = None
+    if number is None or not math.isfinite(number) or number < 1.0:
+        raise ValueError(f"{name} must be a finite number >= 1 (the bound over the actor's initial norm; below 1 the "
+                         f"projection would shrink the actor at the first step), got {value!r}; e.g. {name}="
+                         f"{DEFAULT_HEADROOM}, or a fixed C through max_norm.")
+    return number
+
+
 def _global_norm(params: list[Tensor]) -> Tensor:
     return torch.linalg.vector_norm(torch.stack(torch._foreach_norm(params)))
 
@@ -79,8 +100,9 @@ class ParameterNormProjection:
         ratio: ``rho`` (default 0.27).
 
     Calling the object projects and returns a dict of floats for logging: ``norm_task``/``norm_safe`` (before the
-    projection), ``scale_task``/``scale_safe`` (the factors applied, 1.0 when inside the ball) and
-    ``bound_task``/``bound_safe``.
+    projection), ``scale_task``/``scale_safe`` (the factors applied, 1.0 when inside the ball),
+    ``active_task``/``active_safe`` (1.0 when that ball acted, i.e. its scale was < 1, else 0.0: averaged over an
+    iteration's optimiser steps they are the share of steps in which it acted) and ``bound_task``/``bound_safe``.
 
     Examples:
         >>> import torch
@@ -90,6 +112,8 @@ class ParameterNormProjection:
         >>> n = proj.norms()
         >>> bool(n["norm_task"] <= 1.0 + 1e-6 and n["norm_safe"] <= 0.27 + 1e-6)
         True
+        >>> logs["active_task"], logs["active_safe"], proj()["active_task"]  # inside the balls after the first call
+        (1.0, 1.0, 0.0)
     """
 
     def __init__(
@@ -114,32 +138,61 @@ class ParameterNormProjection:
         task_model: nn.Module | Iterable[Tensor],
         safety_model: nn.Module | Iterable[Tensor],
         *,
-        ratio: float = DEFAULT_NORM_RATIO,
         headroom: float = DEFAULT_HEADROOM,
+        safety_headroom: float | None = DEFAULT_SAFETY_HEADROOM,
     ) -> ParameterNormProjection:
-        """A projection that is inactive at initialisation: ``C = headroom * max(||theta_0||, ||phi_0|| / rho)``.
+        """Each ball at a multiple of its actor's initial norm: ``C = headroom * ||theta_0||`` and
+        ``rho * C = safety_headroom * ||phi_0||``, so ``rho = (safety_headroom / headroom) ||phi_0|| / ||theta_0||``.
 
-        With the paper's ``rho = 0.27`` and a fixed ``C`` near the task actor's initial norm, the safety bound
-        ``rho * C`` lies far below the safety actor's initial norm (3.2 vs 7.4 at the default sizes), so the very
-        first projection shrinks every safety weight by more than half and keeps the safety head close to uniform
-        for the whole run. Deriving ``C`` from the initial norms keeps both balls' meaning (a trust region around
-        the scale the networks start at, the safety one ``rho`` times the task one) without crushing either head.
+        The paper ties the safety bound to the task bound by ``rho = 0.27``, the safety actor's share of the
+        parameters. With default init a network with 27 % of the parameters has ~70 % of the norm, so one ``C`` with
+        that ``rho`` cannot treat both actors alike: a ``C`` near the task actor's norm crushes the safety actor from
+        the first step (the paper preset's ``C = 12``: 3.24 against ~7.5), and the earlier rule ``C = 1.5 max(
+        ||theta_0||, ||phi_0|| / rho)`` gave the task actor 4x its initial norm (a ball it never reached) and the
+        safety actor 1.5x (a ball it reached at iteration 11 of 80 and stayed on, in every scenario). Taking ``rho``
+        from the two initial norms keeps the paper's mechanism (one ball per actor, the safety one ``rho`` times the
+        task one) and gives both actors the same room to grow; ``safety_headroom`` sets the safety ball apart when
+        needed. Both headrooms must be >= 1, so neither ball is active at initialisation.
+
+        Args:
+            task_model: the task actor ``theta`` (module or iterable of parameters).
+            safety_model: the safety actor ``phi`` (module or iterable of parameters).
+            headroom: the task bound over the task actor's initial norm (default :data:`DEFAULT_HEADROOM`).
+            safety_headroom: the safety bound over the safety actor's initial norm (default
+                :data:`DEFAULT_SAFETY_HEADROOM`); ``None`` = ``headroom``, i.e. ``rho = ||phi_0|| / ||theta_0||``.
+
+        Raises:
+            ValueError: a headroom that is not a finite number >= 1.
 
         Examples:
             >>> import torch
+            >>> _ = torch.manual_seed(0)
             >>> task, safe = torch.nn.Linear(10, 10), torch.nn.Linear(10, 3)
-            >>> proj = ParameterNormProjection.from_initial_norms(task, safe, headroom=1.5)
-            >>> proj()["scale_task"], proj()["scale_safe"]
-            (1.0, 1.0)
+            >>> proj = ParameterNormProjection.from_initial_norms(task, safe, headroom=2.0, safety_headroom=None)
+            >>> n = proj.norms()
+            >>> c_task, c_safe = proj.bounds
+            >>> round(c_task / n["norm_task"], 6), round(c_safe / n["norm_safe"], 6)
+            (2.0, 2.0)
+            >>> round(proj.ratio, 6) == round(n["norm_safe"] / n["norm_task"], 6)
+            True
+            >>> proj()["scale_task"], proj()["active_safe"]
+            (1.0, 0.0)
+            >>> apart = ParameterNormProjection.from_initial_norms(task, safe, headroom=2.0, safety_headroom=3.0)
+            >>> round(apart.bounds[1] / n["norm_safe"], 6)
+            3.0
         """
-        if not headroom >= 1.0:
-            raise ValueError(f"headroom must be >= 1 (the projection must not be active at initialisation), got {headroom}")
-        ratio = _bound("ratio (rho)", ratio)  # checked here too: the bound below divides by it
+        headroom = _headroom("headroom", headroom)
+        safety_headroom = headroom if safety_headroom is None else _headroom("safety_headroom", safety_headroom)
         task_model, safety_model = _params(task_model, "task_model"), _params(safety_model, "safety_model")
         with torch.no_grad():
             n_t = float(_global_norm(task_model))
             n_s = float(_global_norm(safety_model))
-        return cls(task_model, safety_model, max_norm=headroom * max(n_t, n_s / ratio), ratio=ratio)
+        if not (math.isfinite(n_t) and math.isfinite(n_s) and n_t > 0 and n_s > 0):
+            raise ValueError(f"from_initial_norms needs finite, non-zero initial norms, got ||theta_0|| = {n_t} and "
+                             f"||phi_0|| = {n_s}: initialise the networks first, or give a fixed C "
+                             "(ParameterNormProjection(task, safe, max_norm=..., ratio=...)).")
+        max_norm = headroom * n_t
+        return cls(task_model, safety_model, max_norm=max_norm, ratio=safety_headroom * n_s / max_norm)
 
     @property
     def bounds(self) -> tuple[float, float]:
@@ -164,7 +217,7 @@ class ParameterNormProjection:
         return float(norm), float(scale)
 
     def __call__(self) -> dict[str, float]:
-        """Project both parameter sets in place; return norms (before), scales and bounds."""
+        """Project both parameter sets in place; return norms (before), scales, whether each acted, and bounds."""
         c_task, c_safe = self.bounds
         n_t, s_t = self._project(self.task_params, c_task)
         n_s, s_s = self._project(self.safety_params, c_safe)
@@ -173,9 +226,59 @@ class ParameterNormProjection:
             "norm_safe": n_s,
             "scale_task": s_t,
             "scale_safe": s_s,
+            "active_task": float(s_t < 1.0),
+            "active_safe": float(s_s < 1.0),
             "bound_task": c_task,
             "bound_safe": c_safe,
         }
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(max_norm={self.max_norm}, ratio={self.ratio})"
+
+
+class ProjectionPinMonitor:
+    """Warns once per actor when its norm ball acted in every optimiser step of ``patience`` iterations in a row.
+
+    An actor whose ball acts at every step is pinned to its bound: each Adam step pushes it out and the projection
+    pulls it back, so its norm no longer moves (the safety actor under the earlier ``from_initial_norms`` rule, from
+    iteration 11 of 80). Feed it each iteration's share of optimiser steps in which each ball acted (the
+    projection's ``active_task`` / ``active_safe`` averaged over the iteration, logged as ``loss/proj_active_*``);
+    an iteration without a share (every step skipped) ends a streak.
+
+    Args:
+        patience: iterations in a row (default :data:`DEFAULT_PIN_PATIENCE`).
+
+    Examples:
+        >>> import warnings
+        >>> monitor = ProjectionPinMonitor(patience=2)
+        >>> with warnings.catch_warnings(record=True) as caught:
+        ...     warnings.simplefilter("always")
+        ...     for _ in range(5):
+        ...         monitor.update(active_task=0.3, active_safe=1.0)
+        >>> len(caught), monitor.warned
+        (1, {'safe'})
+    """
+
+    _ACTORS = {"task": ("task actor", "theta", "projection.headroom"),
+               "safe": ("safety actor", "phi", "projection.safety_headroom, or projection.headroom for both")}
+
+    def __init__(self, patience: int = DEFAULT_PIN_PATIENCE) -> None:
+        if isinstance(patience, bool) or not isinstance(patience, int) or patience < 1:
+            raise ValueError(f"patience must be an integer >= 1 (iterations in a row), got {patience!r}; e.g. "
+                             f"patience={DEFAULT_PIN_PATIENCE}.")
+        self.patience = patience
+        self.streak = {name: 0 for name in self._ACTORS}
+        self.warned: set[str] = set()
+
+    def update(self, active_task: float | None, active_safe: float | None) -> None:
+        """Counts one iteration: each actor's share of optimiser steps in which its ball acted (``None``: no step)."""
+        for name, share in (("task", active_task), ("safe", active_safe)):
+            self.streak[name] = self.streak[name] + 1 if share is not None and share >= 1.0 else 0
+            if self.streak[name] >= self.patience and name not in self.warned:
+                self.warned.add(name)
+                actor, sym, key = self._ACTORS[name]
+                warnings.warn(f"the norm projection of the {actor} acted in every optimiser step of {self.patience} "
+                              f"iterations in a row: ||{sym}|| is pinned to its bound (each step pushes it out, the "
+                              f"projection pulls it back). Give it more room ({key} in the recipes; a larger "
+                              "projection.max_norm where C is fixed) or turn the projection off "
+                              "(projection.enabled=false). Warned once per run.", RuntimeWarning, stacklevel=2)

@@ -242,8 +242,10 @@ def optimise_epochs(
 
     Each step sums the loss module's ``loss_*`` entries, back-propagates, clips the gradient norm to
     ``max_grad_norm`` and steps ``optim``; ``after_step`` (e.g. a :class:`~drs_torchrl.objectives.ParameterNormProjection`)
-    runs after every step and its scalars are averaged as ``loss/proj_<name>``. ``minibatches`` is iterated once per
-    epoch, so it must be re-iterable (a replay buffer, a :class:`~drs_torchrl.data.RiskRolloutMinibatcher`).
+    runs after every step and its scalars are averaged as ``loss/proj_<name>`` (a 0/1 flag such as the projection's
+    ``active_task`` averages to the share of the iteration's applied steps in which it was 1). ``minibatches`` is
+    iterated once per epoch, so it must be re-iterable (a replay buffer, a
+    :class:`~drs_torchrl.data.RiskRolloutMinibatcher`).
 
     Every step is guarded (:class:`~drs_torchrl.training.guard.StepGuard`): a non-finite loss or gradient norm skips
     it, non-finite parameters after the step or the projection restore the pre-step parameters and optimiser state;

@@ -12,12 +12,16 @@ Examples:
     >>> import torch
     >>> from drs_torchrl.training import build_policy, get_algorithm
     >>> from drs_torchrl.training.updates import build_projection
-    >>> cfg = {"model": {"gcn_hidden": [8], "mlp_hidden": [8]}, "projection": {"enabled": True, "headroom": 1.5}}
+    >>> cfg = {"model": {"gcn_hidden": [8], "mlp_hidden": [8]},
+    ...        "projection": {"enabled": True, "headroom": 2.0, "safety_headroom": None}}
     >>> actor, modules = build_policy("drs_ppo", cfg)
     >>> proj = build_projection(cfg, modules)
-    >>> round(proj.max_norm / max(float(torch.cat([p.flatten() for p in modules["task_actor"].parameters()]).norm()),
-    ...       float(torch.cat([p.flatten() for p in modules["safety_actor"].parameters()]).norm()) / 0.27), 3)
-    1.5
+    >>> norm = lambda m: float(torch.cat([p.detach().flatten() for p in m.parameters()]).norm())
+    >>> c_task, c_safe = proj.bounds
+    >>> round(c_task / norm(modules["task_actor"]), 3), round(c_safe / norm(modules["safety_actor"]), 3)
+    (2.0, 2.0)
+    >>> build_projection({"projection": {"max_norm": 12.0, "safety_ratio": 0.27}}, modules).bounds  # the paper's
+    (12.0, 3.24)
 """
 
 from __future__ import annotations
@@ -63,18 +67,40 @@ def make_optimizer(cfg: Any, loss: torch.nn.Module) -> torch.optim.Adam:
 
 
 def build_projection(cfg: Any, modules: dict):
-    """The DRS-PPO parameter-norm projection of ``cfg.projection`` (``None`` when disabled): a fixed ``max_norm``
-    (the paper preset's C = 12) or C from the initial norms times ``headroom`` (inactive at initialisation)."""
-    from drs_torchrl.objectives import ParameterNormProjection
+    """The DRS-PPO parameter-norm projection of ``cfg.projection`` (``None`` when disabled).
+
+    * ``projection.max_norm`` set: a fixed ``C`` and ``rho = projection.safety_ratio`` (default 0.27), the paper's
+      form (its preset: ``C = 12``, ``rho = 0.27``).
+    * ``projection.max_norm`` null (the recipe default): each ball at a multiple of its actor's initial norm,
+      ``C = headroom ||theta_0||``, ``rho C = safety_headroom ||phi_0||`` (2.5 and 2.75 when both are unset; a
+      null ``safety_headroom`` beside a ``headroom`` = ``headroom``;
+      :meth:`~drs_torchrl.objectives.ParameterNormProjection.from_initial_norms`): ``rho`` comes from the two
+      initial norms, so ``projection.safety_ratio`` must be null there.
+
+    Raises:
+        ValueError: ``projection.safety_ratio`` given without ``projection.max_norm``; a headroom < 1.
+    """
+    from drs_torchrl.objectives import (
+        DEFAULT_HEADROOM, DEFAULT_NORM_RATIO, DEFAULT_SAFETY_HEADROOM, ParameterNormProjection,
+    )
 
     if not bool(cfg_get(cfg, "projection.enabled", True)):
         return None
-    ratio = float(cfg_get(cfg, "projection.safety_ratio", 0.27))
+    ratio = cfg_get(cfg, "projection.safety_ratio")
     task, safe = modules["task_actor"], modules["safety_actor"]
     if (max_norm := cfg_get(cfg, "projection.max_norm")) is not None:
-        return ParameterNormProjection(task, safe, max_norm=float(max_norm), ratio=ratio)
-    return ParameterNormProjection.from_initial_norms(task, safe, ratio=ratio,
-                                                      headroom=float(cfg_get(cfg, "projection.headroom", 1.5)))
+        return ParameterNormProjection(task, safe, max_norm=max_norm,
+                                       ratio=DEFAULT_NORM_RATIO if ratio is None else ratio)
+    if ratio is not None:
+        raise ValueError(f"projection.safety_ratio={ratio!r} is only used with a fixed projection.max_norm: with "
+                         "max_norm=null each ball sits at a multiple of its actor's initial norm and rho follows from "
+                         "them; set projection.safety_ratio=null (and projection.safety_headroom for the safety "
+                         "ball), or give both, e.g. projection.max_norm=12.0 projection.safety_ratio=0.27 (the paper).")
+    headroom, safety_headroom = cfg_get(cfg, "projection.headroom"), cfg_get(cfg, "projection.safety_headroom")
+    if headroom is None:  # both unset: the library's defaults; a headroom alone sets both balls
+        headroom = DEFAULT_HEADROOM
+        safety_headroom = DEFAULT_SAFETY_HEADROOM if safety_headroom is None else safety_headroom
+    return ParameterNormProjection.from_initial_norms(task, safe, headroom=headroom, safety_headroom=safety_headroom)
 
 
 class PPOUpdate:
@@ -127,6 +153,11 @@ class DualPPOUpdate(PPOUpdate):
     """DRS-PPO's update: both GAEs, risk-prioritised minibatches with IS weights (``cfg.sampler``) and the
     parameter-norm projection (``cfg.projection``, :func:`build_projection`) after every step.
 
+    Each iteration logs the share of its optimiser steps in which each ball acted (``loss/proj_active_task``,
+    ``loss/proj_active_safe``) and warns once per actor when that share was 1 for
+    ``projection.warn_pinned_iterations`` iterations in a row
+    (:class:`~drs_torchrl.objectives.projection.ProjectionPinMonitor`).
+
     Args:
         cfg, loss, optim: as :class:`PPOUpdate` (``loss`` a :class:`~drs_torchrl.objectives.DualPPOLoss`).
         modules: the policy's modules (``task_actor``, ``safety_actor``) for the projection.
@@ -137,8 +168,12 @@ class DualPPOUpdate(PPOUpdate):
 
         from drs_torchrl.contract import Keys
 
+        from drs_torchrl.objectives.projection import DEFAULT_PIN_PATIENCE, ProjectionPinMonitor
+
         self.cfg, self.loss, self.optim = cfg, loss, optim
         self.projection = build_projection(cfg, modules)
+        self.pin_monitor = None if self.projection is None else ProjectionPinMonitor(
+            cfg_get(cfg, "projection.warn_pinned_iterations", DEFAULT_PIN_PATIENCE))
         sampler_kwargs = cfg_kwargs(cfg_get(cfg, "sampler"))
         self.minibatcher = RiskRolloutMinibatcher(int(cfg_get(cfg, "optim.minibatch_size")), **sampler_kwargs)
         # what the minibatches carry: the loss's inputs once the GAEs are written (no ("next", ...) entries), the
@@ -159,3 +194,9 @@ class DualPPOUpdate(PPOUpdate):
 
     def after_step(self):
         return self.projection
+
+    def __call__(self, batch: TensorDictBase) -> dict[str, float]:
+        logs = super().__call__(batch)
+        if self.pin_monitor is not None:
+            self.pin_monitor.update(logs.get("loss/proj_active_task"), logs.get("loss/proj_active_safe"))
+        return logs
