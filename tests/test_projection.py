@@ -107,7 +107,7 @@ def test_from_initial_norms_puts_each_ball_at_its_headroom_times_the_initial_nor
 
 
 def test_recipe_default_bounds_and_the_paper_preset():
-    """The recipe (seed 0): C = 2.5 x 11.752 = 29.38, rho C = 2.75 x 8.353 = 22.97 (rho 0.782); before issue 24
+    """The recipe (seed 0): C = 2.4 x 11.752 = 28.20, rho C = 2.65 x 8.353 = 22.14 (rho 0.785); before issue 24
     C = 1.5 x 8.353 / 0.27 = 46.4 and rho C = 12.53, a ball the safety actor reached at iteration 11 of 80."""
     from drs_torchrl.objectives import DEFAULT_HEADROOM, DEFAULT_SAFETY_HEADROOM
     from drs_torchrl.training.updates import build_projection
@@ -116,8 +116,8 @@ def test_recipe_default_bounds_and_the_paper_preset():
     assert (cfg.projection.headroom, cfg.projection.safety_headroom) == (DEFAULT_HEADROOM, DEFAULT_SAFETY_HEADROOM)
     modules = _recipe_modules(cfg)
     proj = build_projection(cfg, modules)
-    assert proj.bounds == (pytest.approx(29.380, abs=1e-3), pytest.approx(22.971, abs=1e-3))
-    assert proj.ratio == pytest.approx(0.7819, abs=1e-4)
+    assert proj.bounds == (pytest.approx(28.204, abs=1e-3), pytest.approx(22.135, abs=1e-3))
+    assert proj.ratio == pytest.approx(0.7848, abs=1e-4)
     assert ParameterNormProjection.from_initial_norms(modules["task_actor"], modules["safety_actor"]).bounds == \
         pytest.approx(proj.bounds)  # the library's defaults are the recipe's
     paper = _recipe("+preset=paper")

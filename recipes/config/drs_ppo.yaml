@@ -31,8 +31,8 @@ sampler:                # RiskRolloutMinibatcher (on-policy, risk-prioritised mi
 projection:             # ParameterNormProjection (docs/learner.md: the bounds and how often they act)
   enabled: true
   max_norm: null        # a fixed C (paper preset: 12); null: C = headroom |theta_0|, rho C = safety_headroom |phi_0|
-  headroom: 2.5         # the task ball over the task actor's initial norm (>= 1: inactive at initialisation)
-  safety_headroom: 2.75 # the safety ball over the safety actor's initial norm; null = headroom: rho = |phi_0|/|theta_0|
+  headroom: 2.4         # the task ball over the task actor's initial norm (>= 1: inactive at initialisation)
+  safety_headroom: 2.65 # the safety ball over the safety actor's initial norm; null = headroom: rho = |phi_0|/|theta_0|
   safety_ratio: null    # rho with a fixed max_norm (null there = 0.27, the paper); must be null without max_norm
   warn_pinned_iterations: 10  # warn once when a ball acted in every optimiser step of this many iterations in a row
 optim:

@@ -32,12 +32,13 @@ __all__ = ["ParameterNormProjection", "ProjectionPinMonitor", "DEFAULT_MAX_NORM"
 DEFAULT_MAX_NORM = 12.0
 #: The paper's safety/task norm ratio ``rho``.
 DEFAULT_NORM_RATIO = 0.27
-#: Default task bound over the task actor's initial norm in :meth:`ParameterNormProjection.from_initial_norms`
-#: (docs/learner.md: measured so that the ball acts late in the recipe's budget, if at all, and never pins).
-DEFAULT_HEADROOM = 2.5
-#: Default safety bound over the safety actor's initial norm (the safety actor grows faster: 2.7x against 2.5x
-#: over the recipe's budget on LVEB, docs/learner.md).
-DEFAULT_SAFETY_HEADROOM = 2.75
+#: Default task bound over the task actor's initial norm in :meth:`ParameterNormProjection.from_initial_norms`:
+#: the unprojected task actor reaches 2.4x at ~90 % of the recipe's budget on LVEB (2.5x at its end), so the ball
+#: acts late, without pinning (docs/learner.md, "Projection bounds").
+DEFAULT_HEADROOM = 2.4
+#: Default safety bound over the safety actor's initial norm: the unprojected safety actor grows faster (2.65x at
+#: ~95 % of the budget on LVEB, 2.69x at its end).
+DEFAULT_SAFETY_HEADROOM = 2.65
 #: Iterations in a row with the projection acting in every optimiser step before :class:`ProjectionPinMonitor` warns.
 DEFAULT_PIN_PATIENCE = 10
 

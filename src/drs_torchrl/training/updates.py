@@ -72,7 +72,7 @@ def build_projection(cfg: Any, modules: dict):
     * ``projection.max_norm`` set: a fixed ``C`` and ``rho = projection.safety_ratio`` (default 0.27), the paper's
       form (its preset: ``C = 12``, ``rho = 0.27``).
     * ``projection.max_norm`` null (the recipe default): each ball at a multiple of its actor's initial norm,
-      ``C = headroom ||theta_0||``, ``rho C = safety_headroom ||phi_0||`` (2.5 and 2.75 when both are unset; a
+      ``C = headroom ||theta_0||``, ``rho C = safety_headroom ||phi_0||`` (2.4 and 2.65 when both are unset; a
       null ``safety_headroom`` beside a ``headroom`` = ``headroom``;
       :meth:`~drs_torchrl.objectives.ParameterNormProjection.from_initial_norms`): ``rho`` comes from the two
       initial norms, so ``projection.safety_ratio`` must be null there.
