@@ -1,6 +1,7 @@
 """How often the DRS-PPO norm projection acts, read from finished runs' history.jsonl (issue 24, item 1).
 
     python benchmarks/projection_activity.py outputs/drs_ppo_lveb_s0_* outputs/drs_ppo_ij_s0_*
+    python benchmarks/projection_activity.py --per-iteration outputs/drs_ppo_lveb_s0_* > lveb.jsonl
 
 Prints one Markdown row per run directory: the scenario (eval.json, else the directory name), the share of the
 optimiser steps of the second half of training in which each ball acted (the mean of the per-iteration shares
@@ -63,7 +64,16 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", nargs="+", type=Path, help="run directories (with history.jsonl)")
     ap.add_argument("--json", action="store_true", help="one JSON object per run instead of the table")
+    ap.add_argument("--per-iteration", action="store_true",
+                    help="one JSON object per run and iteration: norms before the projection, shares, bounds")
     a = ap.parse_args()
+    if a.per_iteration:
+        keys = [f"loss/proj_{k}_{h}" for k in ("norm", "active", "bound") for h in ("task", "safe")]
+        for r in a.runs:
+            for row in history(r):
+                print(json.dumps({"run": r.name, "iteration": int(row["iteration"]),
+                                  **{k[len("loss/proj_"):]: row[k] for k in keys if k in row}}))
+        return
     out = [summary(r) for r in a.runs]
     if a.json:
         for s in out:

@@ -157,7 +157,7 @@ def test_drs_ppo_solves_the_ladder_at_a_rate():
     ``ratio_mode=hybrid``, ``head_weights=none`` solves it too: benchmarks/ladder_rates.py.)"""
     runs = solved("drs_ppo", DRS_ITERATIONS, DRS_SEEDS)
     assert all(ok for ok, _, _ in runs.values()), {s: r for s, (_, r, _) in runs.items()}
-    for _, _, last in runs.values():  # the bound C = 1.5 x the initial norms leaves the safety head room
+    for _, _, last in runs.values():  # the bounds at 2.4 / 2.65 x the initial norms leave the safety head room
         assert last["loss/proj_scale_safe"] >= 0.95, last["loss/proj_scale_safe"]
 
 
