@@ -373,15 +373,15 @@ class ProjectionConfig:
     """``projection``: DRS-PPO's parameter-norm projection (the other PPO recipes accept and ignore it, for the
     shared ``+preset=paper``).
 
-    ``safety_headroom`` and ``warn_pinned_iterations`` are the per-head bounds of the projection work in progress
-    (they are read once it lands; until then only ``enabled``, ``max_norm``, ``headroom`` and ``safety_ratio`` are).
+    Without ``max_norm`` each ball sits at its headroom times its actor's initial norm (``safety_headroom`` null:
+    ``headroom``); ``safety_ratio`` is rho with a fixed ``max_norm`` (docs/learner.md, "Projection bounds").
     """
 
     enabled: bool = True
     max_norm: Optional[float] = None
-    headroom: Optional[float] = 1.5
-    safety_headroom: Optional[float] = None
-    safety_ratio: Optional[float] = 0.27
+    headroom: Optional[float] = 2.4
+    safety_headroom: Optional[float] = 2.65
+    safety_ratio: Optional[float] = None
     warn_pinned_iterations: int = 10
 
     def __post_init__(self) -> None:
