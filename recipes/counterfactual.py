@@ -23,14 +23,11 @@ def main(cfg: DictConfig) -> None:
     from dataclasses import asdict
 
     from drs_torchrl.evaluation.counterfactual import crash_table, explain_crashes
-    from drs_torchrl.training import build_policy, hydra_run_dir, load_checkpoint, make_env_factory
+    from drs_torchrl.training import hydra_run_dir, load_policy
 
     torch.set_num_threads(int(cfg.torch_threads))
-    ckpt = load_checkpoint(cfg.checkpoint)
+    env, actor, ckpt = load_policy(cfg.checkpoint)
     algorithm, run_cfg = ckpt["algorithm"], ckpt["config"]
-    env = make_env_factory(run_cfg, algorithm)()
-    actor, modules = build_policy(algorithm, run_cfg, env.full_action_spec)
-    load_checkpoint(cfg.checkpoint, components={f"model.{k}": m for k, m in modules.items()})
     scenario = run_cfg["env"]["scenario"]
     seeds = range(int(cfg.first_seed), int(cfg.first_seed) + int(cfg.episodes))
     ks = tuple(float(k) for k in cfg.ks)

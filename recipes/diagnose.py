@@ -29,15 +29,12 @@ def main(cfg: DictConfig) -> None:
     from drs_torchrl.contract import Keys
     from drs_torchrl.evaluation import env_step_length, evaluation_seeds, play_episode
     from drs_torchrl.evaluation.counterfactual import warning_start
-    from drs_torchrl.training import build_policy, hydra_run_dir, load_checkpoint, make_env_factory
+    from drs_torchrl.training import hydra_run_dir, load_policy
 
     torch.set_num_threads(int(cfg.torch_threads))
-    ckpt = load_checkpoint(cfg.checkpoint)
+    env, actor, ckpt = load_policy(cfg.checkpoint)
     algorithm, run_cfg = ckpt["algorithm"], ckpt["config"]
-    env = make_env_factory(run_cfg, algorithm)()
     dt = env_step_length(env)  # the decision step (s): windows and warning times are in env steps
-    actor, modules = build_policy(algorithm, run_cfg, env.full_action_spec)
-    load_checkpoint(cfg.checkpoint, components={f"model.{k}": m for k, m in modules.items()})
     seeds = evaluation_seeds(run_cfg["env"]["scenario"], int(cfg.episodes))
     w, tau = int(cfg.window), float(cfg.tau_risk)
     braking = torch.zeros(23, dtype=torch.bool)

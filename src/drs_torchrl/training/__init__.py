@@ -24,7 +24,8 @@ from drs_torchrl.training.checkpoint import (
 from drs_torchrl.training.config import SCHEMAS, to_plain, to_schema  # registers the recipes' YAML schema
 from drs_torchrl.training.collector import DeterministicEpisodes, iteration_seed, make_collector, seed_iteration
 from drs_torchrl.training.logger import BACKENDS, RunLogger, make_logger, run_name
-from drs_torchrl.training.recipe import Checkpointer, ReplayContents, evaluate_checkpoint, final_evaluation, hydra_run_dir, seed_everything
+from drs_torchrl.training.recipe import (Checkpointer, ReplayContents, evaluate_checkpoint, final_evaluation, hydra_run_dir,
+                                         load_policy, seed_everything)
 from drs_torchrl.training.run import Run
 from drs_torchrl.training.targets import scale_rewards_, step_discount
 from drs_torchrl.training.guard import NonFiniteError, StepGuard, nonfinite_tensors
@@ -66,6 +67,7 @@ __all__ = [
     "cfg_kwargs",
     "decision_dt",
     "evaluate_checkpoint",
+    "load_policy",
     "final_evaluation",
     "get_algorithm",
     "hydra_run_dir",

@@ -19,7 +19,8 @@ from drs_torchrl.training.builders import cfg_get, make_env_factory
 from drs_torchrl.training.checkpoint import load_checkpoint, save_checkpoint
 from drs_torchrl.training.media import _gif_options, evaluation_gif, log_evaluation
 
-__all__ = ["seed_everything", "hydra_run_dir", "Checkpointer", "final_evaluation", "evaluate_checkpoint", "ReplayContents"]
+__all__ = ["seed_everything", "hydra_run_dir", "Checkpointer", "final_evaluation", "evaluate_checkpoint", "load_policy",
+           "ReplayContents"]
 
 
 def seed_everything(seed: int) -> None:
@@ -148,6 +149,28 @@ def evaluate_checkpoint(path: str | Path, *, episodes: int = 200, scenario: str 
     Returns:
         ``(result, checkpoint)``.
     """
+    env, actor, ckpt = load_policy(path, scenario=scenario, overrides=overrides)
+    try:
+        res = evaluate_policy(env, actor, seeds=seeds, episodes=episodes, deterministic=deterministic, progress=progress)
+    finally:
+        env.close()
+    return res, ckpt
+
+
+def load_policy(path: str | Path, *, scenario: str | None = None,
+                overrides: Mapping[str, Any] | None = None) -> tuple[Any, Any, dict[str, Any]]:
+    """The env and the trained actor of a checkpoint, rebuilt from its stored config (the env as in training, with
+    its transforms, so that the actor sees the same inputs).
+
+    Args:
+        path: a ``ckpt_*.pt`` written by a recipe.
+        scenario: build the env on another scenario than the one trained on.
+        overrides: ``{"env.horizon": 50, ...}`` applied to the stored config.
+
+    Returns:
+        ``(env, actor, checkpoint)``; the caller closes the env. ``checkpoint["config"]`` is the stored config
+        (without the overrides).
+    """
     ckpt = load_checkpoint(path)
     algorithm, cfg = ckpt["algorithm"], dict(ckpt["config"] or {})
     cfg = json.loads(json.dumps(cfg))  # deep copy
@@ -163,10 +186,10 @@ def evaluate_checkpoint(path: str | Path, *, episodes: int = 200, scenario: str 
     try:
         actor, modules = build_policy(algorithm, cfg, env.full_action_spec)
         load_checkpoint(path, algorithm=algorithm, components={f"model.{k}": m for k, m in modules.items()})
-        res = evaluate_policy(env, actor, seeds=seeds, episodes=episodes, deterministic=deterministic, progress=progress)
-    finally:
+    except BaseException:
         env.close()
-    return res, ckpt
+        raise
+    return env, actor, ckpt
 
 
 class ReplayContents:
