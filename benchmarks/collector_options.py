@@ -48,12 +48,11 @@ def _digests(batch) -> dict[str, str]:
 
 def _child(conn, overrides: list[str], options: dict) -> None:
     """One collector: answers every round number with ``(cpu ms/frame, wall ms/frame, digests)``; ``None`` stops."""
-    from hydra import compose, initialize_config_dir
-
     from drs_torchrl.training import build_policy, make_collector, make_env_factory, seed_everything, seed_iteration
 
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        cfg = compose(config_name="drs_ppo", overrides=list(overrides))
+    from drs_torchrl.training.config import compose_recipe
+
+    cfg = compose_recipe("drs_ppo", list(overrides), CONFIG_DIR)
     torch.set_num_threads(int(cfg.torch_threads))
     seed_everything(0)
     actor, _ = build_policy("drs_ppo", cfg)

@@ -48,10 +48,9 @@ CONFIG_DIR = REPO / "recipes" / "config"
 
 def load_cfg(overrides: list[str] | None = None):
     """The DRS-PPO recipe's config (hydra compose of ``recipes/config/drs_ppo.yaml``)."""
-    from hydra import compose, initialize_config_dir
+    from drs_torchrl.training.config import compose_recipe
 
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        return compose(config_name="drs_ppo", overrides=list(overrides or []))
+    return compose_recipe("drs_ppo", list(overrides or []), CONFIG_DIR)
 
 
 def make_core(cfg):

@@ -35,10 +35,9 @@ RECIPE_CONFIG = {"drs_ppo": "drs_ppo", "cppo": "ppo"}
 
 
 def load_cfg(algorithm: str, overrides: list[str]):
-    from hydra import compose, initialize_config_dir
+    from drs_torchrl.training.config import compose_recipe
 
-    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
-        return compose(config_name=RECIPE_CONFIG[algorithm], overrides=list(overrides))
+    return compose_recipe(RECIPE_CONFIG[algorithm], list(overrides), CONFIG_DIR)
 
 
 def collect(algorithm: str, overrides: list[str], path: Path) -> None:

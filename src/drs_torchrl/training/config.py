@@ -41,7 +41,7 @@ from drs_torchrl.training.sections import (
 )
 
 __all__ = ["SCHEMA_VERSION", "SCHEMAS", "RunConfig", "DRSPPOConfig", "PPOConfig", "PPOLagConfig", "DQNConfig",
-           "CD3QNConfig", "to_schema", "to_plain"]
+           "CD3QNConfig", "to_schema", "to_plain", "compose_recipe"]
 
 #: The version of the schema stored with a checkpoint's config (:func:`to_plain`); raised when a key changes meaning.
 SCHEMA_VERSION = 1
@@ -232,6 +232,39 @@ def to_plain(cfg: Any) -> Dict[str, Any]:
     node = OmegaConf.structured(cfg) if is_dataclass(cfg) else cfg
     plain = OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else dict(node)
     return {**plain, "schema_version": SCHEMA_VERSION}
+
+
+def compose_recipe(config_name: str, overrides: Any = (), config_dir: Any = None) -> DictConfig:
+    """Hydra's compose of a recipe's YAML (``recipes/config/<config_name>.yaml``) outside ``@hydra.main``.
+
+    The training YAMLs name their schema node first, so composing them needs this module's ConfigStore nodes: a
+    bare ``hydra.compose`` before ``drs_torchrl.training`` was imported fails with "Could not load
+    'drs_ppo_schema'". Benchmarks, tests and notebooks compose through here.
+
+    Args:
+        config_name: the YAML's name without ``.yaml`` (``"drs_ppo"``, ``"ppo"``, ``"ppo_lag"``, ``"dqn"``, ...).
+        overrides: Hydra overrides (``["seed=1", "env.scenario=ij"]``).
+        config_dir: the config folder; default ``recipes/config`` of the current directory's checkout.
+
+    Raises:
+        FileNotFoundError: ``config_dir`` does not exist (run from the repository root or pass it).
+
+    Examples:
+        >>> from drs_torchrl.training.config import compose_recipe
+        >>> cfg = compose_recipe("drs_ppo", ["seed=3"])  # from the repository root
+        >>> cfg.seed
+        3
+    """
+    import pathlib
+
+    from hydra import compose, initialize_config_dir
+
+    folder = pathlib.Path(config_dir if config_dir is not None else "recipes/config").resolve()
+    if not folder.is_dir():
+        raise FileNotFoundError(f"config_dir {folder} does not exist; run from the repository root or pass "
+                                "config_dir=<checkout>/recipes/config")
+    with initialize_config_dir(config_dir=str(folder), version_base="1.3"):
+        return compose(config_name=config_name, overrides=list(overrides))
 
 
 def _register() -> None:
