@@ -57,7 +57,7 @@ from drs_torchrl.envs.road import Road
 from drs_torchrl.envs.scenarios import (  # noqa: F401 - SCENARIOS and the seeds are re-exported
     EVAL_BASE, EVAL_SEEDS, SCENARIOS, Scenario, ScenarioAPI, check_lane_width, eval_seeds, get_scenario, train_seed,
 )
-from drs_torchrl.envs.stepping import StepResult, repeat_action
+from drs_torchrl.envs.stepping import ActionRepeat, StepResult
 from drs_torchrl.envs.validation import as_action_array, check_choice, check_count, check_horizon, check_legal_actions
 from drs_torchrl.envs.world import AVState, World, WorldReader, centre_pose, detect_collisions
 
@@ -277,11 +277,17 @@ class MASCSSimulation:
             raise
 
     def _start_episode(self, rng: np.random.Generator, sc: Scenario, spec: Any, ctx: ScenarioAPI) -> dict[str, np.ndarray]:
-        seed = self._seed
+        self._populate(rng, sc, spec, ctx)
+        self.api.simulationStep()
+        return self._after_insert()
+
+    def _populate(self, rng: np.random.Generator, sc: Scenario, spec: Any, ctx: ScenarioAPI) -> None:
+        """The first half of a reset, before the simulation step that inserts the episode's participants: draw the
+        variant from ``rng`` and add its vehicles, pedestrians and AVs (``depart="now"``)."""
         self.t = 0
         self.alive = np.ones(self.n_av, dtype=bool)
         self.reader.reset()
-        self.avs = avs = AVState.empty(self.n_av)
+        self.avs = AVState.empty(self.n_av)
         ctx.added.clear()
         self._variant = sc.sample(rng, self.n_av)
         if not self.background_traffic:
@@ -289,7 +295,11 @@ class MASCSSimulation:
         sc.populate(ctx, self._variant)
         for av, p in zip(self.agents, self._variant.av):
             ctx.place(av, p, vtype=spec.av_vtype)
-        self.api.simulationStep()
+
+    def _after_insert(self) -> dict[str, np.ndarray]:
+        """The second half of a reset, after the inserting simulation step: check the insertions, take over the AVs,
+        run the scenario's ``after_insert`` hook and observe."""
+        sc, ctx, avs, seed = self.scenario, self.scenario_api, self.avs, self._seed
         V = self.api.vehicle
         present = set(V.getIDList())
         missing = [a for a in ctx.added if a not in present]
@@ -309,9 +319,20 @@ class MASCSSimulation:
 
     def step(self, actions) -> StepResult:
         """Apply one action per AV (int64 ``[A]``), advance SUMO by one decision step (``decision_interval``
-        simulation steps, see :func:`~drs_torchrl.envs.stepping.repeat_action`) and return the result."""
+        simulation steps, see :class:`~drs_torchrl.envs.stepping.ActionRepeat`) and return the result."""
         if not self.backend.live or self._seed is None:
             raise RuntimeError("call reset() before step()")
+        rep = self._begin_decision(actions)
+        while True:
+            pre = self._pre_step(rep)
+            self.api.simulationStep()
+            if self._post_step(rep, pre):
+                return self._end_decision(rep)
+
+    # A decision in sub-steps, so that the worlds of one simulation (envs/worlds.py) can step in lockstep: per
+    # sub-step every world runs _pre_step, the simulation steps once, every world runs _post_step.
+    def _begin_decision(self, actions) -> ActionRepeat:
+        """Validates the actions of a decision and starts its action repeat."""
         if self.t >= self.horizon or not self.alive.any():
             raise RuntimeError("the episode is over (all AVs done or horizon reached); call reset()")
         act = np.asarray(actions)
@@ -320,21 +341,41 @@ class MASCSSimulation:
         act = as_action_array(act, self.agents)  # refuses bools, fractions and NaN instead of casting them
         if self.av_driver != "sumo":  # SUMO's driver model: the actions are ignored
             check_legal_actions(act, self._mask, np.flatnonzero(self.alive), self.agents, N_ACTIONS)
-        if self.decision_interval == 1:
-            return self._advance(act)
-        # only the state the decision ends in is observed: the sub-steps keep the mask and the safety reward's
-        # conflict (_decide) but skip the graph views (_graph), built once at the end
-        last, subs = self.decision_interval - 1, iter(range(self.decision_interval))
-        # the last sub-step computes the full neighbour features the graph reads (an early end computes them there)
-        res = repeat_action(lambda a: self._advance(a, observe=False, full=next(subs) == last), act,
-                            self.decision_interval, lambda: self._mask,
-                            lambda: self.alive, lambda: not self.alive.any() or self.t >= self.horizon)
-        res.obs = self._graph()  # res is the repeat's own new result
+        return ActionRepeat(act, self.decision_interval)
+
+    def _pre_step(self, rep: ActionRepeat) -> tuple:
+        """The sub-step's actions (re-checked against the mask of the state it starts from) applied before the
+        simulation step; returns what :meth:`_post_step` needs."""
+        act = rep.action(self._mask)
+        return self.alive.copy(), self._move(act)
+
+    def _post_step(self, rep: ActionRepeat, pre: tuple) -> bool:
+        """Reads the simulation step's outcome into the repeat; True when the decision is over (its last sub-step,
+        or the episode ended). Only the state a decision ends in is observed: the sub-steps keep the mask and the
+        safety reward's conflict (``_decide``) but skip the graph views (``_graph``, built once at the end); the last
+        sub-step computes the full neighbour features the graph reads (an early end computes them there)."""
+        alive0, moved = pre
+        k = self.decision_interval
+        res = self._outcome(moved, observe=k == 1, full=rep.sub == k - 1)
+        rep.add(res, alive0)
+        return rep.sub >= k or not self.alive.any() or self.t >= self.horizon
+
+    def _end_decision(self, rep: ActionRepeat) -> StepResult:
+        res = rep.result()
+        if self.decision_interval > 1:
+            res.obs = self._graph()
         return res
 
     def _advance(self, act: np.ndarray, observe: bool = True, full: bool = False) -> StepResult:
         """One simulation step with already validated actions (``observe=False``: no graph views in ``obs``; then
         only the live AVs' front gaps and obstacles of the neighbour features unless ``full``)."""
+        moved = self._move(act)
+        self.api.simulationStep()
+        return self._outcome(moved, observe, full)
+
+    def _move(self, act: np.ndarray) -> tuple:
+        """The AVs' half of a simulation step before SUMO steps: the bicycle model moves the live AVs (``moveToXY``),
+        the ones it takes off the road are removed, the scenario's triggers fire."""
         A, sc, avs, dt = self.n_av, self.scenario, self.avs, self.step_length
         live = np.flatnonzero(self.alive)
         sumo_driven = self.av_driver == "sumo"
@@ -360,7 +401,15 @@ class MASCSSimulation:
         for i in np.flatnonzero(off_road):
             self._remove_av(i)
         sc.control(self.scenario_api, self._variant)
-        self.api.simulationStep()
+        return live, was_alive, acc, steer, lon_acc, lat_acc, off_road
+
+    def _outcome(self, moved: tuple, observe: bool, full: bool) -> StepResult:
+        """The world's half of a simulation step after SUMO stepped: read the world, collisions, arrivals, rewards,
+        the next state's mask (and graph views with ``observe``)."""
+        live, was_alive, acc, steer, lon_acc, lat_acc, off_road = moved
+        A, sc, avs, dt = self.n_av, self.scenario, self.avs, self.step_length
+        s = avs.pose
+        sumo_driven = self.av_driver == "sumo"
         self.t += 1
         if sumo_driven:  # read the state SUMO's driver model gave the AVs
             lon_acc, lat_acc, off_road = read_sumo_driven(self.api.vehicle, self.agents, live, avs, dt, sc.goal_x)
