@@ -184,6 +184,7 @@ class MASCSSimulation:
         safety_reward: str | None = None,
         background_traffic: bool = True,
         action_set: str = "full",
+        _host: Any = None,
         **scenario_overrides,
     ) -> None:
         self.spec = spec = get_scenario(scenario)
@@ -225,7 +226,10 @@ class MASCSSimulation:
         #: the conflicts of the chosen state the safety reward needs: the leading obstacle ("avoid") and, computed
         #: only when an AV brakes, the smallest-TTC participant ("brake")
         self._safety_terms = tuple(self.safety_kind.split("+"))
-        self.backend = SumoBackend(backend, gui=gui, owner=f"MASCSSimulation({scenario!r}, n_av={n_av}) id={id(self):#x}")
+        # a world of a TiledSimulation (envs/worlds.py) shares its host's simulation and sees it through a WorldAPI
+        self.backend = _host.backend if _host is not None else SumoBackend(
+            backend, gui=gui, owner=f"MASCSSimulation({scenario!r}, n_av={n_av}) id={id(self):#x}")
+        self._api, self._hosted = None, _host is not None
         self.road = Road.from_net(self.net_file, self.scenario.av_edges[0])
         self.lane_y, self.lane_width = self.road.lane_y, self.road.lane_width
         self.on_road, self.off_road_distance, self.av_lane_index = (
@@ -245,8 +249,9 @@ class MASCSSimulation:
 
     @property
     def api(self):
-        """The TraCI API of the live simulation (libsumo module or traci connection)."""
-        return self.backend.api
+        """The TraCI API of the live simulation (libsumo module or traci connection; a tiled world's
+        :class:`~drs_torchrl.envs.worlds.WorldAPI`)."""
+        return self._api if self._api is not None else self.backend.api
 
     @property
     def variant(self):
@@ -259,6 +264,8 @@ class MASCSSimulation:
         if self.__dict__.get("_closed", False):
             raise RuntimeError("reset() after close(): this simulation's SUMO is closed; build a new one "
                                "(MASCSSimulation(...)) instead of reusing a closed one.")
+        if self._hosted:
+            raise RuntimeError("a world of a TiledSimulation is reset by its host: call TiledSimulation.reset(seeds)")
         if seed is None:
             seed = int(np.random.SeedSequence().generate_state(1)[0]) % EVAL_BASE
         if check_count(seed, 0) is None:

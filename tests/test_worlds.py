@@ -1,0 +1,116 @@
+"""Many worlds in one SUMO simulation (``envs/worlds.py``): the one-world case plays the single-world episodes bit for
+bit, the worlds of a tiled net stay apart and step in lockstep, finished worlds idle, bad input is refused."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from drs_torchrl.contract import INFO_FIELDS
+from drs_torchrl.envs.core import MASCSSimulation
+from drs_torchrl.envs.worlds import TiledSimulation
+
+_OBS_KEYS = ("nodes", "adjacency", "node_mask", "kinematics", "action_mask")
+
+
+@pytest.fixture(scope="module")
+def tiles(tmp_path_factory):
+    """The tiled nets of these tests, built once in a temporary cache (not the user's)."""
+    return tmp_path_factory.mktemp("tiles")
+
+
+def _legal(rng: np.random.Generator, mask: np.ndarray) -> np.ndarray:
+    return np.array([rng.choice(np.flatnonzero(row)) for row in mask], dtype=np.int64)
+
+
+def _record(obs, res=None) -> list[np.ndarray]:
+    out = [obs[k].copy() for k in _OBS_KEYS]
+    if res is not None:
+        out += [res.reward, res.safety_reward, res.terminated, res.truncated, *(res.info[f] for f in INFO_FIELDS)]
+    return out
+
+
+@pytest.mark.parametrize("scenario,n_av,interval,seed", [("lveb", 2, 5, 3), ("ij", 2, 1, 1), ("rpc", 3, 5, 9)])
+def test_one_tiled_world_plays_the_single_world_episode(scenario, n_av, interval, seed, tiles):
+    """K = 1 on the tiled net (ids prefixed, every call through WorldAPI) gives the same observations, rewards,
+    flags and info as MASCSSimulation on the scenario's own net, step for step: the translation of ids and
+    coordinates loses nothing."""
+    runs = []
+    for tiled in (False, True):
+        rng = np.random.default_rng(0)
+        if tiled:
+            sim = TiledSimulation(scenario, n_av=n_av, num_worlds=1, decision_interval=interval, tile_cache=tiles)
+            world = sim.worlds[0]
+            trace = [_record(sim.reset(seeds=[seed])[0])]
+            while sim.active[0] and len(trace) < 40:
+                res = sim.step(_legal(rng, world._mask)[None])[0]
+                trace.append(_record(res.obs, res))
+        else:
+            sim = world = MASCSSimulation(scenario, n_av=n_av, decision_interval=interval)
+            trace = [_record(sim.reset(seed=seed))]
+            while sim.alive.any() and sim.t < sim.horizon and len(trace) < 40:
+                res = sim.step(_legal(rng, world._mask))
+                trace.append(_record(res.obs, res))
+        sim.close()
+        runs.append(trace)
+    single, tiled = runs
+    assert len(single) == len(tiled) > 10
+    for t, (a, b) in enumerate(zip(single, tiled)):
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert np.array_equal(x, y), f"decision {t}, field {i} differs between the tiled and the single world"
+
+
+def test_worlds_stay_apart_step_in_lockstep_and_idle_when_done(tiles):
+    K = 3
+    sim = TiledSimulation("lveb", n_av=2, num_worlds=K, decision_interval=5, horizon=60, tile_cache=tiles)
+    obs = sim.reset(seeds=[10, 11, 12])
+    assert len(obs) == K and all(o["action_mask"].shape == (2, 23) for o in obs)
+    # each world drew its own seed's variant, as the single-world core draws it
+    drawn = [repr(w.scenario.sample(np.random.default_rng(s), 2)) for w, s in zip(sim.worlds, (10, 11, 12))]
+    assert [repr(w.variant) for w in sim.worlds] == drawn and len(set(drawn)) == K
+    rng = np.random.default_rng(0)
+    api, tiles = sim.backend.api, sim.tiles
+    decisions, idled = 0, []
+    while sim.active.any():
+        before = sim.active.copy()
+        act = np.zeros((K, 2), dtype=np.int64)
+        for k in np.flatnonzero(before):
+            act[k] = _legal(rng, sim.worlds[k]._mask)
+        res = sim.step(act)
+        decisions += 1
+        assert [r is None for r in res] == list(~before), "idle worlds return None, active worlds a result"
+        # every vehicle and pedestrian of the simulation lies in the copy of the world its id names
+        for domain in (api.vehicle, api.person):
+            for full in domain.getIDList():
+                x, y = domain.getPosition(full)
+                assert tiles.world_of(x, y) == int(full.split("_", 1)[0][1:]), (full, x, y)
+        ts = {sim.worlds[k].t for k in np.flatnonzero(before)}
+        assert len(ts) == 1, f"the active worlds are out of step: {ts}"
+        idled += [k for k in np.flatnonzero(before & ~sim.active)]
+    assert sorted(idled) == list(range(K)) and decisions <= 60 // 5
+    with pytest.raises(RuntimeError, match="every world's episode is over"):
+        sim.step(np.zeros((K, 2), dtype=np.int64))
+    # a new reset of all worlds starts them together again, at t = 0
+    sim.reset(seeds=[20, 21, 22])
+    assert sim.active.all() and {w.t for w in sim.worlds} == {0}
+    sim.close()
+
+
+def test_bad_input_is_refused_with_the_fix(tiles):
+    with pytest.raises(ValueError, match="num_worlds must be an integer >= 1.*got 0"):
+        TiledSimulation("lveb", num_worlds=0)
+    with pytest.raises(ValueError, match="drop net_file="):
+        TiledSimulation("lveb", num_worlds=2, net_file="x.net.xml")
+    sim = TiledSimulation("lveb", n_av=2, num_worlds=2, tile_cache=tiles)
+    with pytest.raises(RuntimeError, match="call reset"):
+        sim.step(np.zeros((2, 2), dtype=np.int64))
+    with pytest.raises(ValueError, match="needs 2 non-negative integer seeds"):
+        sim.reset(seeds=[0])
+    sim.reset(seeds=[0, 1])
+    with pytest.raises(ValueError, match=r"shape \(2, 2\) \(worlds, AVs\)"):
+        sim.step(np.zeros(2, dtype=np.int64))
+    with pytest.raises(RuntimeError, match="reset by its host"):
+        sim.worlds[1].reset(seed=3)
+    with pytest.raises(RuntimeError, match="does not step alone"):
+        sim.worlds[0].api.simulationStep()
+    sim.close()
