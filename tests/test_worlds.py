@@ -84,6 +84,9 @@ def test_worlds_stay_apart_step_in_lockstep_and_idle_when_done(tiles):
             for full in domain.getIDList():
                 x, y = domain.getPosition(full)
                 assert tiles.world_of(x, y) == int(full.split("_", 1)[0][1:]), (full, x, y)
+        for k in np.flatnonzero(sim.active):  # the masks of one stacked call are each world's own
+            assert sim.worlds[k]._decision.mask is not None
+            assert np.array_equal(sim.worlds[k]._mask, sim.worlds[k]._action_mask())
         ts = {sim.worlds[k].t for k in np.flatnonzero(before)}
         assert len(ts) == 1, f"the active worlds are out of step: {ts}"
         idled += [k for k in np.flatnonzero(before & ~sim.active)]

@@ -87,15 +87,18 @@ PAPER_CONSTRAINTS = ("a", "b", "c", "d")
 
 @dataclass
 class _Decision:
-    """What the env keeps of the state an action is chosen in: its mask, the safety reward's conflict (the TTC search
-    of the braking reward runs lazily in the step, only when an AV brakes), that state's world and its neighbour
-    features (the graph views of the state are built from them; between the sub-steps of a decision only the live
-    AVs' front gaps and obstacles, ``features`` ``None``)."""
+    """What the env keeps of the state an action is chosen in: its mask (computed on first use from
+    ``mask_inputs``, the state's live AVs; a :class:`~drs_torchrl.envs.worlds.TiledSimulation` fills the masks of
+    all its worlds in one call instead), the safety reward's conflict (the TTC search of the braking reward runs
+    lazily in the step, only when an AV brakes), that state's world and its neighbour features (the graph views of
+    the state are built from them; between the sub-steps of a decision only the live AVs' front gaps and obstacles,
+    ``features`` ``None``)."""
 
-    mask: np.ndarray
+    mask_inputs: tuple
     conflict: dict[str, np.ndarray]
     world: World
     neighbours: Neighbours
+    mask: np.ndarray | None = None
 
 
 class MASCSSimulation:
@@ -493,12 +496,13 @@ class MASCSSimulation:
         return self._graph()
 
     def _decide(self, nb=None) -> None:
-        """Keeps the action mask and the safety reward's conflict of the current world for the next (sub-)step."""
+        """Keeps the action mask (its inputs) and the safety reward's conflict of the current world for the next
+        (sub-)step."""
         world = self.world
         w, na, live = world.w, world.n_live, world.live
         if nb is None:
             nb = neighbour_features(w, self.lane_width, na, slots=False)
-        self._decision = _Decision(self._action_mask(), conflicts(w, na, live, self.n_av, self._safety_terms[0],
+        self._decision = _Decision(self._mask_inputs(), conflicts(w, na, live, self.n_av, self._safety_terms[0],
                                                                   nb.obstacle), world, nb)
 
     def _graph(self) -> dict[str, np.ndarray]:
@@ -512,14 +516,32 @@ class MASCSSimulation:
         lane_c = self.road.lane_centre(avs.lane[live])
         base = node_features(w, world.lane, na, nb.features, (w[:na, Kin.Y] - lane_c) / self.lane_width)
         obs = graph_views(w, base, dist, adj, vis, live, self.n_av, self.max_nodes, lane_c)
-        obs["action_mask"] = self._decision.mask.copy()
+        obs["action_mask"] = self._mask.copy()
         return obs
 
     def _action_mask(self) -> np.ndarray:
-        live, avs, sc = np.flatnonzero(self.alive), self.avs, self.scenario
-        ms = MaskState(avs.pose[live], avs.length[live], avs.width[live], avs.lc_timer[live], self.world, self.road,
-                       sc.v_max, sc.road_heading, self.step_length, goal_s=sc.goal_x)  # arrival: x >= goal_x
-        mask = action_mask(ms, live, self.n_av, self.constraints)
+        """The action mask ``[n_av, 23]`` of the current state."""
+        return self._compute_mask(self._mask_inputs())
+
+    def _mask_inputs(self) -> tuple:
+        """What the mask of the current state reads: the live AVs' rows (copies: the poses move in place), the
+        world."""
+        live, avs = np.flatnonzero(self.alive), self.avs
+        return live, avs.pose[live], avs.length[live], avs.width[live], avs.lc_timer[live], self.world
+
+    def _mask_state(self, inputs: tuple, world: Any = None, group: Any = None) -> MaskState:
+        _, pose, length, width, lc_timer, own = inputs
+        sc = self.scenario
+        return MaskState(pose, length, width, lc_timer, own if world is None else world, self.road, sc.v_max,
+                         sc.road_heading, self.step_length, goal_s=sc.goal_x, group=group)  # arrival: x >= goal_x
+
+    def _compute_mask(self, inputs: tuple, ms: MaskState | None = None) -> np.ndarray:
+        """The mask ``[n_av, 23]`` from :meth:`_mask_inputs` (``ms``: their constraint state when already built)."""
+        live = inputs[0]
+        mask = action_mask(self._mask_state(inputs) if ms is None else ms, live, self.n_av, self.constraints)
+        return self._restrict(mask)
+
+    def _restrict(self, mask: np.ndarray) -> np.ndarray:
         if self.action_set == "longitudinal":
             mask[:, STEER_ACTIONS] = False
             mask[~mask.any(1), HOLD] = True
@@ -533,7 +555,13 @@ class MASCSSimulation:
     _av = property(lambda self: self.avs.pose)
     _av_len = property(lambda self: self.avs.length)
     _av_wid = property(lambda self: self.avs.width)
-    _mask = property(lambda self: self._decision.mask)
+    @property
+    def _mask(self) -> np.ndarray:
+        """The action mask of the state the next action is chosen in (computed on first use)."""
+        d = self._decision
+        if d.mask is None:
+            d.mask = self._compute_mask(d.mask_inputs)
+        return d.mask
     _parked = property(lambda self: self.reader.parked)
 
     # ------------------------------------------------------------------ misc

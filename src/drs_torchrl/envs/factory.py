@@ -14,6 +14,7 @@ from drs_torchrl.contract import Keys
 from drs_torchrl.envs import core as _core
 from drs_torchrl.envs.scenarios import scenario_names
 from drs_torchrl.envs.torchrl_env import MASCSEnv
+from drs_torchrl.envs.validation import check_count
 
 __all__ = ["make_env", "EnvFactory", "DeterministicEpisodes", "iteration_seed", "validate_env_args", "OBS_MODES",
            "N_AV_RANGE"]
@@ -63,6 +64,7 @@ def make_env(
     device: torch.device | str = "cpu",
     transforms: Sequence[Transform] | Transform = (),
     deterministic_episodes: bool = False,
+    num_worlds: int = 1,
     **kwargs: Any,
 ) -> EnvBase:
     """Build the native TorchRL environment of a MASCS scenario.
@@ -80,6 +82,9 @@ def make_env(
             and ``env.rand_action()`` / ``check_env_specs`` draw only legal actions.
         deterministic_episodes: wrap the env in :class:`DeterministicEpisodes` (every reset seeded from the last
             ``set_seed``; what training collectors use) instead of a plain ``TransformedEnv``.
+        num_worlds: ``K > 1`` builds a :class:`~drs_torchrl.envs.tiled_env.MASCSTiledEnv` (batch ``[K]``, ``K``
+            worlds in one SUMO simulation) instead; it seeds its resets from ``set_seed`` itself (the
+            :class:`DeterministicEpisodes` stream, world by world), so it is wrapped in a plain ``TransformedEnv``.
         **kwargs: ``max_nodes``, ``horizon``, ``gui`` and scenario overrides, forwarded to the core.
 
     Returns:
@@ -96,7 +101,16 @@ def make_env(
         >>> env.close()
     """
     validate_env_args(scenario, n_av, obs_mode, backend)
-    env = MASCSEnv(scenario, n_av, obs_mode=obs_mode, backend=backend, seed=seed, device=device, **kwargs)
+    if check_count(num_worlds, 1) is None:
+        raise ValueError(f"num_worlds must be an integer >= 1 (worlds in one SUMO simulation), got {num_worlds!r}")
+    if num_worlds > 1:
+        from drs_torchrl.envs.tiled_env import MASCSTiledEnv
+
+        env = MASCSTiledEnv(scenario, n_av, int(num_worlds), obs_mode=obs_mode, backend=backend, seed=seed,
+                            device=device, **kwargs)
+        deterministic_episodes = False  # the tiled env's own seed stream (see its module doc)
+    else:
+        env = MASCSEnv(scenario, n_av, obs_mode=obs_mode, backend=backend, seed=seed, device=device, **kwargs)
     if isinstance(transforms, Transform):
         transforms = [transforms]
     transforms = list(transforms)

@@ -125,6 +125,9 @@ class MaskState:
         v_max, road_heading, step_length: the scenario's speed cap (m/s), road direction (rad) and step (s).
         goal_s: where the AVs arrive (m along the road direction; they leave there, so the backup manoeuvre's stop
             need not fit past it).
+        group: ``[M]`` the world of each row of ``world.w`` when the rows of several worlds are stacked (one call for
+            the worlds of a :class:`~drs_torchrl.envs.worlds.TiledSimulation`: every world's live AVs first, in
+            order, then the other participants); constraint (f) pairs only rows of one world. ``None``: one world.
 
     Examples:
         >>> import numpy as np
@@ -147,6 +150,7 @@ class MaskState:
     road_heading: float
     step_length: float
     goal_s: float = math.inf
+    group: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         x, y, psi, v = (self.pose[:, i : i + 1] for i in range(4))
@@ -174,7 +178,7 @@ class MaskState:
         w, na = self.world.w, self.world.n_live
         if not na or len(w) < 2:
             return np.zeros((na, len(w)), dtype=bool), np.zeros((na, len(w)))
-        return _beside(w, na, self.road_heading, self.road.lane_width)
+        return _beside(w, na, self.road_heading, self.road.lane_width, self.group)
 
     @cached_property
     def backups(self) -> tuple[np.ndarray, np.ndarray]:
@@ -450,7 +454,8 @@ def action_mask(ms: MaskState, live: np.ndarray, n_av: int, constraints) -> np.n
     return mask
 
 
-def _beside(w: np.ndarray, na: int, road_heading: float, lane_width: float) -> tuple[np.ndarray, np.ndarray]:
+def _beside(w: np.ndarray, na: int, road_heading: float, lane_width: float,
+            group: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Which participants are beside each of the ``na`` live AVs ``[na, M]`` (now or within ``LATERAL_HORIZON`` s,
     vehicles only, centres at least 0.25 lane widths to one side), and their lateral offsets ``[na, M]`` (road frame,
     left positive). Rule (1) of constraint (f) looks at those within 1.5 lane widths (:func:`side_occupancy`); the
@@ -468,6 +473,8 @@ def _beside(w: np.ndarray, na: int, road_heading: float, lane_width: float) -> t
     beside = ((closest < 0.5 * (ln[:na, None] + ln[None, :]) + LATERAL_MARGIN) & (alat >= 0.25 * lw)
               & (w[:, Kin.KIND] != NodeKind.PED)[None, :])
     beside[np.arange(na), np.arange(na)] = False
+    if group is not None:  # the stacked rows of several worlds: only pairs of one world
+        beside &= group[:na, None] == group[None, :]
     return beside, lat
 
 

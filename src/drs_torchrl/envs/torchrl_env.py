@@ -41,13 +41,48 @@ def _bool_spec(shape: tuple[int, ...], device: torch.device) -> Categorical:
 
 
 def _put(spec: Composite, key: tuple[str, ...], leaf: Any, group_shape: torch.Size) -> None:
-    """Set ``spec[key] = leaf``, creating the intermediate Composites (root shape ``()``, below it ``group_shape``)."""
+    """Set ``spec[key] = leaf``, creating the intermediate Composites (root shape the spec's, below it
+    ``group_shape``)."""
     node = spec
     for depth, name in enumerate(key[:-1]):
         if name not in node.keys():
             node[name] = Composite(shape=group_shape, device=spec.device)
         node = node[name]
     node[key[-1]] = leaf
+
+
+def make_specs(n_av: int, n_nodes: int, dev: torch.device, batch: tuple[int, ...] = ()) -> tuple[Composite, ...]:
+    """The ``(observation, action, reward, done)`` specs of the key contract for ``n_av`` AVs and ``n_nodes``-node
+    graphs, under batch dims ``batch`` (``()`` for one world, ``(K,)`` for the worlds of a
+    :class:`~drs_torchrl.envs.tiled_env.MASCSTiledEnv`)."""
+    B = tuple(batch)
+    group_shape = torch.Size([*B, n_av])
+
+    obs = Composite(shape=B, device=dev)
+    _put(obs, Keys.nodes, Unbounded(shape=(*B, n_av, n_nodes, NODE_FEATURES), dtype=torch.float32, device=dev), group_shape)
+    _put(obs, Keys.adjacency, Bounded(0.0, 1.0, shape=(*B, n_av, n_nodes, n_nodes), dtype=torch.float32, device=dev), group_shape)
+    _put(obs, Keys.node_mask, _bool_spec((*B, n_av, n_nodes), dev), group_shape)
+    _put(obs, Keys.kinematics, Unbounded(shape=(*B, n_av, n_nodes, KIN_FEATURES), dtype=torch.float32, device=dev), group_shape)
+    _put(obs, Keys.action_mask, _bool_spec((*B, n_av, N_ACTIONS), dev), group_shape)
+    _put(obs, Keys.mask, _bool_spec((*B, n_av), dev), group_shape)
+    for name in INFO_FIELDS:
+        dtype = _TORCH_DTYPE[INFO_DTYPES[name]]
+        leaf = _bool_spec((*B, n_av), dev) if dtype is torch.bool else Unbounded(shape=(*B, n_av), dtype=dtype, device=dev)
+        _put(obs, (*Keys.info, name), leaf, group_shape)
+
+    act = Composite(shape=B, device=dev)
+    _put(act, Keys.action, Categorical(n=N_ACTIONS, shape=(*B, n_av), dtype=torch.int64, device=dev), group_shape)
+
+    rew = Composite(shape=B, device=dev)
+    _put(rew, Keys.reward, Unbounded(shape=(*B, n_av, 1), dtype=torch.float32, device=dev), group_shape)
+    _put(rew, Keys.safety_reward, Unbounded(shape=(*B, n_av, 1), dtype=torch.float32, device=dev), group_shape)
+
+    done = Composite(shape=B, device=dev)
+    for name in ("done", "terminated", "truncated"):
+        done[name] = _bool_spec((*B, 1), dev)
+    for key in (Keys.done, Keys.terminated, Keys.truncated):
+        _put(done, key, _bool_spec((*B, n_av, 1), dev), group_shape)
+    return obs, act, rew, done
 
 
 class MASCSEnv(EnvBase):
@@ -166,42 +201,13 @@ class MASCSEnv(EnvBase):
 
     # ------------------------------------------------------------------ specs
     def _make_specs(self) -> None:
-        n_av, n_nodes, dev = self._sim.n_av, self._sim.max_nodes, self.device
-        group_shape = torch.Size([n_av])
-
-        obs = Composite(shape=(), device=dev)
-        _put(obs, Keys.nodes, Unbounded(shape=(n_av, n_nodes, NODE_FEATURES), dtype=torch.float32, device=dev), group_shape)
-        _put(obs, Keys.adjacency, Bounded(0.0, 1.0, shape=(n_av, n_nodes, n_nodes), dtype=torch.float32, device=dev), group_shape)
-        _put(obs, Keys.node_mask, _bool_spec((n_av, n_nodes), dev), group_shape)
-        _put(obs, Keys.kinematics, Unbounded(shape=(n_av, n_nodes, KIN_FEATURES), dtype=torch.float32, device=dev), group_shape)
-        _put(obs, Keys.action_mask, _bool_spec((n_av, N_ACTIONS), dev), group_shape)
-        _put(obs, Keys.mask, _bool_spec((n_av,), dev), group_shape)
-        for name in INFO_FIELDS:
-            dtype = _TORCH_DTYPE[INFO_DTYPES[name]]
-            leaf = _bool_spec((n_av,), dev) if dtype is torch.bool else Unbounded(shape=(n_av,), dtype=dtype, device=dev)
-            _put(obs, (*Keys.info, name), leaf, group_shape)
-        self.observation_spec = obs
-
-        act = Composite(shape=(), device=dev)
-        _put(act, Keys.action, Categorical(n=N_ACTIONS, shape=(n_av,), dtype=torch.int64, device=dev), group_shape)
-        self.action_spec = act
+        n_av, dev = self._sim.n_av, self.device
+        self.observation_spec, self.action_spec, self.reward_spec, self.done_spec = make_specs(
+            n_av, self._sim.max_nodes, dev)
         # The action leaf carries the current action mask (as PettingZooWrapper does), so that
         # ``env.rand_action()`` and ``check_env_specs`` only draw legal actions. Finished AVs allow only action 0.
         self._action_leaf = self.input_spec["full_action_spec"][Keys.action]
-
-        rew = Composite(shape=(), device=dev)
-        _put(rew, Keys.reward, Unbounded(shape=(n_av, 1), dtype=torch.float32, device=dev), group_shape)
-        _put(rew, Keys.safety_reward, Unbounded(shape=(n_av, 1), dtype=torch.float32, device=dev), group_shape)
-        self.reward_spec = rew
-
-        done = Composite(shape=(), device=dev)
-        for name in ("done", "terminated", "truncated"):
-            done[name] = _bool_spec((1,), dev)
-        for key in (Keys.done, Keys.terminated, Keys.truncated):
-            _put(done, key, _bool_spec((n_av, 1), dev), group_shape)
-        self.done_spec = done
-
-        self._group_shape = group_shape
+        self._group_shape = torch.Size([n_av])
         self._cpu_or_none = self.device if self.device.type == "cpu" else None
 
     # ------------------------------------------------------------------ core loop

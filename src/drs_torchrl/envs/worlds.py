@@ -150,6 +150,13 @@ class _Lanes:
         return self._raw.getMaxSpeed(_global(lane_id, self._p))
 
 
+class _Stacked:
+    """The participants of several worlds in one array, as the constraints read a world (``w``, ``n_live``)."""
+
+    def __init__(self, w: np.ndarray, n_live: int) -> None:
+        self.w, self.n_live = w, n_live
+
+
 class WorldAPI:
     """One world's view of a tiled SUMO simulation: the TraCI domains the env core, its driver and the scenarios
     call (``vehicle``, ``person``, ``lane``), with the world's id ``prefix`` added to every id and its ``offset``
@@ -273,13 +280,46 @@ class TiledSimulation:
         while going:
             pres = [self.worlds[k]._pre_step(reps[k]) for k in going]
             self._sim_step()
+            stepped = going
             going = [k for k, pre in zip(going, pres) if not self.worlds[k]._post_step(reps[k], pre)]
+            self._fill_masks([self.worlds[k] for k in stepped])
         out: list[StepResult | None] = [None] * self.num_worlds
         for k in live:
             world = self.worlds[k]
             out[k] = world._end_decision(reps[k])
             self.active[k] = world.alive.any() and world.t < world.horizon
         return out
+
+    def _fill_masks(self, worlds: list) -> None:
+        """The action masks of the worlds' new states in one call of the constraints on their stacked live AVs
+        (row for row what each world computes alone: every constraint is row-wise, and (f) pairs only rows of one
+        world, see :class:`~drs_torchrl.envs.masks.MaskState`'s ``group``)."""
+        from drs_torchrl.envs.actions import HOLD
+        from drs_torchrl.envs.masks import action_mask
+
+        pend = [w for w in worlds if w._decision.mask is None and w.av_driver != "sumo"]
+        if len(pend) < 2:
+            return  # one world computes its own mask when it is read
+        inputs = [w._decision.mask_inputs for w in pend]
+        worlds_w = [i[5] for i in inputs]
+        counts = [len(i[0]) for i in inputs]
+        if any(c != ww.n_live for c, ww in zip(counts, worlds_w)):  # pragma: no cover - the core keeps them equal
+            raise RuntimeError("a world's live AVs and its world rows disagree")
+        rows = np.concatenate([ww.w[: ww.n_live] for ww in worlds_w] + [ww.w[ww.n_live:] for ww in worlds_w])
+        group = np.concatenate([np.full(ww.n_live, g) for g, ww in enumerate(worlds_w)]
+                               + [np.full(len(ww.w) - ww.n_live, g) for g, ww in enumerate(worlds_w)])
+        stacked = _Stacked(rows, int(sum(counts)))
+        cat = [np.concatenate([i[j] for i in inputs]) for j in range(1, 5)]
+        first = pend[0]
+        ms = first._mask_state((None, *cat, None), world=stacked, group=group)
+        total = action_mask(ms, np.arange(stacked.n_live), stacked.n_live, first.constraints)
+        start = 0
+        for w, live, n in zip(pend, (i[0] for i in inputs), counts):
+            mask = np.zeros((w.n_av, total.shape[1]), dtype=bool)
+            mask[:, HOLD] = True
+            mask[live] = total[start:start + n]
+            start += n
+            w._decision.mask = w._restrict(mask)
 
     def _sim_step(self) -> None:
         self.backend.api.simulationStep()
