@@ -109,6 +109,20 @@ def action_spec(cfg: Any) -> Any:
     return Composite({AGENT_GROUP: Composite({"action": leaf}, shape=(n_av,), device=device)}, shape=(), device=device)
 
 
+def _check_whole_episodes(cfg: Any, worlds: int, horizon: int, interval: int) -> None:
+    """With ``K > 1`` worlds a world plays one episode per batch and idles once it ends (envs/tiled_env.py): the
+    batch must hold exactly one training episode per world, ``num_workers * K * ceil(horizon / interval)`` frames."""
+    workers = int(cfg_get(cfg, "collector.num_workers", 1))
+    fpb = int(cfg_get(cfg, "collector.frames_per_batch"))
+    want = workers * worlds * -(-horizon // interval)
+    if fpb != want:
+        raise ValueError(
+            f"collector.frames_per_batch={fpb} does not hold one training episode per world: with "
+            f"collector.num_worlds={worlds}, collector.num_workers={workers} and episodes of {-(-horizon // interval)} "
+            f"decisions (horizon {horizon} steps / decision_interval {interval}) set collector.frames_per_batch={want} "
+            f"(and collector.total_frames a multiple of it).")
+
+
 def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None, training: bool = False):
     """The picklable env factory of a run (``cfg.env``, ``cfg.risk``, ``cfg.alpha``).
 
@@ -121,7 +135,10 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None, train
         algorithm: the run's algorithm (its spec's ``uses_alpha`` decides whether alpha is scheduled).
         seed: seed of the first reset (collectors reseed per iteration anyway).
         training: the collection env of a run: ``env.train_horizon`` (when set) caps the horizon, so training
-            episodes can stop once every hazard is over while evaluation plays the full ``env.horizon``.
+            episodes can stop once every hazard is over while evaluation plays the full ``env.horizon``; with
+            ``collector.num_worlds`` K > 1 the env holds K worlds in one SUMO simulation
+            (:class:`~drs_torchrl.envs.tiled_env.MASCSTiledEnv`), and ``collector.frames_per_batch`` must be one
+            training episode per world (``num_workers * K * ceil(horizon / decision_interval)``).
 
     Examples:
         >>> import pickle
@@ -157,7 +174,10 @@ def make_env_factory(cfg: Any, algorithm: str, *, seed: int | None = None, train
         env_kw["constraints"] = tuple(str(c) for c in _plain(constraints))
     env_kw.update(cfg_kwargs(cfg_get(cfg, "env.kwargs")))
     scenario = str(cfg_get(cfg, "env.scenario", "lveb"))
-    get_scenario(scenario)  # an unknown scenario fails here, before any SUMO starts
+    spec = get_scenario(scenario)  # an unknown scenario fails here, before any SUMO starts
+    if training and (worlds := int(cfg_get(cfg, "collector.num_worlds", 1))) > 1:
+        env_kw["num_worlds"] = worlds
+        _check_whole_episodes(cfg, worlds, horizon or spec.horizon, int(env_kw.get("decision_interval", 1)))
     # the annotator reads the scenario's lane width and road heading from its env (unless cfg.risk sets them)
     transforms = [functools.partial(DCZRiskAnnotator, **cfg_kwargs(cfg_get(cfg, "risk")))]
     if get_algorithm(algorithm).uses_alpha:

@@ -191,7 +191,8 @@ class Run:
         # the rest of cfg.collector (num_workers, reset_at_each_iter, ...) is make_collector's keyword arguments
         self.collector = make_collector(env_factory, policy, frames_per_batch=fpb,
                                         total_frames=max(self.n_iters - self.iteration, 1) * fpb,
-                                        **cfg_kwargs(cfg_get(cfg, "collector"), "frames_per_batch", "total_frames"))
+                                        **cfg_kwargs(cfg_get(cfg, "collector"), "frames_per_batch", "total_frames",
+                                                    "num_worlds"))
         if resume := cfg_get(cfg, "resume"):
             self.checkpointer.resume(resume)
             self.collector.update_policy_weights_()

@@ -111,6 +111,8 @@ class CollectorConfig:
     """
 
     num_workers: int = 1
+    #: worlds per collection process, all in one SUMO simulation (envs.tiled_env.MASCSTiledEnv); 1 = one world
+    num_worlds: int = 1
     frames_per_batch: int = 600
     total_frames: int = 48000
     reset_at_each_iter: bool = True
@@ -140,6 +142,8 @@ class CollectorConfig:
             raise ValueError(f"collector.frames_per_batch={fpb} is not divisible by collector.num_workers="
                              f"{self.num_workers}; pass a multiple, e.g. collector.frames_per_batch="
                              f"{fpb - fpb % self.num_workers or self.num_workers}.")
+        _whole("collector.num_worlds", self.num_worlds, 1,
+               "it is the worlds of one SUMO simulation per worker, e.g. collector.num_worlds=8 (1 = one world).")
         _choice("collector.backend", self.backend, ("local", "ray"))
         if self.ray_num_cpus is not None:
             _whole("collector.ray_num_cpus", self.ray_num_cpus, 1, "e.g. collector.ray_num_cpus=16, or null.")
