@@ -254,3 +254,24 @@ def test_diagnose_reads_a_drs_checkpoint(trained):
     steps = rep["all_alive_steps"]
     assert 0.0 < steps["risk"] <= 1.0 and 0.2 - 1e-6 <= steps["alpha"] <= 0.8 + 1e-6
     assert 0.0 <= steps["task_head_brakes"] <= 1.0 and 0.0 <= steps["safe_head_brakes"] <= 1.0
+
+
+def test_drs_ppo_with_worlds_in_one_sumo_trains_and_resumes_exactly(tmp_path, monkeypatch):
+    """collector.num_worlds=2: two LVEB worlds in one SUMO simulation per batch, one training episode each (8
+    decisions: 40 steps / decision_interval 5); 4 iterations in one go and 2 + resume for 2 give identical
+    parameters, so the tiled env's seeding keeps exact resume."""
+    monkeypatch.setenv("DRS_TORCHRL_TILE_CACHE", str(tmp_path / "tiles"))  # not the user's cache
+    common = ["env.horizon=40", "collector.num_worlds=2", "collector.frames_per_batch=16", "checkpoint.interval=2",
+              "optim.epochs=1", "optim.minibatch_size=16", "eval.episodes=0", "progress=false", "logger.backend=csv"]
+    full, half, resumed = tmp_path / "full", tmp_path / "half", tmp_path / "resumed"
+    run("drs_ppo.py", full, *common, "collector.total_frames=64")
+    rows = [r for r in history(full) if "iteration" in r]
+    assert [r["train/episodes"] for r in rows] == [2.0] * 4 and rows[-1]["frames"] == 64
+    run("drs_ppo.py", half, *common, "collector.total_frames=32")
+    run("drs_ppo.py", resumed, *common, "collector.total_frames=64", f"resume={half / 'checkpoints' / 'last.pt'}")
+    a, b = model_state(full / "checkpoints" / "last.pt"), model_state(resumed / "checkpoints" / "last.pt")
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    # a batch that does not hold one episode per world is refused with the value to set
+    proc = run("drs_ppo.py", tmp_path / "bad", *common, "collector.frames_per_batch=20", "collector.total_frames=40",
+               check=False)
+    assert proc.returncode != 0 and "set collector.frames_per_batch=16" in proc.stderr + proc.stdout
