@@ -63,6 +63,7 @@ def test_one_tiled_world_plays_the_single_world_episode(scenario, n_av, interval
 def test_worlds_stay_apart_step_in_lockstep_and_idle_when_done(tiles):
     K = 3
     sim = TiledSimulation("lveb", n_av=2, num_worlds=K, decision_interval=5, horizon=60, tile_cache=tiles)
+    assert (sim.step_length, sim.dt) == (0.1, 0.5)  # what the recipes' discount reads (env_step_length)
     obs = sim.reset(seeds=[10, 11, 12])
     assert len(obs) == K and all(o["action_mask"].shape == (2, 23) for o in obs)
     # each world drew its own seed's variant, as the single-world core draws it

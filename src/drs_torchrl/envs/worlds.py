@@ -230,6 +230,8 @@ class TiledSimulation:
         self.tiles = tiled_net(scenario, K, cache_dir=tile_cache)
         self.n_av, self.agents = first.n_av, first.agents
         self.decision_interval, self.horizon = first.decision_interval, first.horizon
+        #: the SUMO step (s) and the decision step (s) of every world (as :class:`MASCSSimulation`'s)
+        self.step_length, self.dt = first.step_length, first.dt
         self._index: _Index | None = None
         self.active = np.zeros(K, dtype=bool)
 
