@@ -169,8 +169,12 @@ class _Replay:
 class WorldSim(MASCSSimulation):
     """One world of the tiled net: the env core with its SUMO face prefixed / shifted; it never starts SUMO."""
 
-    def __init__(self, scenario, n_av, w, tn, vids: _Ids, pids: _Ids):
+    def __init__(self, scenario, n_av, w, tn, vids: _Ids, pids: _Ids, road=None):
         super().__init__(scenario, n_av, decision_interval=DI)
+        if road is not None:  # one drivable area (world-local coordinates) and its rasters for every world
+            self.road = road
+            self.lane_y, self.lane_width = road.lane_y, road.lane_width
+            self.on_road, self.off_road_distance, self.av_lane_index = road.on_road, road.off_road_distance, road.lane_index
         self.w, self.prefix, self.dy = w, tn.prefix(w), tn.offsets[w][1]
         self.gids = tuple(self.prefix + a for a in self.agents)
         self._facade = _WorldAPI(_Domain(libsumo.vehicle, vids, w, self.prefix, self.dy),
@@ -412,7 +416,11 @@ def run_config(scenario: str, K: int, n_av: int, episodes: int, seed_base: int, 
                max_decisions: int | None = None, trace: list | None = None):
     tn = tiled_net(scenario, K)
     vids, pids = _Ids(libsumo.vehicle), _Ids(libsumo.person)
-    worlds = [WorldSim(scenario, n_av, w, tn, vids, pids) for w in range(K)]
+    worlds = [WorldSim(scenario, n_av, 0, tn, vids, pids)]
+    road = worlds[0].road
+    # the mask's road raster is built once per Road (per process in the env): build it before anything is timed
+    road.box_fits(0.0, 1.0, 0.0, 1.0, heading=worlds[0].scenario.road_heading)
+    worlds += [WorldSim(scenario, n_av, w, tn, vids, pids, road=road) for w in range(1, K)]
     horizon = worlds[0].horizon
     T = dict(s_move=0.0, s_step=0.0, s_read=0.0, py=0.0, ctl=0.0)
     loads, pops, wall_loads = [], [], []
