@@ -556,6 +556,40 @@ def agreement(scenario: str, n_av: int, seed: int) -> dict:
                 reward_max_abs_diff=rew, world_max_abs_diff=wdev)
 
 
+#: the per-world Python of a step, by function (cProfile's cumulative time; nested entries overlap their parents)
+PROFILED = (
+    ("WorldSim.advance_pre", "k_worlds.py", "advance_pre"), ("WorldSim.advance_mid", "k_worlds.py", "advance_mid"),
+    ("WorldSim.advance_post", "k_worlds.py", "advance_post"), ("  WorldReader.read", "world.py", "read"),
+    ("  detect_collisions", "world.py", "detect_collisions"),
+    ("  neighbour_features", "observation.py", "neighbour_features"), ("  MASCSSimulation._rewards", "core.py", "_rewards"),
+    ("  MASCSSimulation._decide", "core.py", "_decide"), ("    action_mask", "masks.py", "action_mask"),
+    ("WorldSim.end_decision (_graph)", "k_worlds.py", "end_decision"),
+    ("WorldSim.begin_decision", "k_worlds.py", "begin_decision"),
+)
+
+
+def profile(scenarios, K: int, n_av: int, seed_base: int) -> int:
+    import cProfile
+    import pstats
+
+    first = True
+    for sc in scenarios:
+        tiled_net(sc, K)
+        pr = cProfile.Profile()
+        pr.enable()
+        r = run_config(sc, K, n_av, 1, seed_base, False, first)
+        pr.disable()
+        first = False
+        st = pstats.Stats(pr).stats
+        n = r["world_decisions"]
+        print(f"{sc} K={K}: {n} world-decisions (times under cProfile, ms per world-decision)")
+        for label, file, fn in PROFILED:
+            cum = sum(v[3] for (f, _, name), v in st.items() if name == fn and f.endswith(file))
+            print(f"  {label:32s} {1e3 * cum / n:7.3f}")
+    libsumo.close()
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scenarios", nargs="+", default=["lveb", "ij"])
@@ -567,8 +601,12 @@ def main(argv=None) -> int:
     ap.add_argument("--check", action="store_true", help="first compare K=1 with the plain env (see module doc)")
     ap.add_argument("--env-ref", action="store_true", help="also time today's env (one world, untiled net)")
     ap.add_argument("--no-world-check", action="store_true", help="skip the per-decision world-box check")
+    ap.add_argument("--profile", type=int, default=None, metavar="K",
+                    help="instead: cProfile one episode of K worlds per scenario, the per-world Python by function")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
+    if args.profile is not None:
+        return profile(args.scenarios, args.profile, args.n_av, args.seed_base)
     out = dict(agreement=[], rows=[], env=[])
     if args.check:
         for sc in args.scenarios:
