@@ -32,8 +32,8 @@ episode is still running; a finished world idles (its background traffic still c
 has finished or the horizon is reached, then all reset together: one ``libsumo.load`` of the K-world net plus the
 populate, timed apart (**load**, **populate**).
 
-Checks, outside the timed parts: every vehicle and person read, and every live AV in SUMO, lies in its own world's
-bounding box (nothing was mapped into another world) and on its own world's edges; every world's participants
+Checks, outside the timed parts, after every simulation step: every vehicle (AVs included) and person in SUMO lies
+in its own world's bounding box (nothing was mapped into another world) and on its own world's edges; every world's participants
 departed at the same simulation time. ``--check`` first compares K=1 with a plain ``MASCSSimulation`` on the
 untiled net (same seed, same held actions): world states, rewards and observations must agree.
 
@@ -483,11 +483,11 @@ def run_config(scenario: str, K: int, n_av: int, episodes: int, seed_base: int, 
                 T["s_read"] += c6 - c5
                 if trace is not None:
                     trace.append(worlds[0].world.w.copy())
+                if check:  # after every simulation step, outside the timed parts
+                    checked += check_worlds(tn, worlds)
                 in_dec = nxt
             if trace is not None:
                 trace.append(("decision", worlds[0].acc_task.copy(), worlds[0].acc_safe.copy()))
-            if check:
-                checked += check_worlds(tn, worlds)
         for wd in worlds:
             wd.running = False
     per = {k: 1e3 * v / max(wdec, 1) for k, v in T.items()}

@@ -15,17 +15,19 @@ version, so a second call with the same inputs runs no netconvert. Nothing is wr
 nothing is downloaded.
 
 Examples:
-    >>> import tempfile
+    >>> import shutil, tempfile
     >>> from drs_torchrl.sumo_nets.tiles import tiled_net
-    >>> tn = tiled_net("lveb", 3, cache_dir=tempfile.mkdtemp())
+    >>> cache = tempfile.mkdtemp()
+    >>> tn = tiled_net("lveb", 3, cache_dir=cache)
     >>> tn.k, tn.spacing, tn.offsets[2], tn.prefix(2) + "AB", tn.world_id(1, ":A_0_0")
     (3, 1100.0, (0.0, 2200.0), 'w2_AB', ':w1_A_0_0')
     >>> [p.name for p in tn.additional_files], tn.cached
     (['vtypes.add.xml', 'lveb.add.xml'], False)
-    >>> tiled_net("lveb", 3, cache_dir=tn.net_file.parents[1]).cached  # the same inputs: read from the cache
+    >>> tiled_net("lveb", 3, cache_dir=cache).cached  # the same inputs: read from the cache, no netconvert
     True
     >>> tn.world_of(120.0, 2195.2), tn.world_of(120.0, 600.0)  # a point between two worlds belongs to none
     (2, -1)
+    >>> shutil.rmtree(cache)
 """
 
 from __future__ import annotations
@@ -248,10 +250,12 @@ def tiled_net(scenario_name_or_net_file: str | os.PathLike, k: int, *, spacing: 
         RuntimeError: netconvert failed.
 
     Examples:
-        >>> import tempfile
-        >>> tn = tiled_net("ij", 2, cache_dir=tempfile.mkdtemp())
+        >>> import shutil, tempfile
+        >>> cache = tempfile.mkdtemp()
+        >>> tn = tiled_net("ij", 2, cache_dir=cache)
         >>> tn.spacing, tn.offsets, tn.world_bounds(1)[1] - tn.world_bounds(0)[3] >= 1000
         (1300.0, ((0.0, 0.0), (0.0, 1300.0)), True)
+        >>> shutil.rmtree(cache)
         >>> tiled_net("ij", 0)
         Traceback (most recent call last):
         ...
