@@ -2,6 +2,8 @@
 
 * :class:`MASCSEnv` (native TorchRL ``EnvBase``, what :func:`make_env` returns) and :class:`EnvFactory` (picklable
   constructor for ``ParallelEnv`` / multi-process collectors);
+* :class:`MASCSTiledEnv` (``batch_size=[K]``: ``K`` worlds in one SUMO simulation, :class:`TiledSimulation`,
+  each seeing SUMO through a :class:`WorldAPI`; what training collects from with ``collector.num_worlds``);
 * :class:`MASCSParallelEnv` (PettingZoo ``ParallelEnv``, usable through TorchRL's ``PettingZooWrapper``);
 * :class:`MASCSSimulation`, :data:`SCENARIOS`, the evaluation seeds and :data:`ACTION_TABLE` from the core;
 * :class:`BrakeOrCrashEnv`, a vectorised pure-torch toy task with the same key contract (learning checks);
@@ -31,6 +33,9 @@ _EXPORTS = {
     "train_seed": "core",
     "ACTION_TABLE": "actions",
     "MASCSEnv": "torchrl_env",
+    "MASCSTiledEnv": "tiled_env",
+    "TiledSimulation": "worlds",
+    "WorldAPI": "worlds",
     "MASCSParallelEnv": "pettingzoo_env",
     "make_env": "factory",
     "EnvFactory": "factory",
