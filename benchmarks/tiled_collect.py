@@ -10,10 +10,16 @@ in it) per frame and per *valid* frame (a frame of a world still in its episode;
 batch ends), wall frames/s, the idle share, and the CPU ratio to ``K = 1`` (the first row), all measured in this one
 process, one row after the other.
 
+``--env-only`` measures the simulation alone instead (no TorchRL, no policy: :class:`~drs_torchrl.envs.core.MASCSSimulation`
+for ``K = 1``, :class:`~drs_torchrl.envs.worlds.TiledSimulation` for ``K > 1``, seeded random legal actions, the recipe's
+``decision_interval`` and training horizon, ``--episodes`` world-episodes per row): CPU ms per world-decision with the
+reset of all worlds timed apart.
+
 Usage::
 
     python benchmarks/tiled_collect.py                       # LVEB, K = 1 4 16, 3 batches each
     python benchmarks/tiled_collect.py --scenario ij --worlds 1 8 --batches 4
+    python benchmarks/tiled_collect.py --env-only --worlds 1 4 16 64 --episodes 64
 """
 
 from __future__ import annotations
@@ -60,14 +66,68 @@ def measure(scenario: str, k: int, batches: int, overrides: list[str]) -> dict:
             "wall_fps": frames / wall, "valid_fps": valid / wall, "idle": 1 - valid / frames}
 
 
+def measure_env(scenario: str, k: int, episodes: int) -> dict:
+    import numpy as np
+
+    from drs_torchrl.envs.core import MASCSSimulation
+    from drs_torchrl.envs.worlds import TiledSimulation
+
+    kw = dict(n_av=2, decision_interval=5, horizon=140)  # the recipe's decisions and training horizon
+    rng = np.random.default_rng(0)
+    legal = lambda mask: np.array([rng.choice(np.flatnonzero(row)) for row in mask])  # noqa: E731
+    step_cpu = reset_cpu = 0.0
+    decisions = 0
+    if k == 1:
+        sim = MASCSSimulation(scenario, **kw)
+        for ep in range(episodes):
+            c0 = time.process_time()
+            sim.reset(seed=ep)
+            reset_cpu += time.process_time() - c0
+            while sim.alive.any() and sim.t < sim.horizon:
+                a = legal(sim._mask)
+                c0 = time.process_time()
+                sim.step(a)
+                step_cpu += time.process_time() - c0
+                decisions += 1
+    else:
+        sim = TiledSimulation(scenario, num_worlds=k, **kw)
+        for it in range(max(1, episodes // k)):
+            c0 = time.process_time()
+            sim.reset(seeds=[it * k + j for j in range(k)])
+            reset_cpu += time.process_time() - c0
+            while sim.active.any():
+                a = np.zeros((k, 2), dtype=np.int64)
+                for j in np.flatnonzero(sim.active):
+                    a[j] = legal(sim.worlds[j]._mask)
+                n = int(sim.active.sum())
+                c0 = time.process_time()
+                sim.step(a)
+                step_cpu += time.process_time() - c0
+                decisions += n
+    sim.close()
+    return {"K": k, "decisions": decisions, "step_ms": 1e3 * step_cpu / decisions,
+            "reset_ms": 1e3 * reset_cpu / decisions}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scenario", default="lveb")
     ap.add_argument("--worlds", type=int, nargs="+", default=[1, 4, 16])
     ap.add_argument("--batches", type=int, default=3)
+    ap.add_argument("--env-only", action="store_true", help="the simulation alone, CPU ms per world-decision")
+    ap.add_argument("--episodes", type=int, default=64, help="--env-only: world-episodes per row")
     ap.add_argument("overrides", nargs="*", help="recipe overrides, e.g. env.n_av=4")
     a = ap.parse_args()
     torch.set_num_threads(1)
+    if a.env_only:
+        rows = [measure_env(a.scenario, k, a.episodes) for k in a.worlds]
+        print(f"| scenario | K | world-decisions | CPU ms / world-decision (step) | reset ms / world-decision | "
+              f"step ratio to K={rows[0]['K']} |")
+        print("|---|---|---|---|---|---|")
+        for r in rows:
+            print(f"| {a.scenario} | {r['K']} | {r['decisions']} | {r['step_ms']:.2f} | {r['reset_ms']:.3f} | "
+                  f"{r['step_ms'] / rows[0]['step_ms']:.2f} |")
+        return
     rows = [measure(a.scenario, k, a.batches, a.overrides) for k in a.worlds]
     base = rows[0]["cpu_ms_valid"]
     print(f"| scenario | K | frames | CPU ms / frame | CPU ms / valid frame | idle share | wall frames/s | "

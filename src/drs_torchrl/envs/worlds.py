@@ -128,7 +128,12 @@ class _Vehicles(_Domain):
             raise AttributeError(name)
         fn = getattr(self._raw, name)
         p = self._p
-        return lambda vid, *args: fn(p + vid, *args)
+
+        def call(vid, *args):
+            return fn(p + vid, *args)
+
+        setattr(self, name, call)  # built once per world and name; later lookups find it on the instance
+        return call
 
 
 class _Persons(_Domain):
