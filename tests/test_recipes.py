@@ -271,7 +271,12 @@ def test_drs_ppo_with_worlds_in_one_sumo_trains_and_resumes_exactly(tmp_path, mo
     run("drs_ppo.py", resumed, *common, "collector.total_frames=64", f"resume={half / 'checkpoints' / 'last.pt'}")
     a, b = model_state(full / "checkpoints" / "last.pt"), model_state(resumed / "checkpoints" / "last.pt")
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
-    # a batch that does not hold one episode per world is refused with the value to set
-    proc = run("drs_ppo.py", tmp_path / "bad", *common, "collector.frames_per_batch=20", "collector.total_frames=40",
-               check=False)
-    assert proc.returncode != 0 and "set collector.frames_per_batch=16" in proc.stderr + proc.stdout
+    # a batch that does not hold one episode per world is refused with the value to set, before any SUMO starts
+    from drs_torchrl.training import make_env_factory
+    from drs_torchrl.training.config import compose_recipe
+
+    bad = compose_recipe("drs_ppo", [*common, "collector.frames_per_batch=20", "collector.total_frames=40"],
+                         RECIPES / "config")
+    with pytest.raises(ValueError, match=r"frames_per_batch=20 does not hold one training episode per world.*"
+                                         r"set collector.frames_per_batch=16"):
+        make_env_factory(bad, "drs_ppo", training=True)
