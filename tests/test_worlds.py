@@ -118,3 +118,42 @@ def test_bad_input_is_refused_with_the_fix(tiles):
     with pytest.raises(RuntimeError, match="does not step alone"):
         sim.worlds[0].api.simulationStep()
     sim.close()
+
+
+@pytest.mark.parametrize("scenario,n_av", [("lveb", 2), ("ij", 3)])
+def test_stacked_collisions_and_neighbours_are_each_worlds_own(scenario, n_av, tiles):
+    """The collisions and neighbour features of all worlds in one call on their stacked rows equal each world's own
+    (both modes of the features), at every decision of random legal play until contacts happened."""
+    from drs_torchrl.envs.observation import neighbour_features
+    from drs_torchrl.envs.world import detect_collisions
+    from drs_torchrl.envs.worlds import _Stack
+
+    K = 4
+    sim = TiledSimulation(scenario, n_av=n_av, num_worlds=K, decision_interval=5, tile_cache=tiles)
+    rng = np.random.default_rng(3)
+    contacts = checks = 0
+    for it in range(3):
+        sim.reset(seeds=[100 + it * K + k for k in range(K)])
+        while sim.active.any():
+            act = np.zeros((K, n_av), dtype=np.int64)
+            for k in np.flatnonzero(sim.active):
+                act[k] = _legal(rng, sim.worlds[k]._mask)
+            res = sim.step(act)
+            contacts += sum(int(r.info["collided"].sum()) for r in res if r is not None)
+            worlds = [w.world for w in sim.worlds]
+            stack = _Stack(worlds)
+            for w, col in zip(worlds, stack.collisions(n_av)):
+                own = detect_collisions(w, n_av)
+                for name in ("collided", "collided_with", "collided_ahead", "impact_speed"):
+                    assert np.array_equal(getattr(own, name), getattr(col, name)), name
+            lw = sim.worlds[0].lane_width
+            for full in (True, False):
+                for w, nb in zip(worlds, stack.neighbours(lw, full)):
+                    own = neighbour_features(w.w, lw) if full else neighbour_features(w.w, lw, w.n_live, slots=False)
+                    assert (own.features is None) == (nb.features is None)
+                    assert own.features is None or np.array_equal(own.features, nb.features)
+                    assert np.array_equal(own.front_gap, nb.front_gap)
+                    assert all(np.array_equal(own.obstacle[k], nb.obstacle[k]) for k in own.obstacle)
+                    checks += 1
+    sim.close()
+    assert checks > 50 and contacts > 0

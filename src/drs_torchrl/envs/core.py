@@ -364,11 +364,27 @@ class MASCSSimulation:
         or the episode ended). Only the state a decision ends in is observed: the sub-steps keep the mask and the
         safety reward's conflict (``_decide``) but skip the graph views (``_graph``, built once at the end); the last
         sub-step computes the full neighbour features the graph reads (an early end computes them there)."""
-        alive0, moved = pre
+        sensed = self._sense(pre[1])
+        world = sensed[1]
+        col = detect_collisions(world, self.n_av)
+        nb = self._neighbours(world, self._full_features(rep))
+        return self._finish_sub_step(rep, pre, sensed, col, nb)
+
+    def _full_features(self, rep: ActionRepeat) -> bool:
+        """Whether this sub-step's neighbour features are the graph's (all rows, all slots): with one sub-step a
+        decision, and at a decision's last sub-step; else only the live AVs' front gaps and obstacles."""
         k = self.decision_interval
-        res = self._outcome(moved, observe=k == 1, full=rep.sub == k - 1)
-        rep.add(res, alive0)
-        return rep.sub >= k or not self.alive.any() or self.t >= self.horizon
+        return k == 1 or rep.sub == k - 1
+
+    def _neighbours(self, world: World, full: bool) -> Neighbours:
+        return neighbour_features(world.w, self.lane_width) if full else neighbour_features(
+            world.w, self.lane_width, world.n_live, slots=False)
+
+    def _finish_sub_step(self, rep: ActionRepeat, pre: tuple, sensed: tuple, col, nb: Neighbours) -> bool:
+        """The sub-step's result from its sensed world, collisions and neighbour features, folded into the repeat."""
+        res = self._conclude(sensed, col, nb, observe=self.decision_interval == 1)
+        rep.add(res, pre[0])
+        return rep.sub >= self.decision_interval or not self.alive.any() or self.t >= self.horizon
 
     def _end_decision(self, rep: ActionRepeat) -> StepResult:
         res = rep.result()
@@ -381,7 +397,10 @@ class MASCSSimulation:
         only the live AVs' front gaps and obstacles of the neighbour features unless ``full``)."""
         moved = self._move(act)
         self.api.simulationStep()
-        return self._outcome(moved, observe, full)
+        sensed = self._sense(moved)
+        world = sensed[1]
+        return self._conclude(sensed, detect_collisions(world, self.n_av), self._neighbours(world, observe or full),
+                              observe)
 
     def _move(self, act: np.ndarray) -> tuple:
         """The AVs' half of a simulation step before SUMO steps: the bicycle model moves the live AVs (``moveToXY``),
@@ -413,26 +432,26 @@ class MASCSSimulation:
         sc.control(self.scenario_api, self._variant)
         return live, was_alive, acc, steer, lon_acc, lat_acc, off_road
 
-    def _outcome(self, moved: tuple, observe: bool, full: bool) -> StepResult:
-        """The world's half of a simulation step after SUMO stepped: read the world, collisions, arrivals, rewards,
-        the next state's mask (and graph views with ``observe``)."""
+    def _sense(self, moved: tuple) -> tuple:
+        """After SUMO stepped: the SUMO-driven AVs' state (``av_driver="sumo"``) and the world read."""
         live, was_alive, acc, steer, lon_acc, lat_acc, off_road = moved
-        A, sc, avs, dt = self.n_av, self.scenario, self.avs, self.step_length
-        s = avs.pose
-        sumo_driven = self.av_driver == "sumo"
+        sc, avs, dt = self.scenario, self.avs, self.step_length
         self.t += 1
-        if sumo_driven:  # read the state SUMO's driver model gave the AVs
+        if self.av_driver == "sumo":  # read the state SUMO's driver model gave the AVs
             lon_acc, lat_acc, off_road = read_sumo_driven(self.api.vehicle, self.agents, live, avs, dt, sc.goal_x)
             avs.update_lanes(self.av_lane_index, dt)
             for i in np.flatnonzero(off_road):
                 self._remove_av(i)
             acc = lon_acc.copy()  # the safety reward's braking term sees the realised acceleration
-        world = self._read_world()
-        col = detect_collisions(world, A)
+        return (live, was_alive, acc, steer, lon_acc, lat_acc, off_road), self._read_world()
+
+    def _conclude(self, sensed: tuple, col, nb: Neighbours, observe: bool) -> StepResult:
+        """The world's half of a simulation step from the world read after it (``sensed``), its collisions and
+        neighbour features (the rewards and the next sub-step read only the live AVs' rows; the decision's graph
+        the full features): arrivals, rewards, removals, the next state's mask (and graph views with ``observe``)."""
+        (live, was_alive, acc, steer, lon_acc, lat_acc, off_road), world = sensed
+        sc, s = self.scenario, self.avs.pose
         arrived = self.alive & ~col.collided & (s[:, 0] >= sc.goal_x)
-        # the rewards and the next sub-step read only the live AVs' rows; the decision's graph the full features
-        nb = neighbour_features(world.w, self.lane_width) if observe or full else neighbour_features(
-            world.w, self.lane_width, world.n_live, slots=False)
         task, safe = self._rewards(world, nb, col, off_road, lon_acc, lat_acc, acc, steer, live, was_alive)
         done = col.collided | arrived
         for i in np.flatnonzero(done):

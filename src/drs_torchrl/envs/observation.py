@@ -85,11 +85,14 @@ class Neighbours(NamedTuple):
     obstacle: dict[str, np.ndarray]
 
 
-def neighbour_features(w: np.ndarray, lane_width: float, n_rows: int | None = None, slots: bool = True) -> Neighbours:
+def neighbour_features(w: np.ndarray, lane_width: float, n_rows: int | None = None, slots: bool = True,
+                       group: np.ndarray | None = None) -> Neighbours:
     """Neighbour slots, front gap and leading obstacle of every participant of the kinematics ``w [M, K]``, or of
     its first ``n_rows`` rows only (against all participants; e.g. the live AVs, what the rewards read);
     ``slots=False`` leaves the six neighbour slots out (``features`` is then ``None``: the front gap and the
-    obstacle alone, what the rewards read between the sub-steps of a decision).
+    obstacle alone, what the rewards read between the sub-steps of a decision). ``group`` ``[M]``: the world of each
+    row when several worlds' rows are stacked (:class:`~drs_torchrl.envs.worlds.TiledSimulation`); a row's
+    neighbours are then only rows of its world.
 
     Examples:
         >>> import numpy as np
@@ -117,6 +120,8 @@ def neighbour_features(w: np.ndarray, lane_width: float, n_rows: int | None = No
     lw = lane_width
     alat = np.abs(lat)
     cand = (w[:, Kin.ON_ROAD] > 0)[None, :] & ~np.eye(n, m, dtype=bool) & (gap < SENSING_RANGE)
+    if group is not None:
+        cand &= group[:n, None] == group[None, :]
     ok = cand & (alat < 1.5 * lw)
     ahead = lon > 0
     gap_c = clip(gap, 0.0, SENSING_RANGE)

@@ -12,14 +12,13 @@ Examples:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 
 from drs_torchrl.contract import INFO_FIELDS
 from drs_torchrl.envs.masks import nearest_legal
 
-__all__ = ["StepResult", "ActionRepeat", "repeat_action"]
+__all__ = ["StepResult", "ActionRepeat"]
 
 
 @dataclass
@@ -35,9 +34,10 @@ class StepResult:
 
 
 class ActionRepeat:
-    """Holds each AV's action for ``k`` simulation steps, one sub-step at a time (what :func:`repeat_action` loops).
+    """Holds each AV's action for ``k`` simulation steps (the action repeat of ``decision_interval``), one sub-step at
+    a time.
 
-    The caller runs the sub-steps: :meth:`action` gives the actions of the next sub-step from the mask of the state it
+    The caller runs the sub-steps (:meth:`~drs_torchrl.envs.core.MASCSSimulation.step`): :meth:`action` gives the actions of the next sub-step from the mask of the state it
     starts from, :meth:`add` folds that sub-step's result in, and :meth:`result` is the decision's result. Splitting
     the loop this way lets several worlds of one SUMO simulation (:class:`~drs_torchrl.envs.worlds.TiledSimulation`)
     advance their decisions in lockstep, one ``simulationStep`` for all of them per sub-step.
@@ -105,17 +105,3 @@ class ActionRepeat:
         info.update(self._flags, collided_with=self._coll_with, collided_ahead=self._coll_ahead)
         info = {n: info[n] for n in INFO_FIELDS}
         return StepResult(res.obs, self._task, self._safe, res.terminated, res.truncated, info)
-
-
-def repeat_action(advance: Callable[[np.ndarray], StepResult], act: np.ndarray, k: int,
-                  mask: Callable[[], np.ndarray], alive: Callable[[], np.ndarray], over: Callable[[], bool]) -> StepResult:
-    """Hold each AV's action for ``k`` simulation steps (``advance`` runs one; see :class:`ActionRepeat`); the
-    repeat ends at the first sub-step after which ``over()`` holds."""
-    rep = ActionRepeat(act, k)
-    for _ in range(k):
-        a = rep.action(mask())
-        alive0 = alive().copy()
-        rep.add(advance(a), alive0)
-        if over():
-            break
-    return rep.result()

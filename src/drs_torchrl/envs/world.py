@@ -29,7 +29,7 @@ import numpy as np
 from drs_torchrl.contract import KIN_FEATURES, Kin, NodeKind
 from drs_torchrl.geometry.boxes import boxes_overlap
 
-__all__ = ["AVState", "World", "WorldReader", "Collisions", "detect_collisions", "centre_pose"]
+__all__ = ["AVState", "World", "WorldReader", "Collisions", "detect_collisions", "contacts", "centre_pose"]
 
 
 def centre_pose(V, vid: str, length: float) -> tuple[float, float, float]:
@@ -243,28 +243,41 @@ def detect_collisions(world: World, n_av: int) -> Collisions:
     coll_with = np.zeros(A, dtype=np.int64)
     coll_ahead = np.zeros(A, dtype=bool)
     impact = np.full(A, np.inf)
-    w, na = world.w, world.n_live
-    if na:
-        # boxes can only overlap when the centres are closer than the sum of the half diagonals
-        rad = 0.5 * np.hypot(w[:, Kin.LENGTH], w[:, Kin.WIDTH])
-        d2 = (w[:na, None, Kin.X] - w[None, :, Kin.X]) ** 2 + (w[:na, None, Kin.Y] - w[None, :, Kin.Y]) ** 2
-        near = d2 <= (rad[:na, None] + rad[None, :]) ** 2
-        near[np.arange(na), np.arange(na)] = False
-        if near.any():
-            ia, io = np.nonzero(near)
-            e, o = w[ia], w[io]
-            ov = boxes_overlap(e[:, Kin.X], e[:, Kin.Y], e[:, Kin.HEADING], e[:, Kin.LENGTH], e[:, Kin.WIDTH],
-                               o[:, Kin.X], o[:, Kin.Y], o[:, Kin.HEADING], o[:, Kin.LENGTH], o[:, Kin.WIDTH])
-            hit = np.zeros((na, len(w)), dtype=bool)
-            hit[ia[ov], io[ov]] = True
+    if world.n_live:
+        found = contacts(world.w, world.n_live)
+        if found is not None:
             rows = world.live
-            anyhit = hit.any(1)
-            collided[rows] = anyhit
-            first = hit.argmax(1)
-            coll_with[rows] = np.where(anyhit, w[first, Kin.KIND].astype(np.int64), 0)
-            ddx, ddy, eh = w[first, Kin.X] - w[:na, Kin.X], w[first, Kin.Y] - w[:na, Kin.Y], w[:na, Kin.HEADING]
-            c_lon, c_lat = ddx * np.cos(eh) + ddy * np.sin(eh), -ddx * np.sin(eh) + ddy * np.cos(eh)
-            coll_ahead[rows] = anyhit & (c_lon > np.abs(c_lat))
-            vx, vy = w[:, Kin.SPEED] * np.cos(w[:, Kin.HEADING]), w[:, Kin.SPEED] * np.sin(w[:, Kin.HEADING])
-            impact[rows] = np.where(anyhit, np.hypot(vx[first] - vx[:na], vy[first] - vy[:na]), 0.0)
+            collided[rows], coll_with[rows], coll_ahead[rows], impact[rows] = found[:4]
     return Collisions(collided, coll_with, coll_ahead, impact)
+
+
+def contacts(w: np.ndarray, na: int, group: np.ndarray | None = None):
+    """The contacts of the first ``na`` rows of ``w`` (the live AVs) with every row: ``(hit, kind, ahead, impact,
+    near)`` each ``[na]`` (whether the AV touches anyone, the :class:`NodeKind` of the first it touches or 0,
+    whether that one is ahead, the impact speed or 0, whether any box came near it), or ``None`` when no two boxes
+    are near. ``group`` ``[M]``: the world of each row when several worlds' rows are stacked (live AVs of every
+    world first); only rows of one world touch."""
+    # boxes can only overlap when the centres are closer than the sum of the half diagonals
+    rad = 0.5 * np.hypot(w[:, Kin.LENGTH], w[:, Kin.WIDTH])
+    d2 = (w[:na, None, Kin.X] - w[None, :, Kin.X]) ** 2 + (w[:na, None, Kin.Y] - w[None, :, Kin.Y]) ** 2
+    near = d2 <= (rad[:na, None] + rad[None, :]) ** 2
+    near[np.arange(na), np.arange(na)] = False
+    if group is not None:
+        near &= group[:na, None] == group[None, :]
+    if not near.any():
+        return None
+    ia, io = np.nonzero(near)
+    e, o = w[ia], w[io]
+    ov = boxes_overlap(e[:, Kin.X], e[:, Kin.Y], e[:, Kin.HEADING], e[:, Kin.LENGTH], e[:, Kin.WIDTH],
+                       o[:, Kin.X], o[:, Kin.Y], o[:, Kin.HEADING], o[:, Kin.LENGTH], o[:, Kin.WIDTH])
+    hit = np.zeros((na, len(w)), dtype=bool)
+    hit[ia[ov], io[ov]] = True
+    anyhit = hit.any(1)
+    first = hit.argmax(1)
+    kind = np.where(anyhit, w[first, Kin.KIND].astype(np.int64), 0)
+    ddx, ddy, eh = w[first, Kin.X] - w[:na, Kin.X], w[first, Kin.Y] - w[:na, Kin.Y], w[:na, Kin.HEADING]
+    c_lon, c_lat = ddx * np.cos(eh) + ddy * np.sin(eh), -ddx * np.sin(eh) + ddy * np.cos(eh)
+    ahead = anyhit & (c_lon > np.abs(c_lat))
+    vx, vy = w[:, Kin.SPEED] * np.cos(w[:, Kin.HEADING]), w[:, Kin.SPEED] * np.sin(w[:, Kin.HEADING])
+    impact = np.where(anyhit, np.hypot(vx[first] - vx[:na], vy[first] - vy[:na]), 0.0)
+    return anyhit, kind, ahead, impact, near.any(1)

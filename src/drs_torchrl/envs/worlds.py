@@ -155,11 +155,57 @@ class _Lanes:
         return self._raw.getMaxSpeed(_global(lane_id, self._p))
 
 
-class _Stacked:
-    """The participants of several worlds in one array, as the constraints read a world (``w``, ``n_live``)."""
+class _Stack:
+    """The participants of several worlds in one array: every world's live AVs first (world by world), then every
+    world's other participants; ``group`` names each row's world. It reads as one world to the constraints (``w``,
+    ``n_live``) and answers the collisions and the neighbour features of all the worlds in one call each, row for
+    row what each world computes alone (only rows of one world pair up)."""
 
-    def __init__(self, w: np.ndarray, n_live: int) -> None:
-        self.w, self.n_live = w, n_live
+    def __init__(self, worlds: list) -> None:
+        self.live_counts = counts = [ww.n_live for ww in worlds]
+        sizes = [len(ww.w) for ww in worlds]
+        #: the live AVs of all worlds (the first rows of ``w``): the stack read as one world
+        self.n_live = self.n_av_rows = na = int(sum(counts))
+        self.w = np.concatenate([ww.w[: ww.n_live] for ww in worlds] + [ww.w[ww.n_live:] for ww in worlds])
+        self.group = np.concatenate([np.full(n, g) for g, n in enumerate(counts)]
+                                    + [np.full(m - n, g) for g, (n, m) in enumerate(zip(counts, sizes))])
+        av_start = np.cumsum([0, *counts])
+        other_start = na + np.cumsum([0, *(m - n for n, m in zip(counts, sizes))])
+        #: per world, its rows of the stack: its live AVs, and all its rows in its own order
+        self.av_rows = [np.arange(av_start[g], av_start[g + 1]) for g in range(len(worlds))]
+        self.rows = [np.concatenate([self.av_rows[g], np.arange(other_start[g], other_start[g + 1])])
+                     for g in range(len(worlds))]
+        self._worlds = worlds
+
+    def collisions(self, n_av: int) -> list:
+        """:func:`~drs_torchrl.envs.world.detect_collisions` of every world."""
+        from drs_torchrl.envs.world import Collisions, contacts
+
+        found = contacts(self.w, self.n_av_rows, self.group) if self.n_av_rows else None
+        out = []
+        for ww, rows in zip(self._worlds, self.av_rows):
+            col = Collisions(np.zeros(n_av, dtype=bool), np.zeros(n_av, dtype=np.int64), np.zeros(n_av, dtype=bool),
+                             np.full(n_av, np.inf))
+            if found is not None and len(rows) and found[4][rows].any():  # the world has boxes near each other
+                live = ww.live
+                col.collided[live], col.collided_with[live], col.collided_ahead[live], col.impact_speed[live] = (
+                    f[rows] for f in found[:4])
+            out.append(col)
+        return out
+
+    def neighbours(self, lane_width: float, full: bool) -> list:
+        """:func:`~drs_torchrl.envs.observation.neighbour_features` of every world: all rows and slots (``full``),
+        else the live AVs' front gaps and obstacles."""
+        from drs_torchrl.envs.observation import Neighbours, neighbour_features
+
+        if full:
+            nb = neighbour_features(self.w, lane_width, group=self.group)
+            pick = self.rows
+        else:
+            nb = neighbour_features(self.w, lane_width, self.n_av_rows, slots=False, group=self.group)
+            pick = self.av_rows
+        return [Neighbours(None if nb.features is None else nb.features[r], nb.front_gap[r],
+                           {k: v[r] for k, v in nb.obstacle.items()}) for r in pick]
 
 
 class WorldAPI:
@@ -285,11 +331,18 @@ class TiledSimulation:
         reps = {k: self.worlds[k]._begin_decision(act[k]) for k in live}
         going = list(live)
         while going:
-            pres = [self.worlds[k]._pre_step(reps[k]) for k in going]
+            worlds = [self.worlds[k] for k in going]
+            pres = [w._pre_step(reps[k]) for k, w in zip(going, worlds)]
             self._sim_step()
-            stepped = going
-            going = [k for k, pre in zip(going, pres) if not self.worlds[k]._post_step(reps[k], pre)]
-            self._fill_masks([self.worlds[k] for k in stepped])
+            # every world's outcome in three passes: its read, then the collisions and neighbour features of all
+            # worlds in one call each on their stacked rows, then its rewards, removals and next state
+            sensed = [w._sense(pre[1]) for w, pre in zip(worlds, pres)]
+            stack = _Stack([s_[1] for s_ in sensed])
+            cols = stack.collisions(self.n_av)
+            nbs = stack.neighbours(worlds[0].lane_width, worlds[0]._full_features(reps[going[0]]))
+            going = [k for k, w, pre, s_, c, nb in zip(going, worlds, pres, sensed, cols, nbs)
+                     if not w._finish_sub_step(reps[k], pre, s_, c, nb)]
+            self._fill_masks(worlds)
         out: list[StepResult | None] = [None] * self.num_worlds
         for k in live:
             world = self.worlds[k]
@@ -308,24 +361,17 @@ class TiledSimulation:
         if len(pend) < 2:
             return  # one world computes its own mask when it is read
         inputs = [w._decision.mask_inputs for w in pend]
-        worlds_w = [i[5] for i in inputs]
-        counts = [len(i[0]) for i in inputs]
-        if any(c != ww.n_live for c, ww in zip(counts, worlds_w)):  # pragma: no cover - the core keeps them equal
+        stack = _Stack([i[5] for i in inputs])
+        if any(len(i[0]) != n for i, n in zip(inputs, stack.live_counts)):  # pragma: no cover - the core keeps them equal
             raise RuntimeError("a world's live AVs and its world rows disagree")
-        rows = np.concatenate([ww.w[: ww.n_live] for ww in worlds_w] + [ww.w[ww.n_live:] for ww in worlds_w])
-        group = np.concatenate([np.full(ww.n_live, g) for g, ww in enumerate(worlds_w)]
-                               + [np.full(len(ww.w) - ww.n_live, g) for g, ww in enumerate(worlds_w)])
-        stacked = _Stacked(rows, int(sum(counts)))
         cat = [np.concatenate([i[j] for i in inputs]) for j in range(1, 5)]
         first = pend[0]
-        ms = first._mask_state((None, *cat, None), world=stacked, group=group)
-        total = action_mask(ms, np.arange(stacked.n_live), stacked.n_live, first.constraints)
-        start = 0
-        for w, live, n in zip(pend, (i[0] for i in inputs), counts):
+        ms = first._mask_state((None, *cat, None), world=stack, group=stack.group)
+        total = action_mask(ms, np.arange(stack.n_av_rows), stack.n_av_rows, first.constraints)
+        for w, live, rows in zip(pend, (i[0] for i in inputs), stack.av_rows):
             mask = np.zeros((w.n_av, total.shape[1]), dtype=bool)
             mask[:, HOLD] = True
-            mask[live] = total[start:start + n]
-            start += n
+            mask[live] = total[rows]
             w._decision.mask = w._restrict(mask)
 
     def _sim_step(self) -> None:
