@@ -157,3 +157,36 @@ def test_stacked_collisions_and_neighbours_are_each_worlds_own(scenario, n_av, t
                     checks += 1
     sim.close()
     assert checks > 50 and contacts > 0
+
+
+def test_the_batched_worlds_play_what_each_world_computes_alone(tiles, monkeypatch):
+    """The same K=3 episodes (seeds, actions) with the worlds' collisions, neighbour features, rewards and masks
+    computed in one call on their stacked rows, and with each world computing its own: identical results."""
+    from drs_torchrl.envs import worlds as W
+    from drs_torchrl.envs.observation import neighbour_features
+    from drs_torchrl.envs.world import detect_collisions
+
+    def play():
+        K = 3
+        sim = TiledSimulation("rpc", n_av=3, num_worlds=K, decision_interval=5, horizon=100, tile_cache=tiles)
+        rng = np.random.default_rng(5)
+        trace = [_record(o) for o in sim.reset(seeds=[40, 41, 42])]
+        while sim.active.any():
+            act = np.zeros((K, 3), dtype=np.int64)
+            for k in np.flatnonzero(sim.active):
+                act[k] = _legal(rng, sim.worlds[k]._mask)
+            trace += [_record(r.obs, r) for r in sim.step(act) if r is not None]
+        sim.close()
+        return trace
+
+    batched = play()
+    monkeypatch.setattr(W._Stack, "collisions", lambda self, n_av: [detect_collisions(w, n_av) for w in self._worlds])
+    monkeypatch.setattr(W._Stack, "neighbours", lambda self, lane_width, full: [
+        neighbour_features(w.w, lane_width) if full else neighbour_features(w.w, lane_width, w.n_live, slots=False)
+        for w in self._worlds])
+    monkeypatch.setattr(W.TiledSimulation, "_rewards", staticmethod(lambda worlds, sensed, cols, nbs: [None] * len(worlds)))
+    monkeypatch.setattr(W.TiledSimulation, "_fill_masks", lambda self, worlds: None)
+    alone = play()
+    assert len(batched) == len(alone) > 20
+    for t, (a, b) in enumerate(zip(batched, alone)):
+        assert all(np.array_equal(x, y) for x, y in zip(a, b)), f"record {t} differs"

@@ -380,9 +380,11 @@ class MASCSSimulation:
         return neighbour_features(world.w, self.lane_width) if full else neighbour_features(
             world.w, self.lane_width, world.n_live, slots=False)
 
-    def _finish_sub_step(self, rep: ActionRepeat, pre: tuple, sensed: tuple, col, nb: Neighbours) -> bool:
-        """The sub-step's result from its sensed world, collisions and neighbour features, folded into the repeat."""
-        res = self._conclude(sensed, col, nb, observe=self.decision_interval == 1)
+    def _finish_sub_step(self, rep: ActionRepeat, pre: tuple, sensed: tuple, col, nb: Neighbours,
+                         rewards: tuple | None = None) -> bool:
+        """The sub-step's result from its sensed world, collisions, neighbour features (and rewards, when already
+        computed), folded into the repeat."""
+        res = self._conclude(sensed, col, nb, observe=self.decision_interval == 1, rewards=rewards)
         rep.add(res, pre[0])
         return rep.sub >= self.decision_interval or not self.alive.any() or self.t >= self.horizon
 
@@ -445,14 +447,17 @@ class MASCSSimulation:
             acc = lon_acc.copy()  # the safety reward's braking term sees the realised acceleration
         return (live, was_alive, acc, steer, lon_acc, lat_acc, off_road), self._read_world()
 
-    def _conclude(self, sensed: tuple, col, nb: Neighbours, observe: bool) -> StepResult:
+    def _conclude(self, sensed: tuple, col, nb: Neighbours, observe: bool, rewards: tuple | None = None) -> StepResult:
         """The world's half of a simulation step from the world read after it (``sensed``), its collisions and
         neighbour features (the rewards and the next sub-step read only the live AVs' rows; the decision's graph
-        the full features): arrivals, rewards, removals, the next state's mask (and graph views with ``observe``)."""
+        the full features): arrivals, rewards (``rewards``: already computed), removals, the next state's mask (and
+        graph views with ``observe``)."""
         (live, was_alive, acc, steer, lon_acc, lat_acc, off_road), world = sensed
         sc, s = self.scenario, self.avs.pose
         arrived = self.alive & ~col.collided & (s[:, 0] >= sc.goal_x)
-        task, safe = self._rewards(world, nb, col, off_road, lon_acc, lat_acc, acc, steer, live, was_alive)
+        if rewards is None:
+            rewards = self._rewards(world, nb, col, off_road, lon_acc, lat_acc, acc, steer, live, was_alive)
+        task, safe = rewards
         done = col.collided | arrived
         for i in np.flatnonzero(done):
             self._remove_av(i)
@@ -477,6 +482,16 @@ class MASCSSimulation:
     def _rewards(self, world, nb, col, off_road, lon_acc, lat_acc, acc, steer, live, was_alive):
         """Task and safety reward ``[A]`` of a step (:mod:`~drs_torchrl.envs.rewards`): the following distance after
         the step, the conflict of the state where the action was chosen; 0 for AVs finished before the step."""
+        task, safe = self._reward_values(self._reward_args(world, nb, col, off_road, lon_acc, lat_acc, acc, steer, live))
+        return self._alive_rewards(task, safe, was_alive)
+
+    @staticmethod
+    def _alive_rewards(task: np.ndarray, safe: np.ndarray, was_alive: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.where(was_alive, task, 0.0).astype(np.float32), np.where(was_alive, safe, 0.0).astype(np.float32)
+
+    def _reward_args(self, world, nb, col, off_road, lon_acc, lat_acc, acc, steer, live) -> dict:
+        """What the reward terms read, each ``[A]`` (``None`` for a term this reward kind does not use): every term
+        is per AV, so the worlds of a tiled simulation concatenate these and compute their rewards in one call."""
         A, sc = self.n_av, self.scenario
         front_gap = np.full(A, np.inf)
         front_gap[world.live] = nb.front_gap[: world.n_live]
@@ -486,18 +501,25 @@ class MASCSSimulation:
             # avs.lane is the lane index of these poses (update_lanes after the move / the read)
             lane_off = (pose[:, 1] - self.road.lane_centre(self.avs.lane)) / (0.5 * self.lane_width)
             heading_dev = wrap(pose[:, 2] - sc.road_heading)
-        task = R.task_reward(col.collided | off_road, pose[:, 3], sc.v_des, front_gap, lon_acc, lat_acc,
-                             impact_speed=col.impact_speed if self.crash_penalty == "severity" else None,
-                             kind=self.reward_kind, lane_offset=lane_off, heading_dev=heading_dev)
         c = cb = self._decision.conflict
         pre = self._decision.world
         if "brake" in self._safety_terms and (acc[live] < 0).any():
             cb = conflicts(pre.w, pre.n_live, pre.live, A, "brake", ttc=True)
         if self.safety_kind == "brake":
             c = cb
-        safe = R.safety_reward(task, self.safety_kind, gap=c["gap"], ttc=cb["ttc"], closing_speed=c["closing"],
-                               obstacle_lat=c["lat"], steer=steer, accel=acc, brake_gap=cb["gap"])
-        return np.where(was_alive, task, 0.0).astype(np.float32), np.where(was_alive, safe, 0.0).astype(np.float32)
+        return {"crashed": col.collided | off_road, "speed": pose[:, 3], "front_gap": front_gap, "lon_acc": lon_acc,
+                "lat_acc": lat_acc, "impact": col.impact_speed if self.crash_penalty == "severity" else None,
+                "lane_off": lane_off, "heading_dev": heading_dev, "gap": c["gap"], "ttc": cb["ttc"],
+                "closing": c["closing"], "lat": c["lat"], "steer": steer, "acc": acc, "brake_gap": cb["gap"]}
+
+    def _reward_values(self, r: dict) -> tuple[np.ndarray, np.ndarray]:
+        """Task and safety reward of :meth:`_reward_args` (of one world, or of several concatenated)."""
+        task = R.task_reward(r["crashed"], r["speed"], self.scenario.v_des, r["front_gap"], r["lon_acc"], r["lat_acc"],
+                             impact_speed=r["impact"], kind=self.reward_kind, lane_offset=r["lane_off"],
+                             heading_dev=r["heading_dev"])
+        safe = R.safety_reward(task, self.safety_kind, gap=r["gap"], ttc=r["ttc"], closing_speed=r["closing"],
+                               obstacle_lat=r["lat"], steer=r["steer"], accel=r["acc"], brake_gap=r["brake_gap"])
+        return task, safe
 
     def _remove_av(self, i: int) -> None:
         self.alive[i] = False

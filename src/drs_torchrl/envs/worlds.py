@@ -340,8 +340,9 @@ class TiledSimulation:
             stack = _Stack([s_[1] for s_ in sensed])
             cols = stack.collisions(self.n_av)
             nbs = stack.neighbours(worlds[0].lane_width, worlds[0]._full_features(reps[going[0]]))
-            going = [k for k, w, pre, s_, c, nb in zip(going, worlds, pres, sensed, cols, nbs)
-                     if not w._finish_sub_step(reps[k], pre, s_, c, nb)]
+            rewards = self._rewards(worlds, sensed, cols, nbs)
+            going = [k for k, w, pre, s_, c, nb, r in zip(going, worlds, pres, sensed, cols, nbs, rewards)
+                     if not w._finish_sub_step(reps[k], pre, s_, c, nb, r)]
             self._fill_masks(worlds)
         out: list[StepResult | None] = [None] * self.num_worlds
         for k in live:
@@ -349,6 +350,20 @@ class TiledSimulation:
             out[k] = world._end_decision(reps[k])
             self.active[k] = world.alive.any() and world.t < world.horizon
         return out
+
+    @staticmethod
+    def _rewards(worlds: list, sensed: list, cols: list, nbs: list) -> list:
+        """Every world's task and safety rewards in one call on their concatenated per-AV terms (each term is per
+        AV: the same values as each world's own call)."""
+        args = []
+        for w, ((live, was_alive, acc, steer, lon_acc, lat_acc, off_road), world), col, nb in zip(worlds, sensed, cols,
+                                                                                                   nbs):
+            args.append(w._reward_args(world, nb, col, off_road, lon_acc, lat_acc, acc, steer, live))
+        cat = {k: None if args[0][k] is None else np.concatenate([a[k] for a in args]) for k in args[0]}
+        task, safe = worlds[0]._reward_values(cat)
+        A = worlds[0].n_av
+        return [worlds[0]._alive_rewards(task[i * A:(i + 1) * A], safe[i * A:(i + 1) * A], s_[0][1])
+                for i, s_ in enumerate(sensed)]
 
     def _fill_masks(self, worlds: list) -> None:
         """The action masks of the worlds' new states in one call of the constraints on their stacked live AVs
