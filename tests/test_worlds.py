@@ -160,8 +160,9 @@ def test_stacked_collisions_and_neighbours_are_each_worlds_own(scenario, n_av, t
 
 
 def test_the_batched_worlds_play_what_each_world_computes_alone(tiles, monkeypatch):
-    """The same K=3 episodes (seeds, actions) with the worlds' collisions, neighbour features, rewards and masks
-    computed in one call on their stacked rows, and with each world computing its own: identical results."""
+    """The same K=3 episodes (seeds, actions) with the worlds' kinematics, collisions, neighbour features, rewards
+    and masks computed in one call on their stacked rows, and with each world computing its own: identical
+    results."""
     from drs_torchrl.envs import worlds as W
     from drs_torchrl.envs.observation import neighbour_features
     from drs_torchrl.envs.world import detect_collisions
@@ -186,6 +187,8 @@ def test_the_batched_worlds_play_what_each_world_computes_alone(tiles, monkeypat
         for w in self._worlds])
     monkeypatch.setattr(W.TiledSimulation, "_rewards", staticmethod(lambda worlds, sensed, cols, nbs: [None] * len(worlds)))
     monkeypatch.setattr(W.TiledSimulation, "_fill_masks", lambda self, worlds: None)
+    monkeypatch.setattr(W.TiledSimulation, "_kinematics", staticmethod(
+        lambda worlds, acts: [w._kinematics(a) for w, a in zip(worlds, acts)]))
     alone = play()
     assert len(batched) == len(alone) > 20
     for t, (a, b) in enumerate(zip(batched, alone)):

@@ -353,11 +353,13 @@ class MASCSSimulation:
             check_legal_actions(act, self._mask, np.flatnonzero(self.alive), self.agents, N_ACTIONS)
         return ActionRepeat(act, self.decision_interval)
 
-    def _pre_step(self, rep: ActionRepeat) -> tuple:
-        """The sub-step's actions (re-checked against the mask of the state it starts from) applied before the
-        simulation step; returns what :meth:`_post_step` needs."""
-        act = rep.action(self._mask)
-        return self.alive.copy(), self._move(act)
+    def _pre_step(self, rep: ActionRepeat, act: np.ndarray | None = None, kin: tuple | None = None) -> tuple:
+        """The sub-step's actions (re-checked against the mask of the state it starts from: ``rep.action``, or
+        ``act`` with its ``kin``\ ematics when already drawn) applied before the simulation step; returns what
+        :meth:`_post_step` needs."""
+        if act is None:
+            act = rep.action(self._mask)
+        return self.alive.copy(), self._move(act, kin)
 
     def _post_step(self, rep: ActionRepeat, pre: tuple) -> bool:
         """Reads the simulation step's outcome into the repeat; True when the decision is over (its last sub-step,
@@ -404,26 +406,19 @@ class MASCSSimulation:
         return self._conclude(sensed, detect_collisions(world, self.n_av), self._neighbours(world, observe or full),
                               observe)
 
-    def _move(self, act: np.ndarray) -> tuple:
+    def _move(self, act: np.ndarray, kin: tuple | None = None) -> tuple:
         """The AVs' half of a simulation step before SUMO steps: the bicycle model moves the live AVs (``moveToXY``),
-        the ones it takes off the road are removed, the scenario's triggers fire."""
+        the ones it takes off the road are removed, the scenario's triggers fire. ``kin``: the step's
+        :meth:`_kinematics`, when already computed (a tiled simulation computes every world's in one call)."""
         A, sc, avs, dt = self.n_av, self.scenario, self.avs, self.step_length
         live = np.flatnonzero(self.alive)
         sumo_driven = self.av_driver == "sumo"
         was_alive = self.alive.copy()
-        if sumo_driven:
-            acc, steer = np.zeros(A), np.zeros(A)
-        else:  # the live AVs' (acceleration, steering); 0 for the finished ones
-            acc, steer = np.where(was_alive, ACTION_TABLE[act].T, 0.0)
+        acc, steer, xn, yn, pn, vn, lon_acc, yaw, lat_acc, on_road = self._kinematics(act) if kin is None else kin
         s = avs.pose
-        v0 = s[:, 3].copy()
-        xn, yn, pn, vn = bicycle_step(s[:, 0], s[:, 1], s[:, 2], s[:, 3], acc, steer, dt, sc.v_max)
-        lon_acc = (vn - v0) / dt
-        yaw = wrap(pn - s[:, 2]) / dt
-        lat_acc = 0.5 * (v0 + vn) * yaw
         off_road = np.zeros(A, dtype=bool)
         if not sumo_driven:
-            off_road[live] = ~self.on_road(xn[live], yn[live])
+            off_road[live] = ~on_road[live]
             on = live[~off_road[live]]
             off_road[move_avs(self.api.vehicle, self.agents, on, xn, yn, pn, vn, avs.length, self.backend.error)] = True
             s[live] = np.stack((xn, yn, wrap(pn), vn), 1)[live]
@@ -433,6 +428,25 @@ class MASCSSimulation:
             self._remove_av(i)
         sc.control(self.scenario_api, self._variant)
         return live, was_alive, acc, steer, lon_acc, lat_acc, off_road
+
+    def _kinematics(self, act: np.ndarray, alive: np.ndarray | None = None, pose: np.ndarray | None = None) -> tuple:
+        """The bicycle model's step of the AVs (``alive``, ``pose``: default this world's; the rows of several
+        worlds concatenated give each world's rows): ``(acc, steer, x, y, heading, speed, lon_acc, yaw_rate,
+        lat_acc, on_road)`` per row, every one row-wise; 0 acceleration and steering for finished AVs (and with
+        ``av_driver="sumo"``)."""
+        alive = self.alive if alive is None else alive
+        s = self.avs.pose if pose is None else pose
+        dt, v_max = self.step_length, self.scenario.v_max
+        if self.av_driver == "sumo":
+            acc, steer = np.zeros(len(s)), np.zeros(len(s))
+        else:  # the live AVs' (acceleration, steering); 0 for the finished ones
+            acc, steer = np.where(alive, ACTION_TABLE[act].T, 0.0)
+        v0 = s[:, 3].copy()
+        xn, yn, pn, vn = bicycle_step(s[:, 0], s[:, 1], s[:, 2], s[:, 3], acc, steer, dt, v_max)
+        lon_acc = (vn - v0) / dt
+        yaw = wrap(pn - s[:, 2]) / dt
+        lat_acc = 0.5 * (v0 + vn) * yaw
+        return acc, steer, xn, yn, pn, vn, lon_acc, yaw, lat_acc, self.on_road(xn, yn)
 
     def _sense(self, moved: tuple) -> tuple:
         """After SUMO stepped: the SUMO-driven AVs' state (``av_driver="sumo"``) and the world read."""

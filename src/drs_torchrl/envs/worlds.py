@@ -332,7 +332,8 @@ class TiledSimulation:
         going = list(live)
         while going:
             worlds = [self.worlds[k] for k in going]
-            pres = [w._pre_step(reps[k]) for k, w in zip(going, worlds)]
+            acts = [reps[k].action(w._mask) for k, w in zip(going, worlds)]
+            pres = [w._pre_step(reps[k], a, kin) for k, w, a, kin in zip(going, worlds, acts, self._kinematics(worlds, acts))]
             self._sim_step()
             # every world's outcome in three passes: its read, then the collisions and neighbour features of all
             # worlds in one call each on their stacked rows, then its rewards, removals and next state
@@ -350,6 +351,15 @@ class TiledSimulation:
             out[k] = world._end_decision(reps[k])
             self.active[k] = world.alive.any() and world.t < world.horizon
         return out
+
+    @staticmethod
+    def _kinematics(worlds: list, acts: list) -> list:
+        """Every world's bicycle-model step in one call on their concatenated AV rows (row-wise: each world's own
+        values)."""
+        A = worlds[0].n_av
+        kin = worlds[0]._kinematics(np.concatenate(acts), np.concatenate([w.alive for w in worlds]),
+                                    np.concatenate([w.avs.pose for w in worlds]))
+        return [tuple(x[i * A:(i + 1) * A] for x in kin) for i in range(len(worlds))]
 
     @staticmethod
     def _rewards(worlds: list, sensed: list, cols: list, nbs: list) -> list:
