@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from drs_torchrl.training import (
-    build_policy, cfg_kwargs, make_env_factory, optimise_epochs, scale_rewards_, seed_iteration,
+    build_policy, make_env_factory, optimise_epochs, scale_rewards_, seed_iteration,
 )
 from drs_torchrl.training.collector import make_collector
 
@@ -23,7 +23,9 @@ def _cfg(*overrides):
 
 def _collector_kwargs(cfg):
     """What ``Run.make_collector`` passes to ``make_collector`` from ``cfg.collector``."""
-    return cfg_kwargs(cfg.collector, "frames_per_batch", "total_frames")
+    from drs_torchrl.training.builders import collector_kwargs
+
+    return collector_kwargs(cfg)
 
 
 def test_recipe_config_reaches_make_collector():

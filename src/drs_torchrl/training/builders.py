@@ -109,6 +109,22 @@ def action_spec(cfg: Any) -> Any:
     return Composite({AGENT_GROUP: Composite({"action": leaf}, shape=(n_av,), device=device)}, shape=(), device=device)
 
 
+#: the ``collector`` keys the run reads itself (the budget, the worlds of the env); the rest are make_collector's
+RUN_COLLECTOR_KEYS = ("frames_per_batch", "total_frames", "num_worlds")
+
+
+def collector_kwargs(cfg: Any) -> dict[str, Any]:
+    """What :func:`~drs_torchrl.training.make_collector` gets from ``cfg.collector`` as keyword arguments
+    (``num_workers``, ``reset_at_each_iter``, ``backend``, ...): the section without :data:`RUN_COLLECTOR_KEYS`.
+
+    Examples:
+        >>> from drs_torchrl.training.builders import collector_kwargs
+        >>> collector_kwargs({"collector": {"num_workers": 2, "frames_per_batch": 600, "num_worlds": 4}})
+        {'num_workers': 2}
+    """
+    return cfg_kwargs(cfg_get(cfg, "collector"), *RUN_COLLECTOR_KEYS)
+
+
 def _check_whole_episodes(cfg: Any, worlds: int, horizon: int, interval: int) -> None:
     """With ``K > 1`` worlds a world plays one episode per batch and idles once it ends (envs/tiled_env.py): the
     batch must hold exactly one training episode per world, ``num_workers * K * ceil(horizon / interval)`` frames."""

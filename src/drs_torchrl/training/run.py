@@ -25,7 +25,7 @@ from typing import Any
 import torch
 
 from drs_torchrl.training.algorithms import ALGORITHMS, AlgorithmSpec, get_algorithm
-from drs_torchrl.training.builders import _plain, cfg_get, cfg_kwargs
+from drs_torchrl.training.builders import _plain, cfg_get, collector_kwargs
 from drs_torchrl.training.checkpoint import load_checkpoint
 from drs_torchrl.training.collector import CollectorWorkerTimeout, make_collector, seed_iteration
 from drs_torchrl.training.media import periodic_evaluation, run_summary
@@ -191,8 +191,7 @@ class Run:
         # the rest of cfg.collector (num_workers, reset_at_each_iter, ...) is make_collector's keyword arguments
         self.collector = make_collector(env_factory, policy, frames_per_batch=fpb,
                                         total_frames=max(self.n_iters - self.iteration, 1) * fpb,
-                                        **cfg_kwargs(cfg_get(cfg, "collector"), "frames_per_batch", "total_frames",
-                                                    "num_worlds"))
+                                        **collector_kwargs(cfg))
         if resume := cfg_get(cfg, "resume"):
             self.checkpointer.resume(resume)
             self.collector.update_policy_weights_()
