@@ -131,3 +131,62 @@ def test_every_kit_network_has_the_ego_skip_and_the_safety_actor_keeps_its_ratio
     assert TaskActorNet(ego_skip=0).encoder.skip is None
     for t in (task, TaskActorNet(ego_skip=0)):
         assert abs(count_parameters(build_safety_actor_net(t)) / count_parameters(t) - 0.27) < 0.01
+
+
+def _reference_forward(enc: GraphEncoder, nodes, adjacency, node_mask):
+    """The encoder as written before the update round three: Â recomputed, every hidden layer masked."""
+    a_hat = normalized_adjacency(adjacency.to(nodes.dtype), node_mask, enc.symmetrize)
+    m = node_mask.to(nodes.dtype).unsqueeze(-1)
+    h = nodes * m
+    *hidden, last = zip(enc.layers, enc.activations)
+    for layer, act in hidden:
+        if layer.in_features < layer.out_features:
+            h = act(layer(a_hat @ h)) * m
+        else:
+            h = act(a_hat @ torch.nn.functional.linear(h, layer.weight) + layer.bias) * m
+    layer, act = last
+    z = act(layer((a_hat[..., :1, :] @ h)[..., 0, :])) * m[..., 0, :]
+    if enc.skip is not None:
+        z = torch.cat([z, enc.skip(nodes[..., 0, :])], -1)
+    return enc.head(z)
+
+
+@pytest.mark.parametrize("hidden", [(16, 32), (32, 16, 24), (8,)])
+def test_unmasked_hidden_layers_and_shared_adjacency_are_bit_identical(hidden):
+    torch.manual_seed(0)
+    enc = GraphEncoder(hidden_sizes=hidden, ego_skip=8)
+    for p in enc.parameters():  # biases away from zero: padding rows of the hidden layers are relu(b) != 0 unmasked
+        torch.nn.init.uniform_(p, -0.5, 0.7)
+    nodes, adj, mask = _graph(batch=(6, 2), n_real=4, n_pad=4, seed=3)
+    nodes[..., 4:, :] = 5.0  # padding features and links that the mask must cancel
+    adj[..., 4:, :] = 1.0
+    mask[0, 0, 1:] = False  # an ego alone
+    mask[1, 1, :] = False  # a finished agent: every node padding
+    grads = []
+    for fn in (lambda *a: _reference_forward(enc, *a), enc, enc):  # the second `enc` call reuses the cached Â
+        enc.zero_grad()
+        out = fn(nodes, adj, mask)
+        (out * torch.linspace(-1, 1, out.shape[-1])).sum().backward()
+        grads.append((out.detach(), [p.grad.clone() for p in enc.parameters()]))
+    for out, g in grads[1:]:
+        assert torch.equal(out, grads[0][0])
+        assert all(torch.equal(a, b) for a, b in zip(g, grads[0][1]))
+
+
+def test_shared_adjacency_is_reused_only_for_the_same_unchanged_inputs():
+    from drs_torchrl.modules.gcn import _last_adjacency
+
+    nodes, adj, mask = _graph(seed=4)
+    first = _last_adjacency.get(adj, mask, True)
+    assert _last_adjacency.get(adj, mask, True) is first  # the same tensors: reused
+    assert torch.equal(_last_adjacency.get(adj, mask, False), normalized_adjacency(adj, mask, False))
+    adj[0, 0, 0, 1] = 1.0 - adj[0, 0, 0, 1]  # an in-place write: recomputed
+    fresh = _last_adjacency.get(adj, mask, True)
+    assert fresh is not first and torch.equal(fresh, normalized_adjacency(adj, mask))
+    other = mask.clone()
+    other[..., 1] = False  # another node mask (a new tensor): recomputed
+    assert torch.equal(_last_adjacency.get(adj, other, True), normalized_adjacency(adj, other))
+    with torch.inference_mode():  # never cached there (inference tensors have no version counter)
+        a2, m2 = adj.clone(), mask.clone()
+        assert torch.equal(_last_adjacency.get(a2, m2, True), normalized_adjacency(adj, mask))
+    assert torch.equal(_last_adjacency.get(a2, m2, True), normalized_adjacency(adj, mask))

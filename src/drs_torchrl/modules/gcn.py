@@ -70,11 +70,43 @@ def normalized_adjacency(adjacency: Tensor, node_mask: Tensor, symmetrize: bool 
     return d_inv_sqrt.unsqueeze(-1) * a * d_inv_sqrt.unsqueeze(-2)
 
 
+class _LastAdjacency:
+    """The last :func:`normalized_adjacency` of :meth:`GraphEncoder.forward`, reused for the same inputs.
+
+    The DRS-PPO loss runs three encoders (task actor, safety actor, critic) on one minibatch, and the actor two on
+    every collected step: all read the very same ``adjacency`` and ``node_mask`` tensors, so ``Â`` is computed once
+    and handed to the others (the same tensor: bit-identical). An entry is reused only for the same tensor objects
+    (held here, so their ids cannot be recycled) at the same version counters (an in-place write misses), the same
+    ``symmetrize`` and grad / inference modes, and never for an adjacency that requires grad.
+    """
+
+    def __init__(self) -> None:
+        self.key: tuple | None = None
+        self.inputs: tuple | None = None
+        self.value: Tensor | None = None
+
+    def get(self, adjacency: Tensor, node_mask: Tensor, symmetrize: bool) -> Tensor:
+        if adjacency.requires_grad or torch.is_inference_mode_enabled() or adjacency.is_inference() or \
+                node_mask.is_inference():
+            return normalized_adjacency(adjacency, node_mask, symmetrize)
+        key = (id(adjacency), adjacency._version, id(node_mask), node_mask._version, symmetrize,
+               torch.is_grad_enabled())
+        if self.key == key and self.inputs is not None and self.inputs[0] is adjacency and self.inputs[1] is node_mask:
+            return self.value
+        value = normalized_adjacency(adjacency, node_mask, symmetrize)
+        self.key, self.inputs, self.value = key, (adjacency, node_mask), value
+        return value
+
+
+_last_adjacency = _LastAdjacency()
+
+
 class GraphEncoder(nn.Module):
     """Dense batched GCN encoder returning the ego (node 0) embedding.
 
     Layer ``k`` computes ``H_{k+1} = act(Â H_k W_k + b_k) * m`` with ``Â`` from :func:`normalized_adjacency` and
-    ``m`` the node mask, so padding rows stay exactly zero and never leak into real nodes. With ``L`` layers the ego
+    ``m`` the node mask (on the input features and the output; ``Â`` links a padding node to nothing but itself, so
+    padding rows never reach a real node and the hidden layers skip the mask: the same values). With ``L`` layers the ego
     sees its ``L``-hop neighbourhood. The output is ``H_L[..., 0, :]``, optionally followed by a linear map to
     ``out_features``. Leading dims are arbitrary (batch, time, agents, ...). The products are evaluated in the
     cheaper order: ``(Â H) W`` where a layer widens, ``Â (H W)`` where it narrows, and the last layer for the ego row
@@ -152,16 +184,18 @@ class GraphEncoder(nn.Module):
                 "shape mismatch: nodes [*, N, F], adjacency [*, N, N] and node_mask [*, N] must share [*, N]; got "
                 f"{tuple(nodes.shape)}, {tuple(adjacency.shape)}, {tuple(node_mask.shape)}"
             )
-        a_hat = normalized_adjacency(adjacency.to(nodes.dtype), node_mask, self.symmetrize)
+        a_hat = _last_adjacency.get(adjacency.to(nodes.dtype), node_mask, self.symmetrize)  # shared by the encoders
         m = node_mask.to(nodes.dtype).unsqueeze(-1)
         h = nodes * m
         *hidden, last = zip(self.layers, self.activations)
         for layer, act in hidden:
-            # Â H W in the cheaper order: aggregate on the narrower side of the layer
+            # Â H W in the cheaper order: aggregate on the narrower side of the layer. A padding row of H is not
+            # zeroed: Â[i, j] = 0 (exactly) for a real node i and a padding node j, so it adds exact zeros to the real
+            # rows, the same values and gradients as with the mask (one [*, N, width] product less each way)
             if layer.in_features < layer.out_features:
-                h = act(layer(a_hat @ h)) * m
+                h = act(layer(a_hat @ h))
             else:
-                h = act(a_hat @ nn.functional.linear(h, layer.weight) + layer.bias) * m
+                h = act(a_hat @ nn.functional.linear(h, layer.weight) + layer.bias)
         # only the ego row of the last layer is returned: (Â[0] H) W, one aggregated row through the layer
         layer, act = last
         z = act(layer((a_hat[..., :1, :] @ h)[..., 0, :])) * m[..., 0, :]
