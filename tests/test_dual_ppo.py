@@ -371,3 +371,55 @@ def test_bad_inputs_raise_clear_errors():
         DualPPOLoss(drs, make_value_module())(td)
     with pytest.raises(TypeError, match="HybridMaskedCategorical"):
         DualPPOLoss(make_task_actor(), critic)(td)
+
+
+@pytest.mark.parametrize("shared_trunk", [True, False])
+def test_the_loss_runs_on_its_own_parameters_without_or_with_a_swap(shared_trunk):
+    """The loss skips ``to_module`` where the modules hold their functional parameters: the same outputs and
+    gradients as with the swap, and the swap comes back when the parameters are replaced or another is in force."""
+    torch.manual_seed(0)
+    drs = make_drs_actor(TaskActorNet(), SafetyActorNet(width=16))
+    critic, safety_critic = make_critics(shared_trunk=shared_trunk)
+    td = make_batch(drs)
+    loss = DualPPOLoss(drs, critic, safety_critic, entropy_coeff=0.01)
+    names = ["actor_network", "critic_network"] + ([] if shared_trunk else ["safety_critic_network"])
+
+    def run(**kw):
+        loss.zero_grad(set_to_none=True)
+        out = loss(td)
+        sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+        return out.detach(), [p.grad.clone() for p in loss.parameters()]
+
+    swapped = []
+    for name in names:  # the reference: the library's to_module around every call
+        held = loss._held[name]
+        held.context = lambda params, module, held=held: (swapped.append(1), params.to_module(module))[1]
+    ref_out, ref_grads = run()
+    assert len(swapped) == len(names)
+    for name in names:
+        del loss._held[name].context  # back to the class's method
+    out, grads = run()
+    assert all(loss._held[name].held for name in names)
+    assert (out == ref_out).all() and all(torch.equal(a, b) for a, b in zip(grads, ref_grads))
+    loss.estimate_advantages(td.clone())  # the no_grad critics skip it too, detach or not
+    assert all(loss._held[name].held for name in names)
+
+    # another set of parameters in force on the module: the loss swaps its own in
+    other = loss.actor_network_params.detach().clone().zero_()
+    with other.to_module(loss.actor_network):
+        out_other, _ = run()
+        assert not loss._held["actor_network"].held
+    assert (out_other == ref_out).all()
+    # one of the loss's parameters replaced (not in place): the module no longer holds it, the loss swaps it in
+    params = loss.actor_network_params
+    key = next(iter(params.keys(True, True)))
+    params.set(key, torch.nn.Parameter(params.get(key).detach() + 0.5))
+    new_out, _ = run()
+    assert not loss._held["actor_network"].held
+    assert not (new_out == ref_out).all()
+    fresh = make_drs_actor(TaskActorNet(), SafetyActorNet(width=16))  # the replaced tensors, run by hand
+    with params.detach().to_module(fresh):
+        expected = fresh.get_dist(td.select(*fresh.in_keys, strict=False)).logits
+    with loss._functional("actor_network"):
+        got = loss.actor_network.get_dist(td.select(*loss.actor_network.in_keys, strict=False)).logits
+    assert torch.equal(expected, got.detach())

@@ -33,6 +33,7 @@ an entropy bonus weighted like its surrogate (``(1 - alpha)`` / ``alpha``).
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import torch
@@ -52,6 +53,58 @@ __all__ = ["DualPPOLoss", "RATIO_MODES", "HEAD_WEIGHTS"]
 
 RATIO_MODES = ("paper", "hybrid")
 HEAD_WEIGHTS = ("alpha", "none")
+
+
+class _HeldParams:
+    """Whether a module holds the very tensors of its functional parameters (``TensorDictParams``), so that
+    ``params.to_module(module)`` would swap each tensor for itself: :meth:`context` is then a no-op instead.
+
+    ``LossModule.convert_to_functional`` keeps the module's own parameters in ``<name>_params`` (the same tensor
+    objects), and the loss calls ``params.to_module(module)`` around every forward: on the DRS-PPO networks 0.35 ms
+    per call on this CPU, four calls per minibatch, for no change. The verdict is kept with a list of
+    ``(dict, key, object)`` slots of both sides (the module's ``_parameters`` / ``_buffers`` / ``_modules`` dicts,
+    the parameters' nested ``_tensordict`` dicts) and re-derived whenever one slot no longer holds its object: a
+    moved loss (``.to``), replaced parameters (``load_state_dict(assign=True)``, a ``set`` on the params) or another
+    ``to_module`` still in force all fall back to ``to_module``.
+    """
+
+    def __init__(self) -> None:
+        self.slots: list[tuple[dict, str, object]] | None = None
+        self.held = False
+
+    @staticmethod
+    def _derive(params: TensorDictBase, module: torch.nn.Module) -> tuple[list, bool]:
+        slots: list[tuple[dict, str, object]] = []
+
+        def walk(td, mod) -> bool:
+            held = True
+            store = td._tensordict
+            for key, value in store.items():
+                slots.append((store, key, value))
+                if isinstance(value, TensorDictBase):
+                    child = mod._modules.get(key)
+                    if child is None or not isinstance(value, TensorDict):
+                        return False
+                    slots.append((mod._modules, key, child))
+                    held = walk(value, child) and held
+                else:
+                    own = mod._parameters if key in mod._parameters else mod._buffers
+                    slots.append((own, key, own.get(key)))
+                    held = own.get(key) is value and held
+            return held
+
+        inner = getattr(params, "_param_td", None)
+        if not isinstance(inner, TensorDict):
+            return [], False
+        held = walk(inner, module)
+        slots.append((params.__dict__, "_param_td", inner))
+        return slots, held
+
+    def context(self, params: TensorDictBase, module: torch.nn.Module):
+        """``params.to_module(module)``, or a null context where the module already holds these tensors."""
+        if self.slots is None or not all(store.get(key) is obj for store, key, obj in self.slots):
+            self.slots, self.held = self._derive(params, module)
+        return contextlib.nullcontext() if self.held else params.to_module(module)
 
 
 def _masked_mean(x: Tensor, valid: Tensor) -> Tensor:
@@ -206,6 +259,14 @@ class DualPPOLoss(LossModule):
         self.eps = float(eps)
         self._gae_hp = {"gamma": float(gamma), "lmbda": float(lmbda)}
         self._safety_value_estimator = None
+        self._held = {name: _HeldParams() for name in ("actor_network", "critic_network", "safety_critic_network")}
+
+    def _functional(self, name: str, detach: bool = False):
+        """The context in which ``self.<name>`` runs with ``self.<name>_params`` (``detach``: detached ones)."""
+        params, module = getattr(self, f"{name}_params"), getattr(self, name)
+        if detach and torch.is_grad_enabled():  # the detached copies differ from the module's own tensors
+            return params.detach().to_module(module)
+        return self._held[name].context(params, module)  # under no_grad, detached or not computes the same
 
     # ------------------------------------------------------------------ value estimation
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams) -> DualPPOLoss:
@@ -247,13 +308,10 @@ class DualPPOLoss(LossModule):
             )
 
     def _run_critics(self, tensordict: TensorDictBase, detach: bool) -> TensorDictBase:
-        params = self.critic_network_params.detach() if detach else self.critic_network_params
-        with params.to_module(self.critic_network):
+        with self._functional("critic_network", detach):
             tensordict = self.critic_network(tensordict)
         if self.safety_critic_network is not None:
-            sparams = self.safety_critic_network_params
-            sparams = sparams.detach() if detach else sparams
-            with sparams.to_module(self.safety_critic_network):
+            with self._functional("safety_critic_network", detach):
                 tensordict = self.safety_critic_network(tensordict)
         for key in (self.tensor_keys.value, self.tensor_keys.safety_value):
             if key not in tensordict.keys(True):
@@ -410,7 +468,7 @@ class DualPPOLoss(LossModule):
 
         # current policy, evaluated on a copy so that the stored (old) head logits are not overwritten
         actor_in = tensordict.select(*self.actor_network.in_keys, strict=False)
-        with self.actor_network_params.to_module(self.actor_network):
+        with self._functional("actor_network"):
             dist = self.actor_network.get_dist(actor_in)
         if not isinstance(dist, HybridMaskedCategorical):
             raise TypeError(
