@@ -177,16 +177,31 @@ def test_shared_adjacency_is_reused_only_for_the_same_unchanged_inputs():
     from drs_torchrl.modules.gcn import _last_adjacency
 
     nodes, adj, mask = _graph(seed=4)
-    first = _last_adjacency.get(adj, mask, True)
-    assert _last_adjacency.get(adj, mask, True) is first  # the same tensors: reused
-    assert torch.equal(_last_adjacency.get(adj, mask, False), normalized_adjacency(adj, mask, False))
+
+    def get(a, m, sym=True):
+        return _last_adjacency.get((a, m), (sym,), lambda: normalized_adjacency(a, m, sym))
+
+    first = get(adj, mask)
+    assert get(adj, mask) is first  # the same tensors: reused
+    assert torch.equal(get(adj, mask, False), normalized_adjacency(adj, mask, False))
     adj[0, 0, 0, 1] = 1.0 - adj[0, 0, 0, 1]  # an in-place write: recomputed
-    fresh = _last_adjacency.get(adj, mask, True)
+    fresh = get(adj, mask)
     assert fresh is not first and torch.equal(fresh, normalized_adjacency(adj, mask))
     other = mask.clone()
     other[..., 1] = False  # another node mask (a new tensor): recomputed
-    assert torch.equal(_last_adjacency.get(adj, other, True), normalized_adjacency(adj, other))
+    assert torch.equal(get(adj, other), normalized_adjacency(adj, other))
     with torch.inference_mode():  # never cached there (inference tensors have no version counter)
         a2, m2 = adj.clone(), mask.clone()
-        assert torch.equal(_last_adjacency.get(a2, m2, True), normalized_adjacency(adj, mask))
-    assert torch.equal(_last_adjacency.get(a2, m2, True), normalized_adjacency(adj, mask))
+        assert torch.equal(get(a2, m2), normalized_adjacency(adj, mask))
+    assert torch.equal(get(a2, m2), normalized_adjacency(adj, mask))
+    grad_adj = adj.clone().requires_grad_()
+    assert get(grad_adj, mask) is not get(grad_adj, mask)  # inputs that require grad: never cached
+
+
+def test_encoders_sharing_inputs_see_in_place_writes_to_the_nodes():
+    torch.manual_seed(0)
+    a, b = GraphEncoder(hidden_sizes=(16, 32)), GraphEncoder(hidden_sizes=(16, 32))
+    nodes, adj, mask = _graph(seed=6)
+    a(nodes, adj, mask)
+    nodes.mul_(2.0)  # the cached masked features and aggregation must not be reused
+    assert torch.equal(b(nodes, adj, mask), _reference_forward(b, nodes, adj, mask))

@@ -70,35 +70,40 @@ def normalized_adjacency(adjacency: Tensor, node_mask: Tensor, symmetrize: bool 
     return d_inv_sqrt.unsqueeze(-1) * a * d_inv_sqrt.unsqueeze(-2)
 
 
-class _LastAdjacency:
-    """The last :func:`normalized_adjacency` of :meth:`GraphEncoder.forward`, reused for the same inputs.
+class _LastResult:
+    """The last result of one computation on a few tensors, reused while :meth:`GraphEncoder.forward` is called again
+    on the very same tensors.
 
     The DRS-PPO loss runs three encoders (task actor, safety actor, critic) on one minibatch, and the actor two on
-    every collected step: all read the very same ``adjacency`` and ``node_mask`` tensors, so ``Â`` is computed once
-    and handed to the others (the same tensor: bit-identical). An entry is reused only for the same tensor objects
-    (held here, so their ids cannot be recycled) at the same version counters (an in-place write misses), the same
-    ``symmetrize`` and grad / inference modes, and never for an adjacency that requires grad.
+    every collected step: all read the very same ``adjacency``, ``node_mask`` and ``nodes`` tensors, so ``Â``, the
+    masked node features and (for a widening first layer) their aggregation ``Â H`` are computed once and handed to
+    the others (the same tensors: bit-identical). An entry is reused only for the same tensor objects (held here,
+    so their ids cannot be recycled) at the same version counters (an in-place write misses), the same extra key and
+    grad mode, outside inference mode, and never for inputs that require grad.
     """
 
     def __init__(self) -> None:
         self.key: tuple | None = None
-        self.inputs: tuple | None = None
-        self.value: Tensor | None = None
+        self.inputs: tuple = ()
+        self.value = None
 
-    def get(self, adjacency: Tensor, node_mask: Tensor, symmetrize: bool) -> Tensor:
-        if adjacency.requires_grad or torch.is_inference_mode_enabled() or adjacency.is_inference() or \
-                node_mask.is_inference():
-            return normalized_adjacency(adjacency, node_mask, symmetrize)
-        key = (id(adjacency), adjacency._version, id(node_mask), node_mask._version, symmetrize,
-               torch.is_grad_enabled())
-        if self.key == key and self.inputs is not None and self.inputs[0] is adjacency and self.inputs[1] is node_mask:
+    def get(self, inputs: tuple, extra: tuple, compute):
+        if torch.is_inference_mode_enabled() or any(t.requires_grad or t.is_inference() for t in inputs):
+            return compute()
+        key = (*((id(t), t._version) for t in inputs), extra, torch.is_grad_enabled())
+        if self.key == key and all(a is b for a, b in zip(self.inputs, inputs)):
             return self.value
-        value = normalized_adjacency(adjacency, node_mask, symmetrize)
-        self.key, self.inputs, self.value = key, (adjacency, node_mask), value
+        value = compute()
+        self.key, self.inputs, self.value = key, inputs, value
         return value
 
 
-_last_adjacency = _LastAdjacency()
+_last_adjacency, _last_inputs, _last_aggregate = _LastResult(), _LastResult(), _LastResult()
+
+
+def _masked_nodes(nodes: Tensor, node_mask: Tensor) -> tuple[Tensor, Tensor]:
+    m = node_mask.to(nodes.dtype).unsqueeze(-1)
+    return m, nodes * m
 
 
 class GraphEncoder(nn.Module):
@@ -184,16 +189,19 @@ class GraphEncoder(nn.Module):
                 "shape mismatch: nodes [*, N, F], adjacency [*, N, N] and node_mask [*, N] must share [*, N]; got "
                 f"{tuple(nodes.shape)}, {tuple(adjacency.shape)}, {tuple(node_mask.shape)}"
             )
-        a_hat = _last_adjacency.get(adjacency.to(nodes.dtype), node_mask, self.symmetrize)  # shared by the encoders
-        m = node_mask.to(nodes.dtype).unsqueeze(-1)
-        h = nodes * m
+        adjacency = adjacency.to(nodes.dtype)
+        # Â, the masked features and their aggregation: shared by the encoders reading the same tensors (_LastResult)
+        a_hat = _last_adjacency.get((adjacency, node_mask), (self.symmetrize,),
+                                    lambda: normalized_adjacency(adjacency, node_mask, self.symmetrize))
+        m, h = _last_inputs.get((nodes, node_mask), (), lambda: _masked_nodes(nodes, node_mask))
         *hidden, last = zip(self.layers, self.activations)
-        for layer, act in hidden:
+        for i, (layer, act) in enumerate(hidden):
             # Â H W in the cheaper order: aggregate on the narrower side of the layer. A padding row of H is not
             # zeroed: Â[i, j] = 0 (exactly) for a real node i and a padding node j, so it adds exact zeros to the real
             # rows, the same values and gradients as with the mask (one [*, N, width] product less each way)
             if layer.in_features < layer.out_features:
-                h = act(layer(a_hat @ h))
+                agg = _last_aggregate.get((a_hat, h), (), lambda: a_hat @ h) if i == 0 else a_hat @ h
+                h = act(layer(agg))
             else:
                 h = act(a_hat @ nn.functional.linear(h, layer.weight) + layer.bias)
         # only the ego row of the last layer is returned: (Â[0] H) W, one aggregated row through the layer
