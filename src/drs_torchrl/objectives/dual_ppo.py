@@ -107,9 +107,27 @@ class _HeldParams:
         return contextlib.nullcontext() if self.held else params.to_module(module)
 
 
-def _masked_mean(x: Tensor, valid: Tensor) -> Tensor:
-    v = valid.to(x.dtype)
-    return (x * v).sum() / v.sum().clamp_min(1.0)
+class _Valid:
+    """The alive mask of one forward with its float form and clamped count, computed once (each masked mean,
+    standardisation and explained variance computed both again: the same values)."""
+
+    __slots__ = ("mask", "v", "n")
+
+    def __init__(self, mask: Tensor, dtype: torch.dtype) -> None:
+        self.mask = mask
+        self.v = mask.to(dtype)
+        self.n = self.v.sum().clamp_min(1.0)
+
+    def of(self, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+        if self.v.dtype == dtype:
+            return self.v, self.n
+        v = self.mask.to(dtype)
+        return v, v.sum().clamp_min(1.0)
+
+
+def _masked_mean(x: Tensor, valid: Tensor | _Valid) -> Tensor:
+    v, n = (valid if isinstance(valid, _Valid) else _Valid(valid, x.dtype)).of(x.dtype)
+    return (x * v).sum() / n
 
 
 class DualPPOLoss(LossModule):
@@ -392,27 +410,31 @@ class DualPPOLoss(LossModule):
                 raise wrong_shape("DualPPOLoss", name, key, value.shape, what, fix.format(name))
 
     @staticmethod
-    def _standardize(adv: Tensor, valid: Tensor) -> Tensor:
-        v = valid.to(adv.dtype)
-        n = v.sum().clamp_min(1.0)
+    def _standardize(adv: Tensor, valid: Tensor | _Valid) -> Tensor:
+        v, n = (valid if isinstance(valid, _Valid) else _Valid(valid, adv.dtype)).of(adv.dtype)
         loc = (adv * v).sum() / n
         scale = (((adv - loc) ** 2 * v).sum() / n).sqrt().clamp_min(1e-4)
         return (adv - loc) / scale
 
-    def _clipped_gain(self, log_weight: Tensor, adv: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
-        log_weight = torch.where(valid, log_weight, torch.zeros_like(log_weight))  # keeps masked entries finite
-        lo, hi = (-self.clip_epsilon).log1p(), self.clip_epsilon.log1p()
+    def _clip_range(self) -> tuple[Tensor, Tensor]:
+        return (-self.clip_epsilon).log1p(), self.clip_epsilon.log1p()
+
+    def _clipped_gain(self, log_weight: Tensor, adv: Tensor, valid: Tensor | _Valid,
+                      clip_range: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
+        mask = valid.mask if isinstance(valid, _Valid) else valid
+        log_weight = torch.where(mask, log_weight, torch.zeros_like(log_weight))  # keeps masked entries finite
+        lo, hi = self._clip_range() if clip_range is None else clip_range
         clipped = log_weight.clamp(lo, hi)
         gain = torch.minimum(log_weight.exp() * adv, clipped.exp() * adv)
         clip_fraction = _masked_mean((clipped != log_weight).to(adv.dtype), valid)
         return gain, clip_fraction.detach()
 
     @staticmethod
-    def _explained_variance(target: Tensor, pred: Tensor, valid: Tensor) -> Tensor:
-        v = valid.to(target.dtype)
-        n = v.sum().clamp_min(1.0)
+    def _explained_variance(target: Tensor, pred: Tensor, valid: Tensor | _Valid) -> Tensor:
+        v, n = (valid if isinstance(valid, _Valid) else _Valid(valid, target.dtype)).of(target.dtype)
         mt = (target * v).sum() / n
-        resid = (((target - pred) - ((target - pred) * v).sum() / n) ** 2 * v).sum() / n
+        err = target - pred
+        resid = ((err - (err * v).sum() / n) ** 2 * v).sum() / n
         total = ((target - mt) ** 2 * v).sum() / n
         return (1.0 - resid / (total + torch.finfo(target.dtype).eps)).detach()
 
@@ -439,8 +461,9 @@ class DualPPOLoss(LossModule):
         def wmean(x: Tensor) -> Tensor:
             return torch.where(valid, x * weights, torch.zeros_like(x)).sum() / denom
 
+        alive = _Valid(valid, adv_t.dtype)  # the float mask and its count, once
         if self.normalize_advantage:
-            adv_t, adv_s = self._standardize(adv_t, valid), self._standardize(adv_s, valid)
+            adv_t, adv_s = self._standardize(adv_t, alive), self._standardize(adv_s, alive)
         alpha = self._get(tensordict, k.alpha, "alpha")
         alpha = alpha.squeeze(-1) if alpha.shape != shape else alpha
         amask = self._get(tensordict, k.action_mask, "action_mask").bool()
@@ -483,8 +506,9 @@ class DualPPOLoss(LossModule):
             logw_t = ((1 - alpha) * p_t + alpha * p_s.detach()).clamp_min(self.eps).log() - old_lp
             logw_s = ((1 - alpha) * p_t.detach() + alpha * p_s).clamp_min(self.eps).log() - old_lp
 
-        gain_t, clip_t = self._clipped_gain(logw_t, adv_t, valid)
-        gain_s, clip_s = self._clipped_gain(logw_s, adv_s, valid)
+        clip_range = self._clip_range()
+        gain_t, clip_t = self._clipped_gain(logw_t, adv_t, alive, clip_range)
+        gain_s, clip_s = self._clipped_gain(logw_s, adv_s, alive, clip_range)
         w_t, w_s = (1 - alpha, alpha) if self.head_weights == "alpha" else (torch.ones_like(alpha),) * 2
         out = {
             "loss_objective_task": -wmean(w_t * gain_t),
@@ -501,13 +525,13 @@ class DualPPOLoss(LossModule):
         with torch.no_grad():
             lp = dist.log_prob(action)
             fin = valid & torch.isfinite(old_lp)
-            out["kl_approx_task"] = _masked_mean(torch.where(valid, old_lp_t - lp_t, 0.0), valid)
-            out["kl_approx_safe"] = _masked_mean(torch.where(valid, old_lp_s - lp_s, 0.0), valid)
+            out["kl_approx_task"] = _masked_mean(torch.where(valid, old_lp_t - lp_t, 0.0), alive)
+            out["kl_approx_safe"] = _masked_mean(torch.where(valid, old_lp_s - lp_s, 0.0), alive)
             out["kl_approx"] = _masked_mean(torch.where(fin, old_lp - lp, 0.0), fin)
-            out["entropy_task"] = _masked_mean(ent_t, valid)
-            out["entropy_safe"] = _masked_mean(ent_s, valid)
-            out["entropy"] = _masked_mean(dist.entropy(), valid)
-            out["alpha_mean"] = _masked_mean(alpha, valid)
+            out["entropy_task"] = _masked_mean(ent_t, alive)
+            out["entropy_safe"] = _masked_mean(ent_s, alive)
+            out["entropy"] = _masked_mean(dist.entropy(), alive)
+            out["alpha_mean"] = _masked_mean(alpha, alive)
 
         # critics
         critic_in = tensordict.select(*self._critic_in_keys(), strict=False)
@@ -518,7 +542,7 @@ class DualPPOLoss(LossModule):
             target = target.squeeze(-1)
             dist_loss = distance_loss(target, pred, loss_function=self.loss_critic_type)
             out[f"loss_critic_{stream}"] = self.critic_coeff * wmean(dist_loss)
-            out[f"explained_variance_{stream}"] = self._explained_variance(target, pred.detach(), valid)
+            out[f"explained_variance_{stream}"] = self._explained_variance(target, pred.detach(), alive)
         return TensorDict(out, [])
 
     def _critic_in_keys(self) -> list:
