@@ -33,6 +33,7 @@ an entropy bonus weighted like its surrogate (``(1 - alpha)`` / ``alpha``).
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import torch
@@ -54,9 +55,79 @@ RATIO_MODES = ("paper", "hybrid")
 HEAD_WEIGHTS = ("alpha", "none")
 
 
-def _masked_mean(x: Tensor, valid: Tensor) -> Tensor:
-    v = valid.to(x.dtype)
-    return (x * v).sum() / v.sum().clamp_min(1.0)
+class _HeldParams:
+    """Whether a module holds the very tensors of its functional parameters (``TensorDictParams``), so that
+    ``params.to_module(module)`` would swap each tensor for itself: :meth:`context` is then a no-op instead.
+
+    ``LossModule.convert_to_functional`` keeps the module's own parameters in ``<name>_params`` (the same tensor
+    objects), and the loss calls ``params.to_module(module)`` around every forward: on the DRS-PPO networks 0.35 ms
+    per call on this CPU, four calls per minibatch, for no change. The verdict is kept with a list of
+    ``(dict, key, object)`` slots of both sides (the module's ``_parameters`` / ``_buffers`` / ``_modules`` dicts,
+    the parameters' nested ``_tensordict`` dicts) and re-derived whenever one slot no longer holds its object: a
+    moved loss (``.to``), replaced parameters (``load_state_dict(assign=True)``, a ``set`` on the params) or another
+    ``to_module`` still in force all fall back to ``to_module``.
+    """
+
+    def __init__(self) -> None:
+        self.slots: list[tuple[dict, str, object]] | None = None
+        self.held = False
+
+    @staticmethod
+    def _derive(params: TensorDictBase, module: torch.nn.Module) -> tuple[list, bool]:
+        slots: list[tuple[dict, str, object]] = []
+
+        def walk(td, mod) -> bool:
+            held = True
+            store = td._tensordict
+            for key, value in store.items():
+                slots.append((store, key, value))
+                if isinstance(value, TensorDictBase):
+                    child = mod._modules.get(key)
+                    if child is None or not isinstance(value, TensorDict):
+                        return False
+                    slots.append((mod._modules, key, child))
+                    held = walk(value, child) and held
+                else:
+                    own = mod._parameters if key in mod._parameters else mod._buffers
+                    slots.append((own, key, own.get(key)))
+                    held = own.get(key) is value and held
+            return held
+
+        inner = getattr(params, "_param_td", None)
+        if not isinstance(inner, TensorDict):
+            return [], False
+        held = walk(inner, module)
+        slots.append((params.__dict__, "_param_td", inner))
+        return slots, held
+
+    def context(self, params: TensorDictBase, module: torch.nn.Module):
+        """``params.to_module(module)``, or a null context where the module already holds these tensors."""
+        if self.slots is None or not all(store.get(key) is obj for store, key, obj in self.slots):
+            self.slots, self.held = self._derive(params, module)
+        return contextlib.nullcontext() if self.held else params.to_module(module)
+
+
+class _Valid:
+    """The alive mask of one forward with its float form and clamped count, computed once (each masked mean,
+    standardisation and explained variance computed both again: the same values)."""
+
+    __slots__ = ("mask", "v", "n")
+
+    def __init__(self, mask: Tensor, dtype: torch.dtype) -> None:
+        self.mask = mask
+        self.v = mask.to(dtype)
+        self.n = self.v.sum().clamp_min(1.0)
+
+    def of(self, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
+        if self.v.dtype == dtype:
+            return self.v, self.n
+        v = self.mask.to(dtype)
+        return v, v.sum().clamp_min(1.0)
+
+
+def _masked_mean(x: Tensor, valid: Tensor | _Valid) -> Tensor:
+    v, n = (valid if isinstance(valid, _Valid) else _Valid(valid, x.dtype)).of(x.dtype)
+    return (x * v).sum() / n
 
 
 class DualPPOLoss(LossModule):
@@ -206,6 +277,14 @@ class DualPPOLoss(LossModule):
         self.eps = float(eps)
         self._gae_hp = {"gamma": float(gamma), "lmbda": float(lmbda)}
         self._safety_value_estimator = None
+        self._held = {name: _HeldParams() for name in ("actor_network", "critic_network", "safety_critic_network")}
+
+    def _functional(self, name: str, detach: bool = False):
+        """The context in which ``self.<name>`` runs with ``self.<name>_params`` (``detach``: detached ones)."""
+        params, module = getattr(self, f"{name}_params"), getattr(self, name)
+        if detach and torch.is_grad_enabled():  # the detached copies differ from the module's own tensors
+            return params.detach().to_module(module)
+        return self._held[name].context(params, module)  # under no_grad, detached or not computes the same
 
     # ------------------------------------------------------------------ value estimation
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams) -> DualPPOLoss:
@@ -247,13 +326,10 @@ class DualPPOLoss(LossModule):
             )
 
     def _run_critics(self, tensordict: TensorDictBase, detach: bool) -> TensorDictBase:
-        params = self.critic_network_params.detach() if detach else self.critic_network_params
-        with params.to_module(self.critic_network):
+        with self._functional("critic_network", detach):
             tensordict = self.critic_network(tensordict)
         if self.safety_critic_network is not None:
-            sparams = self.safety_critic_network_params
-            sparams = sparams.detach() if detach else sparams
-            with sparams.to_module(self.safety_critic_network):
+            with self._functional("safety_critic_network", detach):
                 tensordict = self.safety_critic_network(tensordict)
         for key in (self.tensor_keys.value, self.tensor_keys.safety_value):
             if key not in tensordict.keys(True):
@@ -334,27 +410,31 @@ class DualPPOLoss(LossModule):
                 raise wrong_shape("DualPPOLoss", name, key, value.shape, what, fix.format(name))
 
     @staticmethod
-    def _standardize(adv: Tensor, valid: Tensor) -> Tensor:
-        v = valid.to(adv.dtype)
-        n = v.sum().clamp_min(1.0)
+    def _standardize(adv: Tensor, valid: Tensor | _Valid) -> Tensor:
+        v, n = (valid if isinstance(valid, _Valid) else _Valid(valid, adv.dtype)).of(adv.dtype)
         loc = (adv * v).sum() / n
         scale = (((adv - loc) ** 2 * v).sum() / n).sqrt().clamp_min(1e-4)
         return (adv - loc) / scale
 
-    def _clipped_gain(self, log_weight: Tensor, adv: Tensor, valid: Tensor) -> tuple[Tensor, Tensor]:
-        log_weight = torch.where(valid, log_weight, torch.zeros_like(log_weight))  # keeps masked entries finite
-        lo, hi = (-self.clip_epsilon).log1p(), self.clip_epsilon.log1p()
+    def _clip_range(self) -> tuple[Tensor, Tensor]:
+        return (-self.clip_epsilon).log1p(), self.clip_epsilon.log1p()
+
+    def _clipped_gain(self, log_weight: Tensor, adv: Tensor, valid: Tensor | _Valid,
+                      clip_range: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
+        mask = valid.mask if isinstance(valid, _Valid) else valid
+        log_weight = torch.where(mask, log_weight, torch.zeros_like(log_weight))  # keeps masked entries finite
+        lo, hi = self._clip_range() if clip_range is None else clip_range
         clipped = log_weight.clamp(lo, hi)
         gain = torch.minimum(log_weight.exp() * adv, clipped.exp() * adv)
         clip_fraction = _masked_mean((clipped != log_weight).to(adv.dtype), valid)
         return gain, clip_fraction.detach()
 
     @staticmethod
-    def _explained_variance(target: Tensor, pred: Tensor, valid: Tensor) -> Tensor:
-        v = valid.to(target.dtype)
-        n = v.sum().clamp_min(1.0)
+    def _explained_variance(target: Tensor, pred: Tensor, valid: Tensor | _Valid) -> Tensor:
+        v, n = (valid if isinstance(valid, _Valid) else _Valid(valid, target.dtype)).of(target.dtype)
         mt = (target * v).sum() / n
-        resid = (((target - pred) - ((target - pred) * v).sum() / n) ** 2 * v).sum() / n
+        err = target - pred
+        resid = ((err - (err * v).sum() / n) ** 2 * v).sum() / n
         total = ((target - mt) ** 2 * v).sum() / n
         return (1.0 - resid / (total + torch.finfo(target.dtype).eps)).detach()
 
@@ -381,8 +461,9 @@ class DualPPOLoss(LossModule):
         def wmean(x: Tensor) -> Tensor:
             return torch.where(valid, x * weights, torch.zeros_like(x)).sum() / denom
 
+        alive = _Valid(valid, adv_t.dtype)  # the float mask and its count, once
         if self.normalize_advantage:
-            adv_t, adv_s = self._standardize(adv_t, valid), self._standardize(adv_s, valid)
+            adv_t, adv_s = self._standardize(adv_t, alive), self._standardize(adv_s, alive)
         alpha = self._get(tensordict, k.alpha, "alpha")
         alpha = alpha.squeeze(-1) if alpha.shape != shape else alpha
         amask = self._get(tensordict, k.action_mask, "action_mask").bool()
@@ -410,7 +491,7 @@ class DualPPOLoss(LossModule):
 
         # current policy, evaluated on a copy so that the stored (old) head logits are not overwritten
         actor_in = tensordict.select(*self.actor_network.in_keys, strict=False)
-        with self.actor_network_params.to_module(self.actor_network):
+        with self._functional("actor_network"):
             dist = self.actor_network.get_dist(actor_in)
         if not isinstance(dist, HybridMaskedCategorical):
             raise TypeError(
@@ -425,8 +506,9 @@ class DualPPOLoss(LossModule):
             logw_t = ((1 - alpha) * p_t + alpha * p_s.detach()).clamp_min(self.eps).log() - old_lp
             logw_s = ((1 - alpha) * p_t.detach() + alpha * p_s).clamp_min(self.eps).log() - old_lp
 
-        gain_t, clip_t = self._clipped_gain(logw_t, adv_t, valid)
-        gain_s, clip_s = self._clipped_gain(logw_s, adv_s, valid)
+        clip_range = self._clip_range()
+        gain_t, clip_t = self._clipped_gain(logw_t, adv_t, alive, clip_range)
+        gain_s, clip_s = self._clipped_gain(logw_s, adv_s, alive, clip_range)
         w_t, w_s = (1 - alpha, alpha) if self.head_weights == "alpha" else (torch.ones_like(alpha),) * 2
         out = {
             "loss_objective_task": -wmean(w_t * gain_t),
@@ -443,13 +525,13 @@ class DualPPOLoss(LossModule):
         with torch.no_grad():
             lp = dist.log_prob(action)
             fin = valid & torch.isfinite(old_lp)
-            out["kl_approx_task"] = _masked_mean(torch.where(valid, old_lp_t - lp_t, 0.0), valid)
-            out["kl_approx_safe"] = _masked_mean(torch.where(valid, old_lp_s - lp_s, 0.0), valid)
+            out["kl_approx_task"] = _masked_mean(torch.where(valid, old_lp_t - lp_t, 0.0), alive)
+            out["kl_approx_safe"] = _masked_mean(torch.where(valid, old_lp_s - lp_s, 0.0), alive)
             out["kl_approx"] = _masked_mean(torch.where(fin, old_lp - lp, 0.0), fin)
-            out["entropy_task"] = _masked_mean(ent_t, valid)
-            out["entropy_safe"] = _masked_mean(ent_s, valid)
-            out["entropy"] = _masked_mean(dist.entropy(), valid)
-            out["alpha_mean"] = _masked_mean(alpha, valid)
+            out["entropy_task"] = _masked_mean(ent_t, alive)
+            out["entropy_safe"] = _masked_mean(ent_s, alive)
+            out["entropy"] = _masked_mean(dist.entropy(), alive)
+            out["alpha_mean"] = _masked_mean(alpha, alive)
 
         # critics
         critic_in = tensordict.select(*self._critic_in_keys(), strict=False)
@@ -460,7 +542,7 @@ class DualPPOLoss(LossModule):
             target = target.squeeze(-1)
             dist_loss = distance_loss(target, pred, loss_function=self.loss_critic_type)
             out[f"loss_critic_{stream}"] = self.critic_coeff * wmean(dist_loss)
-            out[f"explained_variance_{stream}"] = self._explained_variance(target, pred.detach(), valid)
+            out[f"explained_variance_{stream}"] = self._explained_variance(target, pred.detach(), alive)
         return TensorDict(out, [])
 
     def _critic_in_keys(self) -> list:
