@@ -193,3 +193,19 @@ def test_the_batched_worlds_play_what_each_world_computes_alone(tiles, monkeypat
     assert len(batched) == len(alone) > 20
     for t, (a, b) in enumerate(zip(batched, alone)):
         assert all(np.array_equal(x, y) for x, y in zip(a, b)), f"record {t} differs"
+
+
+def test_evaluation_envs_are_one_world_whatever_training_used(tiles, monkeypatch):
+    """collector.num_worlds shapes the training env only: the evaluation env of the same config is the one-world
+    MASCSEnv on the scenario's own net (the fixed evaluation seeds play the same episodes whatever K trained)."""
+    from drs_torchrl.envs import MASCSEnv, MASCSTiledEnv
+    from drs_torchrl.training import make_env_factory
+
+    monkeypatch.setenv("DRS_TORCHRL_TILE_CACHE", str(tiles))
+    cfg = {"env": {"horizon": 40, "decision_interval": 5},
+           "collector": {"num_worlds": 4, "frames_per_batch": 32, "num_workers": 1}}
+    train, evaluate = make_env_factory(cfg, "drs_ppo", training=True)(), make_env_factory(cfg, "drs_ppo")()
+    assert isinstance(train.base_env, MASCSTiledEnv) and train.batch_size == (4,)
+    assert isinstance(evaluate.base_env, MASCSEnv) and evaluate.batch_size == ()
+    train.close()
+    evaluate.close()
