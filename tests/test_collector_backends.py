@@ -119,7 +119,7 @@ def test_ray_collector_trains_like_the_local_collector():
     """Same seeds, same workers: the Ray actors collect the same batches (bit for bit) and the learner takes the same
     steps as with the local multi-process collector, so the second batch (after a weight update) matches too."""
     pytest.importorskip("ray")
-    cfg = _cfg("collector.num_workers=2", "collector.frames_per_batch=20", "env.train_horizon=20",
+    cfg = _cfg("collector.num_workers=2", "collector.num_worlds=1", "collector.frames_per_batch=20", "env.train_horizon=20",
                "collector.ray_num_cpus=2")
     local = _short_drs_ppo_run(cfg, "local")
     ray_run = _short_drs_ppo_run(cfg, "ray")

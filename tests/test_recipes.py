@@ -21,6 +21,7 @@ RECIPES = ROOT / "recipes"
 # Tiny but real: 40-step episodes, 2 iterations of 80 frames, small minibatches, 2 evaluation episodes.
 TINY = [
     "env.horizon=40", "collector.frames_per_batch=80", "collector.total_frames=160", "eval.episodes=2",
+    "collector.num_workers=1", "collector.num_worlds=1",
     "checkpoint.interval=1", "progress=false", "logger.backend=csv",
 ]
 PPO_TINY = ["optim.epochs=1", "optim.minibatch_size=40"]
@@ -261,7 +262,8 @@ def test_drs_ppo_with_worlds_in_one_sumo_trains_and_resumes_exactly(tmp_path, mo
     decisions: 40 steps / decision_interval 5); 4 iterations in one go and 2 + resume for 2 give identical
     parameters, so the tiled env's seeding keeps exact resume."""
     monkeypatch.setenv("DRS_TORCHRL_TILE_CACHE", str(tmp_path / "tiles"))  # not the user's cache
-    common = ["env.horizon=40", "collector.num_worlds=2", "collector.frames_per_batch=16", "checkpoint.interval=2",
+    common = ["env.horizon=40", "collector.num_worlds=2", "collector.num_workers=1", "collector.frames_per_batch=16",
+              "checkpoint.interval=2",
               "optim.epochs=1", "optim.minibatch_size=16", "eval.episodes=0", "progress=false", "logger.backend=csv"]
     full, half, resumed = tmp_path / "full", tmp_path / "half", tmp_path / "resumed"
     run("drs_ppo.py", full, *common, "collector.total_frames=64")

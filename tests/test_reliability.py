@@ -852,7 +852,7 @@ def test_a_read_only_run_folder_is_named_before_anything_runs(tmp_path, sub):
 
 
 # ---------------------------------------------------------------------------------------------- recipes (subprocess)
-TINY = ["env.horizon=40", "collector.frames_per_batch=80", "eval.episodes=0", "progress=false",
+TINY = ["env.horizon=40", "collector.frames_per_batch=80", "collector.num_worlds=1", "eval.episodes=0", "progress=false",
         "logger.backend=none", "optim.epochs=1", "optim.minibatch_size=40", "checkpoint.interval=100"]
 
 
@@ -860,6 +860,8 @@ def _recipe(run_dir, *overrides, **kw):
     env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true", "PYTHONWARNINGS": "ignore",
            # this checkout's package, not whichever one is installed
            "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), *filter(None, [os.environ.get("PYTHONPATH")])])}
+    if not any(o.startswith("collector.num_workers=") for o in overrides):
+        overrides = ("collector.num_workers=1", *overrides)  # in process unless the test asks for workers
     cmd = [sys.executable, str(ROOT / "recipes" / "drs_ppo.py"), f"hydra.run.dir={run_dir}", *TINY, *overrides]
     return subprocess.Popen(cmd, cwd=run_dir.parent, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, **kw)

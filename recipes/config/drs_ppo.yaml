@@ -5,6 +5,11 @@ defaults:
   - base
   - _self_
 algorithm: drs_ppo
+collector:              # the main job's collection: 2 processes x 11 LVEB worlds in one SUMO each, one training episode
+  num_workers: 2        # (28 decisions) per world per batch: 2 x 11 x 28 = 616 frames (issue 27; docs/performance.md)
+  num_worlds: 11
+  frames_per_batch: 616
+  total_frames: 48048   # 78 iterations
 alpha:                  # AlphaScheduler keyword arguments
   alpha0: 0.8
   tau_risk: 0.5

@@ -17,6 +17,9 @@ loss:
   reward_scale: 1.0
   entropy_coeff: 0.01           # the kit's earlier default (the authors use none)
 collector:
+  num_workers: 1                # one world in process: 600-frame batches of full 0.1 s episodes
+  num_worlds: 1
+  frames_per_batch: 600
   total_frames: 24000           # the kit's earlier budget (the authors: 31-38k env steps)
 optim:
   lr: 7.5e-4

@@ -124,6 +124,9 @@ class DRSPPOConfig(RunConfig):
     """
 
     algorithm: str = "drs_ppo"
+    #: the main job's collection: 2 processes x 11 worlds in one SUMO each, one 28-decision episode per world a batch
+    collector: CollectorConfig = field(default_factory=lambda: CollectorConfig(
+        num_workers=2, num_worlds=11, frames_per_batch=616, total_frames=48048))
     alpha: Dict[str, Any] = field(default_factory=lambda: {"alpha0": 0.8, "tau_risk": 0.5, "mode": "piecewise"})
     model: DRSModelConfig = field(default_factory=DRSModelConfig)
     loss: DRSPPOLossConfig = field(default_factory=DRSPPOLossConfig)
