@@ -17,6 +17,7 @@ Usage::
     python benchmarks/train_throughput.py                      # all 8 rows, 2 timed iterations each
     python benchmarks/train_throughput.py --algos drs_ppo --n-av 2 --workers 1 --profile   # + cProfile of one iteration
     python benchmarks/train_throughput.py collector.frames_per_batch=300   # any recipe override after the options
+    python benchmarks/train_throughput.py --algos drs_ppo --n-av 2 --workers 1 2 --worlds 1 11   # K worlds a process
 """
 
 from __future__ import annotations
@@ -130,15 +131,24 @@ def env_steps_per_s(cfg, algorithm: str, frames: int) -> tuple[float, float]:
         env.set_seed(int(cfg.seed))
         policy = MaskedRandomPolicy(seed=0)
         env.rollout(20, policy, break_when_any_done=False)  # warm-up
+        steps = max(frames // max(env.batch_size.numel(), 1), 1)  # a step of a K-world env is K frames
+        frames = steps * max(env.batch_size.numel(), 1)
         t0, c0 = time.perf_counter(), time.process_time()
-        env.rollout(frames, policy, break_when_any_done=False)
+        env.rollout(steps, policy, break_when_any_done=False)
         return frames / (time.perf_counter() - t0), 1e3 * (time.process_time() - c0) / frames
     finally:
         env.close()
 
 
-def run_row(algorithm: str, n_av: int, workers: int, iters: int, overrides: list[str], profile: bool = False):
-    cfg = load_cfg(algorithm, [f"env.n_av={n_av}", f"collector.num_workers={workers}", *overrides])
+def run_row(algorithm: str, n_av: int, workers: int, iters: int, overrides: list[str], profile: bool = False,
+            worlds: int = 1):
+    cfg = load_cfg(algorithm, [f"env.n_av={n_av}", f"collector.num_workers={workers}", f"collector.num_worlds={worlds}",
+                               *overrides])
+    if worlds > 1:  # one training episode per world a batch (what make_env_factory requires)
+        from drs_torchrl.envs.scenarios import get_scenario
+
+        horizon = min(cfg.env.horizon or get_scenario(cfg.env.scenario).horizon, cfg.env.train_horizon or 10**9)
+        cfg.collector.frames_per_batch = workers * worlds * -(-horizon // int(cfg.env.decision_interval or 1))
     torch.manual_seed(int(cfg.seed))
     torch.set_num_threads(int(cfg.torch_threads))
     pipe = Pipeline(cfg, algorithm)
@@ -163,9 +173,9 @@ def run_row(algorithm: str, n_av: int, workers: int, iters: int, overrides: list
     finally:
         pipe.close()
     frames = iters * pipe.fpb
-    env_sps, env_cpu = env_steps_per_s(cfg, algorithm, min(pipe.fpb, 300))
+    env_sps, env_cpu = env_steps_per_s(cfg, algorithm, min(pipe.fpb, 300 * worlds))
     di = int(cfg.env.decision_interval or 1)
-    row = dict(algorithm=algorithm, n_av=n_av, workers=workers, collect=frames / t_col, update=frames / t_upd,
+    row = dict(algorithm=algorithm, n_av=n_av, workers=workers, worlds=worlds, collect=frames / t_col, update=frames / t_upd,
                total=frames / (t_col + t_upd), env=env_sps, di=di, cpu_col=1e3 * c_col / frames,
                cpu_upd=1e3 * c_upd / frames, cpu_env=env_cpu)
     if prof is not None:
@@ -182,20 +192,22 @@ def main(argv: list[str] | None = None) -> list[dict]:
     parser.add_argument("--algos", nargs="+", default=["drs_ppo", "cppo"], choices=sorted(RECIPE_CONFIG))
     parser.add_argument("--n-av", nargs="+", type=int, default=[2, 4])
     parser.add_argument("--workers", nargs="+", type=int, default=[1, 2])
+    parser.add_argument("--worlds", nargs="+", type=int, default=[1],
+                        help="worlds per process (collector.num_worlds; K > 1: one training episode per world a batch)")
     parser.add_argument("--iters", type=int, default=2, help="timed iterations per row (after one warm-up)")
     parser.add_argument("--profile", action="store_true", help="cProfile the timed iterations (in-process part)")
     parser.add_argument("overrides", nargs="*", help="recipe config overrides (hydra syntax)")
     args = parser.parse_args(argv)
     rows = []
-    print(f"{'algo':<8}{'AVs':>4}{'workers':>8}{'collect f/s':>12}{'update f/s':>11}{'total f/s':>10}"
+    print(f"{'algo':<8}{'AVs':>4}{'workers':>8}{'worlds':>7}{'collect f/s':>12}{'update f/s':>11}{'total f/s':>10}"
           f"{'env steps/s':>12}{'collect/env':>12}{'total/env':>10}{'SUMO steps/s':>13}"
           f"{'CPU ms/f: collect':>18}{'update':>7}{'env':>6}", flush=True)
     for algorithm in args.algos:
         for n_av in args.n_av:
-            for workers in args.workers:
-                r = run_row(algorithm, n_av, workers, args.iters, args.overrides, args.profile)
+            for workers, worlds in ((w, k) for w in args.workers for k in args.worlds):
+                r = run_row(algorithm, n_av, workers, args.iters, args.overrides, args.profile, worlds)
                 rows.append(r)
-                print(f"{algorithm:<8}{n_av:>4}{workers:>8}{r['collect']:>12.1f}{r['update']:>11.1f}{r['total']:>10.1f}"
+                print(f"{algorithm:<8}{n_av:>4}{workers:>8}{worlds:>7}{r['collect']:>12.1f}{r['update']:>11.1f}{r['total']:>10.1f}"
                       f"{r['env']:>12.1f}{r['collect'] / r['env']:>12.2f}{r['total'] / r['env']:>10.2f}"
                       f"{r['total'] * r['di']:>13.0f}{r['cpu_col']:>18.2f}{r['cpu_upd']:>7.2f}{r['cpu_env']:>6.2f}",
                       flush=True)
