@@ -38,7 +38,7 @@ def test_recipe_config_reaches_make_collector():
 def test_in_process_collector_skips_trajectory_ids_unless_asked():
     """track_traj_ids=False by default in process (16 % of collection CPU, benchmarks/collector_options.py): the same
     data without ("collector", "traj_ids"); asked for, they are back."""
-    cfg = _cfg("env.horizon=10")
+    cfg = _cfg("env.horizon=10", "collector.num_worlds=1", "collector.num_workers=1")
     factory = make_env_factory(cfg, "drs_ppo", training=True)
     actor, _ = build_policy("drs_ppo", cfg)
     batches = {}
