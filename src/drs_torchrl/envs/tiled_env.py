@@ -41,6 +41,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.envs import EnvBase
 
 from drs_torchrl.contract import AGENT_GROUP, INFO_FIELDS, Keys
+from drs_torchrl.envs.actions import HOLD
 from drs_torchrl.envs._faces import INFO_DTYPES, episode_done_flags, reset_info
 from drs_torchrl.envs.torchrl_env import _ACTION_MASK, _DONE, _INFO, _MASK, _OBS, _OBS_NAMES, _REWARD, \
     _SAFETY_REWARD, _TERMINATED, _TRUNCATED, make_specs
@@ -69,8 +70,11 @@ class MASCSTiledEnv(EnvBase):
         >>> from drs_torchrl.envs.tiled_env import MASCSTiledEnv
         >>> env = MASCSTiledEnv("ij", n_av=2, num_worlds=2, seed=5, decision_interval=5)
         >>> td = env.reset()
-        >>> td["agents", "mask"].tolist(), env.worlds_seeds == env.worlds_seeds
-        ([[True, True], [True, True]], True)
+        >>> first = env.worlds_seeds
+        >>> _ = env.set_seed(5)
+        >>> _ = env.reset()  # the same stream again: the same seed for each world, a different one per world
+        >>> td["agents", "mask"].tolist(), env.worlds_seeds == first, len(set(first))
+        ([[True, True], [True, True]], True, 2)
         >>> env.close()
     """
 
@@ -100,7 +104,7 @@ class MASCSTiledEnv(EnvBase):
         self._idle = {name: np.zeros((A, *spec.shape[2:]), dtype=np.bool_ if spec.dtype == torch.bool else np.float32)
                       for name, spec in ((n, self.observation_spec[(*Keys.nodes[:-1], n)]) for n in _OBS_NAMES)}
         hold = np.zeros((A, self.full_action_spec[Keys.action].space.n), dtype=bool)
-        hold[:, 0] = True
+        hold[:, HOLD] = True
         self._idle[_ACTION_MASK] = hold
         self._idle_info = {name: np.zeros(A, dtype=dtype) for name, dtype in INFO_DTYPES.items()}
 
