@@ -71,10 +71,12 @@ class MASCSTiledEnv(EnvBase):
         >>> env = MASCSTiledEnv("ij", n_av=2, num_worlds=2, seed=5, decision_interval=5)
         >>> td = env.reset()
         >>> first = env.worlds_seeds
+        >>> _ = env.reset()  # the next reset of the stream: new seeds
+        >>> second = env.worlds_seeds
         >>> _ = env.set_seed(5)
         >>> _ = env.reset()  # the same stream again: the same seed for each world, a different one per world
-        >>> td["agents", "mask"].tolist(), env.worlds_seeds == first, len(set(first))
-        ([[True, True], [True, True]], True, 2)
+        >>> td["agents", "mask"].tolist(), env.worlds_seeds == first, len(set(first + second))
+        ([[True, True], [True, True]], True, 4)
         >>> env.close()
     """
 
