@@ -63,7 +63,7 @@ def train(cfg: DictConfig, run) -> None:
         buffer.empty()
         buffer.extend(batch.reshape(-1))
         losses = optimise_epochs(loss, buffer, optim, epochs=cfg.optim.epochs, max_grad_norm=cfg.optim.max_grad_norm,
-                                 max_bad_steps=cfg.optim.max_bad_steps)
+                                 max_bad_steps=cfg.optim.max_bad_steps, target_kl=cfg.optim.target_kl)
         collector.update_policy_weights_()
 
         log.update(losses)

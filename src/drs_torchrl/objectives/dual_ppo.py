@@ -48,6 +48,7 @@ from torchrl.objectives.value import GAE
 from drs_torchrl._checks import wrong_shape
 from drs_torchrl.contract import AGENT_GROUP, Keys
 from drs_torchrl.modules.distributions import HybridMaskedCategorical, masked_log_softmax
+from drs_torchrl.objectives.masked_ppo import kl_k3
 
 __all__ = ["DualPPOLoss", "RATIO_MODES", "HEAD_WEIGHTS"]
 
@@ -164,6 +165,7 @@ class DualPPOLoss(LossModule):
     Outputs: ``loss_objective_task``, ``loss_objective_safe``, ``loss_entropy_task``, ``loss_entropy_safe``
     (when the coefficients are non-zero), ``loss_critic_task``, ``loss_critic_safe``; detached diagnostics
     ``clip_fraction_task``, ``clip_fraction_safe``, ``kl_approx_task``, ``kl_approx_safe``, ``kl_approx`` (hybrid),
+    ``kl_k3_task``, ``kl_k3_safe``, ``kl_k3`` (the same KLs by the non-negative k3 estimator, :func:`kl_k3`),
     ``entropy_task``, ``entropy_safe``, ``entropy`` (hybrid), ``alpha_mean``, ``explained_variance_task``,
     ``explained_variance_safe``.
 
@@ -528,6 +530,9 @@ class DualPPOLoss(LossModule):
             out["kl_approx_task"] = _masked_mean(torch.where(valid, old_lp_t - lp_t, 0.0), alive)
             out["kl_approx_safe"] = _masked_mean(torch.where(valid, old_lp_s - lp_s, 0.0), alive)
             out["kl_approx"] = _masked_mean(torch.where(fin, old_lp - lp, 0.0), fin)
+            out["kl_k3_task"] = _masked_mean(torch.where(valid, kl_k3(lp_t - old_lp_t), 0.0), alive)
+            out["kl_k3_safe"] = _masked_mean(torch.where(valid, kl_k3(lp_s - old_lp_s), 0.0), alive)
+            out["kl_k3"] = _masked_mean(torch.where(fin, kl_k3(lp - old_lp), 0.0), fin)
             out["entropy_task"] = _masked_mean(ent_t, alive)
             out["entropy_safe"] = _masked_mean(ent_s, alive)
             out["entropy"] = _masked_mean(dist.entropy(), alive)
@@ -544,6 +549,13 @@ class DualPPOLoss(LossModule):
             out[f"loss_critic_{stream}"] = self.critic_coeff * wmean(dist_loss)
             out[f"explained_variance_{stream}"] = self._explained_variance(target, pred.detach(), alive)
         return TensorDict(out, [])
+
+    @property
+    def kl_keys(self) -> tuple[str, ...]:
+        """The KL outputs of the ratios this loss clips (what a KL early stop watches; the non-negative k3
+        estimates): each head's own (``kl_k3_task``, ``kl_k3_safe``) under ``ratio_mode="paper"``, the hybrid
+        policy's (``kl_k3``) under ``"hybrid"``."""
+        return ("kl_k3_task", "kl_k3_safe") if self.ratio_mode == "paper" else ("kl_k3",)
 
     def _critic_in_keys(self) -> list:
         keys = list(self.critic_network.in_keys)

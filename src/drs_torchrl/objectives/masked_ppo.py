@@ -25,7 +25,7 @@ from torchrl.objectives import ClipPPOLoss, ValueEstimators
 from drs_torchrl._checks import missing_key, wrong_shape
 from drs_torchrl.contract import Keys
 
-__all__ = ["MaskedClipPPOLoss", "make_cppo_loss", "masked_standardize"]
+__all__ = ["MaskedClipPPOLoss", "make_cppo_loss", "masked_standardize", "kl_k3"]
 
 
 def check_rollout_keys(owner: str, tensordict: TensorDictBase, keys: dict[str, NestedKey]) -> TensorDictBase:
@@ -65,6 +65,20 @@ def masked_standardize(x: Tensor, valid: Tensor, eps: float = 1e-4) -> Tensor:
     return torch.where(valid, (x - loc) / scale, torch.zeros_like(x))
 
 
+def kl_k3(log_ratio: Tensor) -> Tensor:
+    """Per-sample estimate of ``KL(pi_old || pi)`` from ``log_ratio = log pi(a) - log pi_old(a)``, ``a ~ pi_old``:
+    ``(r - 1) - log r`` (Schulman's "k3"; what Stable-Baselines3's ``target_kl`` watches). Unbiased and never
+    negative, unlike the plain ``-log r`` (TorchRL's ``kl_approx``), whose mean goes negative when an update raises
+    the probability of the sampled actions, as PPO does where the advantage is positive.
+
+    Examples:
+        >>> import torch
+        >>> [round(v, 4) for v in kl_k3(torch.tensor([0.0, 0.5, -0.5])).tolist()]
+        [0.0, 0.1487, 0.1065]
+    """
+    return torch.expm1(log_ratio) - log_ratio
+
+
 def _expand(mask: Tensor, like: Tensor) -> Tensor:
     mask = mask.bool()
     while mask.ndim > like.ndim and mask.shape[-1] == 1:
@@ -85,7 +99,8 @@ class MaskedClipPPOLoss(ClipPPOLoss):
     each minibatch is standardised over the entries where the mask (and TorchRL's own validity masks, e.g.
     ``"shifted_valid"``) is True, pooled over agents. The outputs are those of ``ClipPPOLoss``, with
     ``entropy``, ``kl_approx``, ``clip_fraction`` and ``explained_variance`` (a scalar) taken over live
-    agent-steps. ``ESS``, ``max_ratio`` and ``mean_ratio`` are left as TorchRL computes them.
+    agent-steps, and ``kl_k3`` (the non-negative :func:`kl_k3` estimate of the KL, what a KL early stop watches:
+    :attr:`kl_keys`). ``ESS``, ``max_ratio`` and ``mean_ratio`` are left as TorchRL computes them.
 
     Examples:
         >>> import torch
@@ -114,6 +129,9 @@ class MaskedClipPPOLoss(ClipPPOLoss):
         super().__init__(*args, **kwargs)
         self.loss_mask_key = mask_key
         self._live: dict[str, Tensor] | None = None
+
+    #: the KL output a KL early stop watches (``optim.target_kl``)
+    kl_keys = ("kl_k3",)
 
     def _valid(self, tensordict: TensorDictBase, like: Tensor) -> Tensor:
         """Conjunction of every validity mask ``_reduce_loss`` honours, expanded to ``like``."""
@@ -200,6 +218,7 @@ class MaskedClipPPOLoss(ClipPPOLoss):
                 clipped = lw.clamp(*self._clip_bounds)
                 out.set("clip_fraction", _live_mean((clipped != lw).to(lw.dtype), valid))
                 out.set("kl_approx", _live_mean(live["kl_approx"].reshape(lw.shape), valid))
+                out.set("kl_k3", _live_mean(kl_k3(lw), valid))
             if "entropy" in live and "entropy" in out.keys():
                 ent = live["entropy"]
                 out.set("entropy", _live_mean(ent, self._valid(tensordict, ent)))

@@ -246,9 +246,15 @@ class PPOOptimConfig:
     minibatch_size: int = 64
     max_grad_norm: float = 1.0
     max_bad_steps: int = 3
+    #: KL early stop (Stable-Baselines3's ``target_kl``): the iteration's update ends before the first minibatch
+    #: whose approximate KL from the collecting policy exceeds 1.5 x this; null = all ``epochs``
+    target_kl: Optional[float] = None
 
     def __post_init__(self) -> None:
         _check_optim(self)
+        if self.target_kl is not None:
+            _real("optim.target_kl", self.target_kl, 0.0, "it is the approximate KL per update at which (x 1.5) the "
+                  "PPO epochs stop, e.g. optim.target_kl=0.05, or null for no early stop.")
         _whole("optim.epochs", self.epochs, 1, "it is the passes over each batch, e.g. optim.epochs=10.")
         _whole("optim.minibatch_size", self.minibatch_size, 1, "e.g. optim.minibatch_size=64.")
 

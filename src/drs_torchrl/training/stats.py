@@ -237,6 +237,8 @@ def optimise_epochs(
     max_bad_steps: int = 3,
     warn_grad_norm: float = 1e6,
     guard: StepGuard | None = None,
+    target_kl: float | None = None,
+    kl_keys: Iterable[str] = ("kl_approx",),
 ) -> dict[str, float]:
     """The PPO-style update of one iteration: ``epochs`` passes over ``minibatches``, one Adam step per minibatch.
 
@@ -247,6 +249,12 @@ def optimise_epochs(
     iterated once per epoch, so it must be re-iterable (a replay buffer, a
     :class:`~drs_torchrl.data.RiskRolloutMinibatcher`).
 
+    **KL early stop** (``target_kl``, as Stable-Baselines3's PPO): before each step, the loss's approximate KL of the
+    current policy from the one that collected the batch (the largest of its ``kl_keys`` outputs present, measured
+    on that minibatch by the forward pass the step would use) is compared with ``1.5 * target_kl``; above it, the
+    step is not taken and the iteration's update ends there. ``loss/kl_stop`` is 1 in an iteration that stopped so,
+    ``loss/kl_stop_steps`` the number of minibatches it went through before (applied or skipped by the guard).
+
     Every step is guarded (:class:`~drs_torchrl.training.guard.StepGuard`): a non-finite loss or gradient norm skips
     it, non-finite parameters after the step or the projection restore the pre-step parameters and optimiser state;
     ``max_bad_steps`` bad steps in a row raise :class:`~drs_torchrl.training.guard.NonFiniteError`; a gradient norm
@@ -255,10 +263,12 @@ def optimise_epochs(
 
     Returns:
         The iteration's averages of every loss term and diagnostic over the applied steps, plus ``loss/grad_norm``
-        (see :class:`LossAverager`), ``loss/bad_steps``, ``loss/grad_norm_max`` and ``loss/grad_norm_warnings``.
+        (see :class:`LossAverager`), ``loss/bad_steps``, ``loss/grad_norm_max`` and ``loss/grad_norm_warnings``;
+        with ``target_kl``, ``loss/kl_stop`` and ``loss/kl_stop_steps``.
 
     Raises:
         NonFiniteError: ``max_bad_steps`` non-finite steps in a row.
+        ValueError: ``target_kl`` is not a positive number.
 
     Examples:
         >>> import torch
@@ -272,12 +282,28 @@ def optimise_epochs(
         >>> sorted(logs)
         ['loss/bad_steps', 'loss/grad_norm', 'loss/grad_norm_max', 'loss/grad_norm_warnings', 'loss/loss_mse']
     """
+    if target_kl is not None and not (isinstance(target_kl, (int, float)) and target_kl > 0):
+        raise ValueError(f"target_kl={target_kl!r} is invalid: it must be a positive number (the approximate KL per "
+                         "update above which, x 1.5, the update stops, e.g. 0.05) or None (no early stop)")
     if guard is None:
         guard = StepGuard(optim, max_bad_steps=max_bad_steps, warn_grad_norm=warn_grad_norm)
     losses = LossAverager()
+    kl_keys = tuple(kl_keys)
+    steps, stopped = 0, False
     for _ in range(int(epochs)):
+        if stopped:
+            break
         for minibatch in minibatches:
             out = loss(minibatch)
+            if target_kl is not None:
+                kl = max((float(out[k]) for k in kl_keys if k in out.keys()), default=None)
+                if kl is None:
+                    raise KeyError(f"target_kl is set but the loss wrote none of the KL diagnostics {kl_keys}; "
+                                   f"it wrote {sorted(out.keys())}: pass kl_keys naming its approximate KL")
+                if kl > 1.5 * target_kl:
+                    stopped = True
+                    break
+            steps += 1
             total = sum(v for k, v in out.items() if k.startswith("loss_"))
             optim.zero_grad()
             if not guard.check_loss(total, out):
@@ -295,4 +321,5 @@ def optimise_epochs(
                 continue
             guard.good()
             losses.add(out, grad_norm=grad_norm, **{f"proj_{k}": v for k, v in extra.items()})
-    return {**losses.result(), **guard.result()}
+    early = {} if target_kl is None else {"loss/kl_stop": float(stopped), "loss/kl_stop_steps": float(steps)}
+    return {**losses.result(), **guard.result(), **early}
