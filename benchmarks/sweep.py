@@ -1,0 +1,175 @@
+"""A resumable sweep of recipe runs, each trained from one frozen tree and scored on greedy validation episodes.
+
+Each run of the plan is ``<arm>_s<seed>``: ``python recipes/<recipe>.py seed=<seed> <overrides...>`` in a frozen copy
+of the tree at ``--commit`` (``git archive``, made once under ``<root>/tree_<commit>``), writing to
+``<root>/runs/<run>``; then its last checkpoint is evaluated greedily on ``--episodes`` episodes of the validation
+seeds (900000 upwards: the training range, never the evaluation seeds) and a row is appended to
+``<root>/results.jsonl`` with the run's commit, command, wall time and metrics. A run whose row exists is never redone;
+a run with a last checkpoint but no row is only evaluated; a run stopped half-way is started again from scratch (its
+directory cleared). So a sweep survives being stopped and started again with the same command. The plan is printed up
+front with its estimated hours from the wall times measured so far (per recipe and frame budget), and progress as runs
+finish. ``--jobs`` runs that many at a time (2 on the 2-core machine).
+
+Plan files are JSON: ``[{"arm": "tkl05", "recipe": "drs_ppo", "overrides": ["optim.target_kl=0.05"],
+"seeds": [0, 1, 2]}, ...]``; or give one arm on the command line (``--arm``, ``--recipe``, ``--seeds``, overrides
+after ``--``).
+
+Examples:
+    python benchmarks/sweep.py --root /tmp/sweep --commit HEAD --arm tkl05 --seeds 0 1 2 -- optim.target_kl=0.05
+    python benchmarks/sweep.py --root /tmp/sweep --plan plan.json --jobs 2
+    python benchmarks/sweep.py --root /tmp/sweep --plan plan.json --dry-run   # the plan and its estimate only
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+VALIDATION_SEED0 = 900000
+EVALUATE = """
+import json, sys, time
+from drs_torchrl.training.recipe import evaluate_checkpoint
+t = time.time()
+res, _ = evaluate_checkpoint(sys.argv[1], episodes=int(sys.argv[2]), scenario=sys.argv[3] or None,
+                             seeds=range({seed0}, {seed0} + int(sys.argv[2])), progress=False)
+row = {{k: float(v) for k, v in dict(res.summary).items()}}
+row["eval_s"] = time.time() - t
+print("ROW " + json.dumps(row))
+"""
+
+
+def frozen_tree(root: Path, commit: str) -> tuple[Path, str]:
+    """``<root>/tree_<sha>``: the tree of ``commit`` (made once), and the full sha."""
+    sha = subprocess.check_output(["git", "rev-parse", commit], cwd=REPO, text=True).strip()
+    tree = root / f"tree_{sha[:10]}"
+    if not (tree / ".complete").exists():
+        shutil.rmtree(tree, ignore_errors=True)
+        tree.mkdir(parents=True)
+        archive = subprocess.run(["git", "archive", sha], cwd=REPO, check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+        (tree / ".complete").write_text(sha + "\n")
+    return tree, sha
+
+
+def load_plan(args) -> list[dict]:
+    arms = json.loads(Path(args.plan).read_text()) if args.plan else [
+        {"arm": args.arm, "recipe": args.recipe, "overrides": args.overrides, "seeds": args.seeds}]
+    runs = []
+    for arm in arms:
+        for seed in arm.get("seeds", [0]):
+            runs.append({"run": f"{arm['arm']}_s{seed}", "arm": arm["arm"], "recipe": arm.get("recipe", "drs_ppo"),
+                         "seed": int(seed), "overrides": list(arm.get("overrides", [])),
+                         "scenario": next((o.split("=", 1)[1] for o in arm.get("overrides", [])
+                                           if o.startswith("env.scenario=")), "")})
+    names = [r["run"] for r in runs]
+    if len(set(names)) != len(names):
+        raise SystemExit(f"the plan names a run twice: {sorted(n for n in names if names.count(n) > 1)}")
+    return runs
+
+
+def budget(run: dict) -> str:
+    """The key of the per-run time estimate: recipe and frame budget."""
+    frames = next((o.split("=", 1)[1] for o in run["overrides"] if o.startswith("collector.total_frames=")), "default")
+    return f"{run['recipe']}:{frames}"
+
+
+def read_results(path: Path) -> dict[str, dict]:
+    if not path.exists():
+        return {}
+    return {row["run"]: row for row in map(json.loads, path.read_text().splitlines()) if row.get("run")}
+
+
+def estimate(todo: list[dict], done: dict[str, dict], jobs: int, default_s: float) -> float:
+    times: dict[str, list[float]] = {}
+    for row in done.values():
+        if row.get("train_s"):
+            times.setdefault(row["budget"], []).append(row["train_s"] + row.get("eval_s", 0.0))
+    total = 0.0
+    for run in todo:
+        seen = times.get(budget(run))
+        total += sum(seen) / len(seen) if seen else default_s
+    return total / max(jobs, 1)
+
+
+def execute(run: dict, tree: Path, sha: str, root: Path, python: str, episodes: int) -> dict:
+    out = root / "runs" / run["run"]
+    ckpt = out / "checkpoints" / "last.pt"
+    cmd = [python, f"recipes/{run['recipe']}.py", f"seed={run['seed']}", *run["overrides"], "eval.episodes=0",
+           "logger.backend=csv", "progress=false", f"hydra.run.dir={out}"]
+    env = {**os.environ, "PYTHONPATH": str(tree / "src"), "WANDB_MODE": "offline", "MPLBACKEND": "Agg"}
+    train_s = None
+    if not ckpt.exists():
+        shutil.rmtree(out, ignore_errors=True)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        t = time.time()
+        with open(f"{out}.log", "w") as log:
+            proc = subprocess.run(["nice", *cmd], cwd=tree, env=env, stdout=log, stderr=subprocess.STDOUT)
+        train_s = time.time() - t
+        if proc.returncode != 0 or not ckpt.exists():
+            return {**run, "error": f"training exited {proc.returncode}; see {out}.log", "commit": sha}
+    ev = subprocess.run([python, "-c", EVALUATE.format(seed0=VALIDATION_SEED0), str(ckpt), str(episodes),
+                         run["scenario"]], cwd=tree, env=env, capture_output=True, text=True)
+    rows = [line[4:] for line in ev.stdout.splitlines() if line.startswith("ROW ")]
+    if ev.returncode != 0 or not rows:
+        return {**run, "error": f"evaluation exited {ev.returncode}: {ev.stderr[-400:]}", "commit": sha}
+    history = out / "history.jsonl"
+    return {**run, "commit": sha, "command": " ".join(cmd[1:]), "budget": budget(run), "train_s": train_s,
+            "episodes": episodes, "validation_seeds": f"{VALIDATION_SEED0}-{VALIDATION_SEED0 + episodes - 1}",
+            "iterations": len(history.read_text().splitlines()) if history.exists() else None, **json.loads(rows[0])}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--root", required=True, type=Path)
+    p.add_argument("--commit", default="HEAD")
+    p.add_argument("--plan", help="JSON plan file (a list of arms)")
+    p.add_argument("--arm", default="default")
+    p.add_argument("--recipe", default="drs_ppo")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--episodes", type=int, default=100, help="validation episodes per run")
+    p.add_argument("--python", default=sys.executable)
+    p.add_argument("--default-run-s", type=float, default=240.0, help="estimate for a budget never timed yet")
+    p.add_argument("--dry-run", action="store_true")
+    p.add_argument("overrides", nargs="*")
+    args = p.parse_args()
+
+    root = args.root.resolve()
+    root.mkdir(parents=True, exist_ok=True)
+    tree, sha = frozen_tree(root, args.commit)
+    results = root / "results.jsonl"
+    done = read_results(results)
+    runs = load_plan(args)
+    todo = [r for r in runs if r["run"] not in done or "error" in done[r["run"]]]
+    hours = estimate(todo, done, args.jobs, args.default_run_s) / 3600
+    print(f"sweep at {sha[:10]} ({tree}): {len(runs)} runs, {len(runs) - len(todo)} done, {len(todo)} to go, "
+          f"~{hours:.2f} h at {args.jobs} at a time", flush=True)
+    for r in todo:
+        print(f"  {r['run']:<28} {r['recipe']:<8} {' '.join(r['overrides'])}", flush=True)
+    if args.dry_run or not todo:
+        return
+    with (root / "COMMANDS.txt").open("a") as f:
+        f.write(f"# {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(sys.argv)}  (commit {sha})\n")
+    t0, finished = time.time(), 0
+    with ThreadPoolExecutor(args.jobs) as pool:
+        futures = [pool.submit(execute, r, tree, sha, root, args.python, args.episodes) for r in todo]
+        for fut in as_completed(futures):
+            row = fut.result()
+            finished += 1
+            with results.open("a") as f:
+                f.write(json.dumps(row) + "\n")
+            what = row.get("error") or (f"CR {row['cr']:.0f} % (per AV {row['cr_av']:.1f}), AS {row['as']:.2f}, "
+                                        f"arrived {row['arrived']:.1f} %, train {row['train_s'] or 0:.0f} s")
+            print(f"[{finished}/{len(todo)} {time.time() - t0:.0f} s] {row['run']}: {what}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
