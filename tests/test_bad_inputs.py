@@ -276,7 +276,7 @@ def test_lagrangian_cost_advantage_or_target_of_the_wrong_shape(lagrangian, name
 
 
 # ---------------------------------------------------------------------------------------------- DualPPOLoss
-@pytest.mark.parametrize("ratio_mode", ["paper", "hybrid"])
+@pytest.mark.parametrize("ratio_mode", ["paper", "paper_is", "hybrid"])
 def test_dual_ppo_log_prob_with_a_trailing_dim(drs, ratio_mode):
     actor, critic = drs
     td = _collected(actor)

@@ -96,7 +96,7 @@ def _grads_nonzero(module):
     return any(p.grad is not None and p.grad.abs().max() > 0 for p in module.parameters())
 
 
-@pytest.mark.parametrize("ratio_mode", ["paper", "hybrid"])
+@pytest.mark.parametrize("ratio_mode", ["paper", "paper_is", "hybrid"])
 def test_alpha0_equals_clip_ppo_on_task_head(ratio_mode):
     torch.manual_seed(0)
     task, safe = TaskActorNet(), SafetyActorNet(width=24)
@@ -124,7 +124,7 @@ def test_alpha0_equals_clip_ppo_on_task_head(ratio_mode):
     assert _grads_zero(safe), "alpha = 0: the safety head must get no gradient"
 
 
-@pytest.mark.parametrize("ratio_mode", ["paper", "hybrid"])
+@pytest.mark.parametrize("ratio_mode", ["paper", "paper_is", "hybrid"])
 def test_alpha1_equals_clip_ppo_on_safety_head(ratio_mode):
     torch.manual_seed(0)
     task, safe = TaskActorNet(), SafetyActorNet(width=24)
@@ -159,7 +159,7 @@ def test_alpha1_equals_clip_ppo_on_safety_head(ratio_mode):
     assert _grads_zero(task), "alpha = 1: the task head must get no gradient"
 
 
-@pytest.mark.parametrize("ratio_mode", ["paper", "hybrid"])
+@pytest.mark.parametrize("ratio_mode", ["paper", "paper_is", "hybrid"])
 def test_is_weights_act_as_weighted_mean(ratio_mode):
     """Integer IS weights give the same losses as repeating each sample that many times."""
     torch.manual_seed(0)
@@ -182,7 +182,7 @@ def test_is_weights_act_as_weighted_mean(ratio_mode):
     torch.testing.assert_close(loss(const)["loss_critic_task"], out_1["loss_critic_task"])
 
 
-@pytest.mark.parametrize("ratio_mode", ["paper", "hybrid"])
+@pytest.mark.parametrize("ratio_mode", ["paper", "paper_is", "hybrid"])
 def test_masked_agents_contribute_nothing(ratio_mode):
     torch.manual_seed(0)
     task, safe = TaskActorNet(), SafetyActorNet(width=16)
@@ -219,7 +219,7 @@ def test_masked_agents_contribute_nothing(ratio_mode):
         torch.testing.assert_close(a, b, atol=1e-6, rtol=1e-5)
 
 
-@pytest.mark.parametrize("ratio_mode", ["paper", "hybrid"])
+@pytest.mark.parametrize("ratio_mode", ["paper", "paper_is", "hybrid"])
 @pytest.mark.parametrize("shared_trunk", [True, False])
 def test_each_term_reaches_only_its_own_parameters(ratio_mode, shared_trunk):
     torch.manual_seed(0)
@@ -263,7 +263,7 @@ def test_ratio_modes_match_their_definitions():
     critic, _ = make_critics()
     td = make_batch(drs, dead_fraction=0.0)
     # at the collection parameters every ratio is 1: the objective is -mean(weight * advantage)
-    for mode in ("paper", "hybrid"):
+    for mode in ("paper", "hybrid"):  # (paper_is: below, its weights are not 1 here)
         out = DualPPOLoss(drs, critic, ratio_mode=mode)(td)
         alpha = td[Keys.alpha].squeeze(-1)
         torch.testing.assert_close(out["loss_objective_task"], -((1 - alpha) * td[ADV].squeeze(-1)).mean(), atol=1e-6, rtol=1e-5)
@@ -290,6 +290,15 @@ def test_ratio_modes_match_their_definitions():
     torch.testing.assert_close(out_p["loss_objective_task"], -((1 - alpha) * surrogate(r_t, adv_t)).mean(), atol=1e-5, rtol=1e-4)
     torch.testing.assert_close(out_p["loss_objective_safe"], -(alpha * surrogate(r_s, adv_s)).mean(), atol=1e-5, rtol=1e-4)
     assert out_p["kl_approx_task"] != 0 and torch.isfinite(out_p["kl_approx"])
+    # paper_is: the paper's surrogates, each weighted by min(1, p_head_old(a) / pi_old(a))
+    out_i = DualPPOLoss(drs, critic, ratio_mode="paper_is")(td)
+    c_t = (d_old.task_log_prob(a) - td[Keys.action_log_prob]).exp().clamp(max=1)
+    c_s = (d_old.safe_log_prob(a) - td[Keys.action_log_prob]).exp().clamp(max=1)
+    assert 0.05 < float(c_t.min()) < 0.999 and 0.05 < float(c_s.min()) < 0.999  # the weights act here
+    torch.testing.assert_close(out_i["loss_objective_task"], -((1 - alpha) * c_t * surrogate(r_t, adv_t)).mean(), atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(out_i["loss_objective_safe"], -(alpha * c_s * surrogate(r_s, adv_s)).mean(), atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(out_i["is_weight_task"], c_t.mean(), atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(out_i["loss_entropy_task"], out_p["loss_entropy_task"])  # entropy: not weighted
 
 
 def test_two_gae_streams_match_torchrl_gae():

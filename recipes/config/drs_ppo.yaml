@@ -18,7 +18,7 @@ model:
   safety_ratio: 0.27
   shared_critic: true
 loss:
-  ratio_mode: paper     # paper (Algorithm 1) | hybrid (the ratio of the policy that collected the data); docs/learner.md
+  ratio_mode: paper     # paper (Algorithm 1) | paper_is (its per-head ratios, each head IS-weighted to its own policy) | hybrid (the ratio of the policy that collected the data); docs/learner.md
   head_weights: alpha   # alpha (the paper: task surrogate x (1 - alpha), safety x alpha) | none (plain PPO on the hybrid)
   gamma: 0.9             # discount per env (decision) step; ignored when gamma_per_second is set
   gamma_per_second: 0.9  # discount per second of simulated time (gamma = gamma_per_second ** dt); null = gamma

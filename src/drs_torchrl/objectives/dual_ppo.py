@@ -12,6 +12,15 @@ Ratio modes (``ratio_mode``):
 * ``"paper"`` (Algorithm 1): each head's own ratio ``r_head = pi_head(a) / pi_head_old(a)``, with ``a`` the action
   the hybrid policy took. The old per-head log-probs are recomputed from the head logits the actor stored at
   collection time (``("agents", "logits_task")``, ``("agents", "logits_safe")``) with the stored action mask.
+* ``"paper_is"``: the paper's per-head ratios, each head's surrogate weighted by the truncated
+  importance weight of its own old policy against the one that collected the data,
+  ``c_head = min(1, p_head_old(a) / pi_old(a))`` (as V-trace truncates; Espeholt et al., 2018); the entropy terms,
+  functions of the state, are not weighted. Under ``"paper"``
+  an action that the *other* head chose counts in full for a head that would almost never take it: the surrogate is
+  then not an estimate of that head's own PPO objective, and nothing stops the head from pushing such an action's
+  probability down without bound (its ratio leaves the clip range only sample by sample). ``c_head`` restores the
+  head's own sampling distribution (at ``alpha = 0`` the task head's ``c`` is 1 and the mode is ``"paper"``) and is
+  at most 1, so no sample weighs more than under the paper's mode.
 * ``"hybrid"``: the ratio of the hybrid policy that actually collected the data, ``pi(a) / pi_old(a)`` with
   ``pi = (1 - alpha) p_task + alpha p_safe`` and ``pi_old`` the stored ``("agents", "action_log_prob")``. The
   gradient of each head is routed to its own parameters by evaluating the ratio twice with a stop-gradient on the
@@ -52,7 +61,7 @@ from drs_torchrl.objectives.masked_ppo import kl_k3
 
 __all__ = ["DualPPOLoss", "RATIO_MODES", "HEAD_WEIGHTS"]
 
-RATIO_MODES = ("paper", "hybrid")
+RATIO_MODES = ("paper", "paper_is", "hybrid")
 HEAD_WEIGHTS = ("alpha", "none")
 
 
@@ -143,7 +152,7 @@ class DualPPOLoss(LossModule):
         safety_critic_network: optional separate module writing the safety value.
 
     Keyword Args:
-        ratio_mode: ``"paper"`` or ``"hybrid"`` (module docstring).
+        ratio_mode: ``"paper"``, ``"paper_is"`` or ``"hybrid"`` (module docstring).
         head_weights: ``"alpha"`` (the paper's ``(1 - alpha)`` / ``alpha`` surrogate weights) or ``"none"`` (module
             docstring).
         clip_epsilon: PPO clip range (both heads).
@@ -501,7 +510,7 @@ class DualPPOLoss(LossModule):
                 " build it with drs_torchrl.modules.make_drs_actor"
             )
         lp_t, lp_s = dist.task_log_prob(action), dist.safe_log_prob(action)
-        if self.ratio_mode == "paper":
+        if self.ratio_mode in ("paper", "paper_is"):
             logw_t, logw_s = lp_t - old_lp_t, lp_s - old_lp_s
         else:
             p_t, p_s = lp_t.exp(), lp_s.exp()
@@ -512,9 +521,14 @@ class DualPPOLoss(LossModule):
         gain_t, clip_t = self._clipped_gain(logw_t, adv_t, alive, clip_range)
         gain_s, clip_s = self._clipped_gain(logw_s, adv_s, alive, clip_range)
         w_t, w_s = (1 - alpha, alpha) if self.head_weights == "alpha" else (torch.ones_like(alpha),) * 2
+        c_t = c_s = 1.0
+        if self.ratio_mode == "paper_is":  # each head's truncated IS weight against the behaviour (hybrid) policy
+            fin_old = torch.where(torch.isfinite(old_lp), old_lp, torch.zeros_like(old_lp))
+            c_t = (old_lp_t - fin_old).exp().clamp(max=1.0)
+            c_s = (old_lp_s - fin_old).exp().clamp(max=1.0)
         out = {
-            "loss_objective_task": -wmean(w_t * gain_t),
-            "loss_objective_safe": -wmean(w_s * gain_s),
+            "loss_objective_task": -wmean(w_t * c_t * gain_t),
+            "loss_objective_safe": -wmean(w_s * c_s * gain_s),
             "clip_fraction_task": clip_t,
             "clip_fraction_safe": clip_s,
         }
@@ -537,6 +551,8 @@ class DualPPOLoss(LossModule):
             out["entropy_safe"] = _masked_mean(ent_s, alive)
             out["entropy"] = _masked_mean(dist.entropy(), alive)
             out["alpha_mean"] = _masked_mean(alpha, alive)
+            if self.ratio_mode == "paper_is":
+                out["is_weight_task"], out["is_weight_safe"] = _masked_mean(c_t, alive), _masked_mean(c_s, alive)
 
         # critics
         critic_in = tensordict.select(*self._critic_in_keys(), strict=False)
@@ -553,9 +569,9 @@ class DualPPOLoss(LossModule):
     @property
     def kl_keys(self) -> tuple[str, ...]:
         """The KL outputs of the ratios this loss clips (what a KL early stop watches; the non-negative k3
-        estimates): each head's own (``kl_k3_task``, ``kl_k3_safe``) under ``ratio_mode="paper"``, the hybrid
+        estimates): each head's own (``kl_k3_task``, ``kl_k3_safe``) under ``ratio_mode="paper"`` / ``"paper_is"``, the hybrid
         policy's (``kl_k3``) under ``"hybrid"``."""
-        return ("kl_k3_task", "kl_k3_safe") if self.ratio_mode == "paper" else ("kl_k3",)
+        return ("kl_k3",) if self.ratio_mode == "hybrid" else ("kl_k3_task", "kl_k3_safe")
 
     def _critic_in_keys(self) -> list:
         keys = list(self.critic_network.in_keys)

@@ -321,7 +321,7 @@ class DRSPPOLossConfig(PPOLossConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        _choice("loss.ratio_mode", self.ratio_mode, ("paper", "hybrid"))
+        _choice("loss.ratio_mode", self.ratio_mode, ("paper", "paper_is", "hybrid"))
         _choice("loss.head_weights", self.head_weights, ("alpha", "none"))
 
 
