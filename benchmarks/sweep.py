@@ -18,6 +18,7 @@ Examples:
     python benchmarks/sweep.py --root /tmp/sweep --commit HEAD --arm tkl05 --seeds 0 1 2 -- optim.target_kl=0.05
     python benchmarks/sweep.py --root /tmp/sweep --plan plan.json --jobs 2
     python benchmarks/sweep.py --root /tmp/sweep --plan plan.json --dry-run   # the plan and its estimate only
+    python benchmarks/sweep.py --root /tmp/sweep --table                      # the results, one line per arm
 """
 
 from __future__ import annotations
@@ -126,6 +127,25 @@ def execute(run: dict, tree: Path, sha: str, root: Path, python: str, episodes: 
             "iterations": len(history.read_text().splitlines()) if history.exists() else None, **json.loads(rows[0])}
 
 
+def table(rows: list[dict]) -> str:
+    """A markdown table of the sweep's results, one line per arm: per-seed CR, then mean CR, CR per AV, AS and
+    arrival rate over its seeds (runs that failed are listed as such)."""
+    arms: dict[str, list[dict]] = {}
+    for row in rows:
+        arms.setdefault(row["arm"], []).append(row)
+    lines = ["| arm | overrides | seeds | CR per seed (%) | CR (%) | CR per AV (%) | AS (m/s) | arrived (%) |",
+             "|---|---|---|---|---|---|---|---|"]
+    for arm, runs in arms.items():
+        runs = sorted(runs, key=lambda r: r["seed"])
+        ok = [r for r in runs if "error" not in r]
+        mean = lambda k: sum(r[k] for r in ok) / len(ok) if ok else float("nan")  # noqa: E731
+        per_seed = " / ".join(f"{r['cr']:.0f}" if "error" not in r else "failed" for r in runs)
+        seeds = ", ".join(str(r["seed"]) for r in runs)
+        lines.append(f"| {arm} | `{' '.join(runs[0]['overrides']) or '(defaults)'}` | {seeds} | {per_seed} | "
+                     f"{mean('cr'):.1f} | {mean('cr_av'):.1f} | {mean('as'):.2f} | {mean('arrived'):.1f} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--root", required=True, type=Path)
@@ -139,13 +159,17 @@ def main() -> None:
     p.add_argument("--python", default=sys.executable)
     p.add_argument("--default-run-s", type=float, default=240.0, help="estimate for a budget never timed yet")
     p.add_argument("--dry-run", action="store_true")
+    p.add_argument("--table", action="store_true", help="print the results as a markdown table and exit")
     p.add_argument("overrides", nargs="*")
     args = p.parse_args()
 
     root = args.root.resolve()
+    results = root / "results.jsonl"
+    if args.table:
+        print(table(list(read_results(results).values())))
+        return
     root.mkdir(parents=True, exist_ok=True)
     tree, sha = frozen_tree(root, args.commit)
-    results = root / "results.jsonl"
     done = read_results(results)
     runs = load_plan(args)
     todo = [r for r in runs if r["run"] not in done or "error" in done[r["run"]]]

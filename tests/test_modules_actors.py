@@ -166,3 +166,33 @@ def test_critics_shapes_and_shared_trunk():
     c1, c2 = make_critics(shared_trunk=False)
     td = c2(c1(_obs_td()))
     assert td[Keys.state_value].shape == td[Keys.safety_state_value].shape == (6, 2, 1)
+
+
+def test_a_risk_reading_safety_head_conditions_on_the_risk_and_the_actor_feeds_it():
+    # model.safety_reads_risk (issue 31): the safety head's MLP also reads ("agents", "risk")
+    from tensordict import TensorDict
+
+    from drs_torchrl.contract import Keys
+    from drs_torchrl.modules import TaskActorNet, build_safety_actor_net, count_parameters, make_drs_actor
+
+    torch.manual_seed(0)
+    task = TaskActorNet()
+    safe = build_safety_actor_net(task, risk_input=True)
+    assert safe.risk_input and 0.25 <= count_parameters(safe) / count_parameters(task) <= 0.29
+    actor = make_drs_actor(task, safe)
+    assert Keys.risk in actor.in_keys
+    T, A, N = 3, 2, 5
+    td = TensorDict({"agents": {
+        "observation": {"nodes": torch.randn(T, A, N, 24), "adjacency": torch.ones(T, A, N, N),
+                        "node_mask": torch.ones(T, A, N, dtype=torch.bool)},
+        "action_mask": torch.ones(T, A, 23, dtype=torch.bool), "alpha": torch.full((T, A, 1), 0.8)}}, [T])
+    low, high = td.clone(), td.clone()
+    low[Keys.risk], high[Keys.risk] = torch.full((T, A, 1), 0.1), torch.full((T, A, 1), 1.0)
+    out_low, out_high = actor(low), actor(high)
+    torch.testing.assert_close(out_low[Keys.logits_task], out_high[Keys.logits_task])  # the task head: blind to it
+    assert not torch.allclose(out_low[Keys.logits_safe], out_high[Keys.logits_safe])
+    with pytest.raises(ValueError, match="reads the DCZ risk"):
+        actor(td.clone())  # no risk in the data: named
+    with pytest.raises(ValueError, match="reads the DCZ risk"):
+        safe(td[Keys.nodes], td[Keys.adjacency], td[Keys.node_mask], torch.randn(T, A, 23), td[Keys.action_mask])
+    assert Keys.risk not in make_drs_actor(task, build_safety_actor_net(task)).in_keys  # the default: as the paper

@@ -17,6 +17,7 @@ alpha:                  # AlphaScheduler keyword arguments
 model:
   safety_ratio: 0.27
   shared_critic: true
+  safety_reads_risk: false  # the safety head also reads the agent's DCZ risk (beyond the paper; docs/learner.md)
 loss:
   ratio_mode: paper     # paper (Algorithm 1) | paper_is (its per-head ratios, each head IS-weighted to its own policy) | hybrid (the ratio of the policy that collected the data); docs/learner.md
   head_weights: alpha   # alpha (the paper: task surrogate x (1 - alpha), safety x alpha) | none (plain PPO on the hybrid)

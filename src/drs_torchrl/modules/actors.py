@@ -116,6 +116,9 @@ class SafetyActorNet(nn.Module):
         activation: activation class used everywhere.
         ego_skip: give the encoder an ego skip of ``width`` units (see
             :class:`~drs_torchrl.modules.gcn.GraphEncoder`).
+        risk_input: the MLP also reads the agent's DCZ risk (``[*, A, 1]``, the annotator's ``("agents",
+            "risk")``; beyond the paper, issue 31): the head that takes over at the warning sees the quantity
+            that triggers it. :func:`make_drs_actor` then feeds the risk key.
 
     Examples:
         >>> net = SafetyActorNet(width=16)
@@ -134,14 +137,16 @@ class SafetyActorNet(nn.Module):
         n_actions: int = N_ACTIONS,
         activation: type[nn.Module] = nn.ReLU,
         ego_skip: bool = True,
+        risk_input: bool = False,
     ) -> None:
         super().__init__()
         if width <= 0 or n_hops <= 0 or n_mlp_layers < 0:
             raise ValueError(f"need width > 0, n_hops > 0, n_mlp_layers >= 0; got {width}, {n_hops}, {n_mlp_layers}")
         self.encoder = GraphEncoder(in_features, (width,) * n_hops, activation=activation,
                                     ego_skip=width if ego_skip else 0)
+        self.risk_input = bool(risk_input)
         self.head = MLP(
-            in_features=self.encoder.out_features + n_actions,
+            in_features=self.encoder.out_features + n_actions + int(self.risk_input),
             out_features=n_actions,
             num_cells=[width] * n_mlp_layers,
             activation_class=activation,
@@ -150,11 +155,18 @@ class SafetyActorNet(nn.Module):
         self.n_actions = n_actions
 
     def forward(
-        self, nodes: Tensor, adjacency: Tensor, node_mask: Tensor, logits_task: Tensor, action_mask: Tensor
+        self, nodes: Tensor, adjacency: Tensor, node_mask: Tensor, logits_task: Tensor, action_mask: Tensor,
+        risk: Tensor | None = None,
     ) -> Tensor:
         _check_mask_width("SafetyActorNet", action_mask, logits_task, Keys.action_mask)  # the task head's width
         p_task = masked_log_softmax(logits_task.detach(), action_mask.bool()).exp()
-        return self.head(torch.cat([self.encoder(nodes, adjacency, node_mask), p_task], -1))
+        parts = [self.encoder(nodes, adjacency, node_mask), p_task]
+        if self.risk_input:
+            if risk is None:
+                raise ValueError(f"this SafetyActorNet reads the DCZ risk (risk_input=True) but got none: run the env "
+                                 f"with a DCZRiskAnnotator writing {Keys.risk!r} and build the actor with make_drs_actor")
+            parts.append(risk.to(p_task.dtype).reshape(*p_task.shape[:-1], 1))
+        return self.head(torch.cat(parts, -1))
 
 
 def build_safety_actor_net(
@@ -167,6 +179,7 @@ def build_safety_actor_net(
     n_actions: int = N_ACTIONS,
     activation: type[nn.Module] = nn.ReLU,
     ego_skip: bool | None = None,
+    risk_input: bool = False,
 ) -> SafetyActorNet:
     """Build a :class:`SafetyActorNet` whose parameter count is closest to ``ratio`` times the task actor's.
 
@@ -178,6 +191,7 @@ def build_safety_actor_net(
         in_features, n_hops, n_mlp_layers, n_actions, activation: see :class:`SafetyActorNet`.
         ego_skip: give the safety encoder an ego skip; ``None`` (default): as the task net's encoder has one (a
             plain ``int`` task size: yes).
+        risk_input: see :class:`SafetyActorNet`.
 
     Examples:
         >>> task = TaskActorNet()
@@ -195,7 +209,7 @@ def build_safety_actor_net(
 
     def n_params(w: int) -> int:
         gcn = (in_features + 1) * w * (1 + skip) + (n_hops - 1) * (w + 1) * w
-        mlp_in = w * (1 + skip) + n_actions
+        mlp_in = w * (1 + skip) + n_actions + int(risk_input)
         if n_mlp_layers == 0:
             return gcn + (mlp_in + 1) * n_actions
         mlp = (mlp_in + 1) * w + (n_mlp_layers - 1) * (w + 1) * w + (w + 1) * n_actions
@@ -205,7 +219,7 @@ def build_safety_actor_net(
     while n_params(hi) < target:
         hi *= 2
     best = min(range(1, hi + 1), key=lambda w: abs(n_params(w) - target))
-    net = SafetyActorNet(in_features, best, n_hops, n_mlp_layers, n_actions, activation, bool(ego_skip))
+    net = SafetyActorNet(in_features, best, n_hops, n_mlp_layers, n_actions, activation, bool(ego_skip), risk_input)
     if count_parameters(net) != n_params(best):  # the closed form must track the architecture
         raise AssertionError(f"parameter formula mismatch: {count_parameters(net)} != {n_params(best)}")
     return net
@@ -230,6 +244,7 @@ def make_drs_actor(
     logits_safe_key=Keys.logits_safe,
     action_key=Keys.action,
     log_prob_key=Keys.action_log_prob,
+    risk_key=Keys.risk,
     default_interaction_type: InteractionType = InteractionType.DETERMINISTIC,
 ) -> ProbabilisticActor:
     """The DRS-RL hybrid actor: task head + safety head mixed by ``alpha`` under a masked residual policy.
@@ -245,7 +260,8 @@ def make_drs_actor(
         safety_net: a :class:`SafetyActorNet`; if ``None`` one is built at ``safety_ratio`` of ``task_net``.
         safety_ratio: size ratio for the built safety net.
         spec: optional action spec (e.g. ``env.full_action_spec[Keys.action]``).
-        *_key: TensorDict keys (defaults from :class:`~drs_torchrl.contract.Keys`).
+        *_key: TensorDict keys (defaults from :class:`~drs_torchrl.contract.Keys`); ``risk_key`` is read only by a
+            safety net built with ``risk_input=True``.
         default_interaction_type: how an action is drawn outside any ``set_exploration_type`` context.
 
     Examples:
@@ -262,9 +278,10 @@ def make_drs_actor(
     task_net = TaskActorNet() if task_net is None else task_net
     safety_net = build_safety_actor_net(task_net, safety_ratio) if safety_net is None else safety_net
     obs = _obs_keys(nodes_key, adjacency_key, node_mask_key)
+    safety_in = [*obs, logits_task_key, action_mask_key] + ([risk_key] if getattr(safety_net, "risk_input", False) else [])
     nets = TensorDictSequential(
         TensorOutModule(task_net, in_keys=obs, out_keys=[logits_task_key]),
-        TensorOutModule(safety_net, in_keys=[*obs, logits_task_key, action_mask_key], out_keys=[logits_safe_key]),
+        TensorOutModule(safety_net, in_keys=safety_in, out_keys=[logits_safe_key]),
     )
     return ProbabilisticActor(
         nets,

@@ -159,7 +159,8 @@ def _drs_ppo_policy(cfg: Any, action_spec: Any = None) -> tuple[nn.Module, dict[
     from drs_torchrl.modules import TaskActorNet, build_safety_actor_net, make_critics, make_drs_actor
 
     task_net = TaskActorNet(**_hidden(cfg))  # construction order = parameter-initialisation order: keep it
-    safety_net = build_safety_actor_net(task_net, float(cfg_get(cfg, "model.safety_ratio", 0.27)))
+    safety_net = build_safety_actor_net(task_net, float(cfg_get(cfg, "model.safety_ratio", 0.27)),
+                                        risk_input=bool(cfg_get(cfg, "model.safety_reads_risk", False)))
     actor = make_drs_actor(task_net, safety_net)
     critic, safety_critic = make_critics(bool(cfg_get(cfg, "model.shared_critic", True)), **_hidden(cfg))
     modules = {"task_actor": task_net, "safety_actor": safety_net, "critic": critic}

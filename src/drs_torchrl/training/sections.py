@@ -170,9 +170,14 @@ class DRSModelConfig(ModelConfig):
 
     safety_ratio: float = 0.27
     shared_critic: bool = True
+    #: the safety head also reads the agent's DCZ risk (beyond the paper; docs/learner.md)
+    safety_reads_risk: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if not isinstance(self.safety_reads_risk, bool):
+            raise ValueError(f"model.safety_reads_risk={self.safety_reads_risk!r} is invalid: it must be true or false, "
+                             "e.g. model.safety_reads_risk=true.")
         _real("model.safety_ratio", self.safety_ratio, 0.0, "the safety head's size over the task head's, e.g. 0.27.",
               hi=1.0)
 
