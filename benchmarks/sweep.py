@@ -127,9 +127,27 @@ def execute(run: dict, tree: Path, sha: str, root: Path, python: str, episodes: 
             "iterations": len(history.read_text().splitlines()) if history.exists() else None, **json.loads(rows[0])}
 
 
-def table(rows: list[dict]) -> str:
+def trust_stats(history: Path) -> dict[str, float]:
+    """The trust-region health of a run from its ``history.jsonl``, over the second half of its iterations: the
+    largest approximate KL per iteration of either head (``kl_approx_*``, as the issue measures it), the task
+    head's entropy at the end, the largest gradient norm, and the share of optimiser steps in which the safety ball
+    acted (mean of ``proj_active_safe``)."""
+    if not history.exists():
+        return {}
+    rows = [json.loads(line) for line in history.read_text().splitlines()]
+    half = rows[len(rows) // 2:]
+    get = lambda r, k: r.get(f"loss/{k}", float("nan"))  # noqa: E731
+    return {"iterations": len(rows),
+            "kl_max": max(max(get(r, "kl_approx_task"), get(r, "kl_approx_safe")) for r in half),
+            "entropy_task_end": get(rows[-1], "entropy_task"),
+            "grad_norm_max": max(get(r, "grad_norm_max") for r in half),
+            "safety_ball": sum(get(r, "proj_active_safe") for r in half) / len(half)}
+
+
+def table(rows: list[dict], root: Path | None = None) -> str:
     """A markdown table of the sweep's results, one line per arm: per-seed CR, then mean CR, CR per AV, AS and
-    arrival rate over its seeds (runs that failed are listed as such)."""
+    arrival rate over its seeds (runs that failed are listed as such); with ``root``, a second table of each run's
+    trust-region health (:func:`trust_stats`)."""
     arms: dict[str, list[dict]] = {}
     for row in rows:
         arms.setdefault(row["arm"], []).append(row)
@@ -143,6 +161,14 @@ def table(rows: list[dict]) -> str:
         seeds = ", ".join(str(r["seed"]) for r in runs)
         lines.append(f"| {arm} | `{' '.join(runs[0]['overrides']) or '(defaults)'}` | {seeds} | {per_seed} | "
                      f"{mean('cr'):.1f} | {mean('cr_av'):.1f} | {mean('as'):.2f} | {mean('arrived'):.1f} |")
+    if root is not None:
+        lines += ["", "| run | iterations | max KL per iteration, 2nd half | task entropy at the end | max grad norm, "
+                  "2nd half | safety ball active, 2nd half |", "|---|---|---|---|---|---|"]
+        for row in sorted(rows, key=lambda r: (r["arm"], r["seed"])):
+            t = trust_stats(root / "runs" / row["run"] / "history.jsonl")
+            if t:
+                lines.append(f"| {row['run']} | {t['iterations']} | {t['kl_max']:.3g} | {t['entropy_task_end']:.3f} | "
+                             f"{t['grad_norm_max']:.3g} | {100 * t['safety_ball']:.0f} % |")
     return "\n".join(lines)
 
 
@@ -166,7 +192,7 @@ def main() -> None:
     root = args.root.resolve()
     results = root / "results.jsonl"
     if args.table:
-        print(table(list(read_results(results).values())))
+        print(table(list(read_results(results).values()), root))
         return
     root.mkdir(parents=True, exist_ok=True)
     tree, sha = frozen_tree(root, args.commit)
