@@ -3,7 +3,8 @@
 Each run of the plan is ``<arm>_s<seed>``: ``python recipes/<recipe>.py seed=<seed> <overrides...>`` in a frozen copy
 of the tree at ``--commit`` (``git archive``, made once under ``<root>/tree_<commit>``), writing to
 ``<root>/runs/<run>``; then its last checkpoint is evaluated greedily on ``--episodes`` episodes of the validation
-seeds (900000 upwards: the training range, never the evaluation seeds) and a row is appended to
+seeds (900000 upwards: the training range, never the evaluation seeds; ``--split evaluation``: the scenario's fixed
+evaluation seeds, for reporting results that nothing was tuned on) and a row is appended to
 ``<root>/results.jsonl`` with the run's commit, command, wall time and metrics. A run whose row exists is never redone;
 a run with a last checkpoint but no row is only evaluated; a run stopped half-way is started again from scratch (its
 directory cleared). So a sweep survives being stopped and started again with the same command. The plan is printed up
@@ -39,8 +40,9 @@ EVALUATE = """
 import json, sys, time
 from drs_torchrl.training.recipe import evaluate_checkpoint
 t = time.time()
-res, _ = evaluate_checkpoint(sys.argv[1], episodes=int(sys.argv[2]), scenario=sys.argv[3] or None,
-                             seeds=range({seed0}, {seed0} + int(sys.argv[2])), progress=False)
+n, split = int(sys.argv[2]), sys.argv[4]
+seeds = range({seed0}, {seed0} + n) if split == "validation" else None  # None: the scenario's evaluation seeds
+res, _ = evaluate_checkpoint(sys.argv[1], episodes=n, scenario=sys.argv[3] or None, seeds=seeds, progress=False)
 row = {{k: float(v) for k, v in dict(res.summary).items()}}
 row["eval_s"] = time.time() - t
 print("ROW " + json.dumps(row))
@@ -100,7 +102,7 @@ def estimate(todo: list[dict], done: dict[str, dict], jobs: int, default_s: floa
     return total / max(jobs, 1)
 
 
-def execute(run: dict, tree: Path, sha: str, root: Path, python: str, episodes: int) -> dict:
+def execute(run: dict, tree: Path, sha: str, root: Path, python: str, episodes: int, split: str) -> dict:
     out = root / "runs" / run["run"]
     ckpt = out / "checkpoints" / "last.pt"
     cmd = [python, f"recipes/{run['recipe']}.py", f"seed={run['seed']}", *run["overrides"], "eval.episodes=0",
@@ -117,13 +119,15 @@ def execute(run: dict, tree: Path, sha: str, root: Path, python: str, episodes: 
         if proc.returncode != 0 or not ckpt.exists():
             return {**run, "error": f"training exited {proc.returncode}; see {out}.log", "commit": sha}
     ev = subprocess.run([python, "-c", EVALUATE.format(seed0=VALIDATION_SEED0), str(ckpt), str(episodes),
-                         run["scenario"]], cwd=tree, env=env, capture_output=True, text=True)
+                         run["scenario"], split], cwd=tree, env=env, capture_output=True, text=True)
     rows = [line[4:] for line in ev.stdout.splitlines() if line.startswith("ROW ")]
     if ev.returncode != 0 or not rows:
         return {**run, "error": f"evaluation exited {ev.returncode}: {ev.stderr[-400:]}", "commit": sha}
     history = out / "history.jsonl"
     return {**run, "commit": sha, "command": " ".join(cmd[1:]), "budget": budget(run), "train_s": train_s,
-            "episodes": episodes, "validation_seeds": f"{VALIDATION_SEED0}-{VALIDATION_SEED0 + episodes - 1}",
+            "episodes": episodes, "split": split,
+            "episode_seeds": (f"{VALIDATION_SEED0}-{VALIDATION_SEED0 + episodes - 1}" if split == "validation"
+                              else "the scenario's evaluation seeds"),
             "iterations": len(history.read_text().splitlines()) if history.exists() else None, **json.loads(rows[0])}
 
 
@@ -181,7 +185,10 @@ def main() -> None:
     p.add_argument("--recipe", default="drs_ppo")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--jobs", type=int, default=2)
-    p.add_argument("--episodes", type=int, default=100, help="validation episodes per run")
+    p.add_argument("--episodes", type=int, default=100, help="evaluation episodes per run")
+    p.add_argument("--split", choices=("validation", "evaluation"), default="validation",
+                   help="validation: seeds 900000 upwards (for tuning); evaluation: the scenario's fixed evaluation "
+                        "seeds (for reporting only, never for choosing)")
     p.add_argument("--python", default=sys.executable)
     p.add_argument("--default-run-s", type=float, default=240.0, help="estimate for a budget never timed yet")
     p.add_argument("--dry-run", action="store_true")
@@ -210,7 +217,7 @@ def main() -> None:
         f.write(f"# {time.strftime('%Y-%m-%d %H:%M:%S')} {' '.join(sys.argv)}  (commit {sha})\n")
     t0, finished = time.time(), 0
     with ThreadPoolExecutor(args.jobs) as pool:
-        futures = [pool.submit(execute, r, tree, sha, root, args.python, args.episodes) for r in todo]
+        futures = [pool.submit(execute, r, tree, sha, root, args.python, args.episodes, args.split) for r in todo]
         for fut in as_completed(futures):
             row = fut.result()
             finished += 1
