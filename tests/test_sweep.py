@@ -14,6 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def sweep(root, *args):
     env = {**os.environ, "WANDB_MODE": "offline", "PYTHONWARNINGS": "ignore"}
+    root.mkdir(parents=True, exist_ok=True)
     plan = root / "plan.json"
     overrides = [o for o in [*TINY, *PPO_TINY] if not o.startswith(("eval.episodes", "progress", "logger"))]
     plan.write_text(json.dumps([{"arm": "tiny", "recipe": "ppo", "overrides": overrides, "seeds": [0]}]))
