@@ -57,7 +57,7 @@ def train(cfg: DictConfig, run) -> None:
 
     for it, batch in run.batches():  # seeded from (seed, iteration)
         log = stats.update(batch)  # raw rewards: logged returns stay in the paper's units
-        log.update(update(batch))
+        log.update(update(batch, progress=it / run.n_iters))  # progress: cfg.optim.lr_schedule
         collector.update_policy_weights_()
         run.end_iteration(log, show={"alpha": "train/alpha"})  # log, checkpoint, progress bar
     run.finish(actor)  # last.pt, final evaluation, close

@@ -69,3 +69,44 @@ def test_bad_target_kl_is_refused_by_name():
         assert to_schema({"algorithm": algorithm, "optim": {"target_kl": 0.05}}).optim.target_kl == 0.05
         with pytest.raises(ValueError, match=r"optim.target_kl=0.0 is invalid.*optim.target_kl=0.05"):
             to_schema({"algorithm": algorithm, "optim": {"target_kl": 0}})
+
+
+def _update(schedule):
+    from drs_torchrl.training.updates import DualPPOUpdate
+
+    torch.manual_seed(0)
+    actor, (critic, _) = make_drs_actor(), make_critics()
+    loss = DualPPOLoss(actor, critic, normalize_advantage=True)
+    cfg = {"collector": {"frames_per_batch": 32}, "loss": {"reward_scale": 1.0}, "projection": {"enabled": False},
+           "sampler": {}, "optim": {"lr": 1e-3, "lr_schedule": schedule, "epochs": 1, "minibatch_size": 8,
+                                    "max_grad_norm": 1.0}}
+    optim = torch.optim.Adam(loss.parameters(), lr=1e-3)
+    modules = {"task_actor": actor.module[0].module[0], "safety_actor": actor.module[0].module[1]}
+    return DualPPOUpdate(cfg, loss, optim, modules), loss, actor
+
+
+def _batch(actor, seed):
+    batch = make_batch(actor, T=32, seed=seed)
+    batch["agents", "risk"] = torch.rand(32, 2, 1, generator=torch.Generator().manual_seed(seed))
+    return batch
+
+
+def _params(module):
+    return torch.cat([p.detach().flatten() for p in module.parameters()]).clone()
+
+
+def test_linear_lr_schedule_decays_to_zero_over_the_run():
+    update, loss, actor = _update("linear")
+    for progress, lr in ((0.0, 1e-3), (0.5, 5e-4)):
+        logs = update(_batch(actor, 1), progress=progress)
+        assert logs["loss/lr"] == pytest.approx(lr) and update.optim.param_groups[0]["lr"] == pytest.approx(lr)
+    before = _params(actor)
+    logs = update(_batch(actor, 2), progress=1.0)  # the last iteration's share done: lr 0
+    assert logs["loss/lr"] == 0.0 and torch.equal(_params(actor), before)
+
+    update, loss, actor = _update("constant")
+    before = _params(actor)
+    assert update(_batch(actor, 2), progress=0.9)["loss/lr"] == pytest.approx(1e-3)
+    assert not torch.equal(_params(actor), before)
+    with pytest.raises(ValueError, match=r"optim.lr_schedule='cosine' is invalid.*\('constant', 'linear'\)"):
+        to_schema({"algorithm": "drs_ppo", "optim": {"lr_schedule": "cosine"}})

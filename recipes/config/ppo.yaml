@@ -22,3 +22,4 @@ optim:
   max_grad_norm: 1.0
   max_bad_steps: 3       # non-finite optimiser steps in a row (skipped, logged) before the run stops with an error
   target_kl: null        # KL early stop (SB3's target_kl): the epochs end at the first minibatch whose approximate KL > 1.5 x this
+  lr_schedule: constant  # constant | linear (optim.lr decayed linearly to 0 over the run)

@@ -254,9 +254,12 @@ class PPOOptimConfig:
     #: KL early stop (Stable-Baselines3's ``target_kl``): the iteration's update ends before the first minibatch
     #: whose approximate KL from the collecting policy exceeds 1.5 x this; null = all ``epochs``
     target_kl: Optional[float] = None
+    #: constant (optim.lr throughout) | linear (from optim.lr down to 0 over the run, as SB3's PPO schedule)
+    lr_schedule: str = "constant"
 
     def __post_init__(self) -> None:
         _check_optim(self)
+        _choice("optim.lr_schedule", self.lr_schedule, ("constant", "linear"))
         if self.target_kl is not None:
             _real("optim.target_kl", self.target_kl, 0.0, "it is the approximate KL per update at which (x 1.5) the "
                   "PPO epochs stop, e.g. optim.target_kl=0.05, or null for no early stop.")

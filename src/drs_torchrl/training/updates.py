@@ -36,7 +36,7 @@ from drs_torchrl.training.builders import cfg_get, cfg_kwargs
 from drs_torchrl.training.stats import optimise_epochs
 from drs_torchrl.training.targets import scale_rewards_
 
-__all__ = ["PPOUpdate", "DualPPOUpdate", "build_projection", "make_optimizer"]
+__all__ = ["PPOUpdate", "DualPPOUpdate", "build_projection", "make_optimizer", "scheduled_lr"]
 
 
 def make_optimizer(cfg: Any, loss: torch.nn.Module) -> torch.optim.Adam:
@@ -65,6 +65,24 @@ def make_optimizer(cfg: Any, loss: torch.nn.Module) -> torch.optim.Adam:
     if fused and not all(p.device.type in ("cpu", "cuda") and p.is_floating_point() for p in params):
         fused = False  # no fused kernel there
     return torch.optim.Adam(params, lr=float(cfg_get(cfg, "optim.lr")), fused=True if fused else None)
+
+
+def scheduled_lr(cfg: Any, progress: float) -> float:
+    """The learning rate of an iteration under ``optim.lr_schedule``: ``optim.lr`` throughout (``constant``, the
+    default) or decayed linearly from it to 0 over the run (``linear``, as Stable-Baselines3's PPO schedules it),
+    ``progress`` being the share of the run's iterations done before this one.
+
+    Examples:
+        >>> cfg = {"optim": {"lr": 1e-3, "lr_schedule": "linear"}}
+        >>> [round(scheduled_lr(cfg, p), 6) for p in (0.0, 0.5, 0.9)]
+        [0.001, 0.0005, 0.0001]
+    """
+    lr, schedule = float(cfg_get(cfg, "optim.lr")), cfg_get(cfg, "optim.lr_schedule", "constant")
+    if schedule == "constant":
+        return lr
+    if schedule == "linear":
+        return lr * (1.0 - min(max(float(progress), 0.0), 1.0))
+    raise ValueError(f"optim.lr_schedule={schedule!r} is invalid: it must be 'constant' or 'linear'.")
 
 
 def build_projection(cfg: Any, modules: dict):
@@ -140,16 +158,22 @@ class PPOUpdate:
     def after_step(self):
         return None
 
-    def __call__(self, batch: TensorDictBase) -> dict[str, float]:
+    def __call__(self, batch: TensorDictBase, progress: float = 0.0) -> dict[str, float]:
+        """Updates on ``batch``; ``progress`` (the share of the run's iterations done before it) sets the learning
+        rate of ``optim.lr_schedule`` (:func:`scheduled_lr`), logged as ``loss/lr``."""
         cfg = self.cfg
+        lr = scheduled_lr(cfg, progress)
+        for group in self.optim.param_groups:
+            group["lr"] = lr
         scale_rewards_(batch, float(cfg_get(cfg, "loss.reward_scale", 1.0)))
         with torch.no_grad():
             self.advantages(batch)  # on the whole rollout, before minibatching
-        return optimise_epochs(self.loss, self.minibatches(batch), self.optim, epochs=int(cfg_get(cfg, "optim.epochs")),
+        logs = optimise_epochs(self.loss, self.minibatches(batch), self.optim, epochs=int(cfg_get(cfg, "optim.epochs")),
                                max_grad_norm=float(cfg_get(cfg, "optim.max_grad_norm")), after_step=self.after_step(),
                                max_bad_steps=int(cfg_get(cfg, "optim.max_bad_steps", 3)),
                                target_kl=cfg_get(cfg, "optim.target_kl"),
                                kl_keys=getattr(self.loss, "kl_keys", ("kl_approx",)))
+        return {**logs, "loss/lr": lr}
 
 
 class DualPPOUpdate(PPOUpdate):
@@ -198,8 +222,8 @@ class DualPPOUpdate(PPOUpdate):
     def after_step(self):
         return self.projection
 
-    def __call__(self, batch: TensorDictBase) -> dict[str, float]:
-        logs = super().__call__(batch)
+    def __call__(self, batch: TensorDictBase, progress: float = 0.0) -> dict[str, float]:
+        logs = super().__call__(batch, progress)
         if self.pin_monitor is not None:
             self.pin_monitor.update(logs.get("loss/proj_active_task"), logs.get("loss/proj_active_safe"))
         return logs
