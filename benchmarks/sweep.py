@@ -38,7 +38,9 @@ REPO = Path(__file__).resolve().parents[1]
 VALIDATION_SEED0 = 900000
 EVALUATE = """
 import json, sys, time
+import torch
 from drs_torchrl.training.recipe import evaluate_checkpoint
+torch.set_num_threads(1)  # as the recipes' torch_threads: 1 (with 2 runs on 2 cores, more threads only contend)
 t = time.time()
 n, split = int(sys.argv[2]), sys.argv[4]
 seeds = range({seed0}, {seed0} + n) if split == "validation" else None  # None: the scenario's evaluation seeds
