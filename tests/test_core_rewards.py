@@ -120,3 +120,35 @@ def test_avoid_plus_brake_safety_reward_pays_braking_at_the_lead():
     assert extra["avoid+brake"] > 1.0
     with pytest.raises(ValueError, match="safety_reward"):
         MASCSSimulation("lveb", safety_reward="swerve")
+
+
+def test_brake_a0_ranks_the_hardest_brake_above_a_gentler_one_in_the_env():
+    """``brake_a0`` (issue 31): with the default A0 = 4 the braking term pays -4 m/s^2 as much as -5 (and comfort
+    then prefers -4); with ``brake_a0=5`` (the hardest legal brake) a -4 step earns 4/5 of a -5 step's term."""
+    bonuses = {}
+    for a0 in (R.A0, 5.0):
+        sim = MASCSSimulation("ij", n_av=1, horizon=110, brake_a0=a0)
+        try:
+            sim.reset(seed=2)
+            for _ in range(110):
+                r = sim.step(np.array([0]))
+                if sim._variant["state"]["t0"] is not None and sim.time_to_arrival(4.2) < 2.5:
+                    break
+            steps = []
+            for k in range(20):
+                action = 9 if k % 2 == 0 else 10  # -4, then -5 m/s^2 (ACTION_TABLE), where legal
+                r = sim.step(np.array([action]) if r.obs["action_mask"][0, action] else np.array([0]))
+                steps.append((action, r.safety_reward[0] - r.reward[0]))
+                if not sim.alive.any():
+                    break
+            bonuses[a0] = steps
+        finally:
+            sim.close()
+    assert ACTION_TABLE[9][0] == -4.0 and ACTION_TABLE[10][0] == -5.0
+    fired = [(a, b4, b5) for (a, b4), (_, b5) in zip(bonuses[R.A0], bonuses[5.0]) if b4 > 1e-3]
+    assert {a for a, _, _ in fired} == {9, 10}, "the braking term must fire on both brakes"
+    for action, b4, b5 in fired:
+        # -4 earns 4/5 of the term instead of a saturated -4/4; -5 saturates both
+        assert b5 == pytest.approx(0.8 * b4 if action == 9 else b4, rel=1e-4)
+    with pytest.raises(ValueError, match=r"brake_a0=0 is invalid.*e.g. 5"):
+        MASCSSimulation("ij", n_av=1, brake_a0=0)

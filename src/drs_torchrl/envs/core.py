@@ -42,7 +42,7 @@ import numpy as np
 from drs_torchrl.contract import INFO_FIELDS, N_ACTIONS, Kin
 from drs_torchrl.envs import rewards as R
 from drs_torchrl.envs._util import wrap
-from drs_torchrl.envs.actions import ACTION_TABLE, HOLD, STEER_ACTIONS, bicycle_step
+from drs_torchrl.envs.actions import A_MAX, ACTION_TABLE, HOLD, STEER_ACTIONS, bicycle_step
 from drs_torchrl.envs.backends import BACKENDS, SumoBackend
 from drs_torchrl.envs.driver import configure_av, move_avs, read_sumo_driven, remove_vehicle, sumo_args
 from drs_torchrl.envs.masks import (  # noqa: F401 - the constraint constants are re-exported (they lived here)
@@ -143,6 +143,9 @@ class MASCSSimulation:
         safety_reward: the safety reward's risk term(s) (:data:`~drs_torchrl.envs.rewards.SAFETY_KINDS`): ``None``
             (default) the scenario's (the paper's: ``"avoid"`` for LVEB, OPI and RPC, ``"brake"`` for IJ);
             ``"avoid+brake"`` pays both the avoidance and the braking term.
+        brake_a0: the deceleration (m/s^2) at which the safety reward's braking term saturates (default
+            :data:`~drs_torchrl.envs.rewards.A0`, 4); 5 (``actions.A_MAX``) ranks the hardest legal brake above
+            every gentler one (issue 31).
         **scenario_overrides: scenario parameters (see ``Scenario.params`` of each scenario), e.g.
             ``brake_decel=(9.0, 9.0)``.
 
@@ -185,6 +188,7 @@ class MASCSSimulation:
         reward: str = "kit",
         av_driver: str = "model",
         safety_reward: str | None = None,
+        brake_a0: float = R.A0,
         background_traffic: bool = True,
         action_set: str = "full",
         _host: Any = None,
@@ -226,6 +230,10 @@ class MASCSSimulation:
         self.background_traffic = bool(background_traffic)
         self.action_set = check_choice("action_set", action_set, ACTION_SETS)
         self.safety_kind = check_choice("safety_reward", safety_reward or self.scenario.safety_kind, R.SAFETY_KINDS)
+        if isinstance(brake_a0, bool) or not isinstance(brake_a0, (int, float)) or not 0 < brake_a0 <= 2 * A_MAX:
+            raise ValueError(f"brake_a0={brake_a0!r} is invalid: it is the deceleration (m/s^2) at which the braking "
+                             f"reward saturates, in (0, {2 * A_MAX:g}], e.g. {A_MAX:g} (the hardest legal brake)")
+        self.brake_a0 = float(brake_a0)
         #: the conflicts of the chosen state the safety reward needs: the leading obstacle ("avoid") and, computed
         #: only when an AV brakes, the smallest-TTC participant ("brake")
         self._safety_terms = tuple(self.safety_kind.split("+"))
@@ -532,7 +540,8 @@ class MASCSSimulation:
                              impact_speed=r["impact"], kind=self.reward_kind, lane_offset=r["lane_off"],
                              heading_dev=r["heading_dev"])
         safe = R.safety_reward(task, self.safety_kind, gap=r["gap"], ttc=r["ttc"], closing_speed=r["closing"],
-                               obstacle_lat=r["lat"], steer=r["steer"], accel=r["acc"], brake_gap=r["brake_gap"])
+                               obstacle_lat=r["lat"], steer=r["steer"], accel=r["acc"], brake_gap=r["brake_gap"],
+                               brake_a0=self.brake_a0)
         return task, safe
 
     def _remove_av(self, i: int) -> None:

@@ -199,31 +199,45 @@ def avoid_reward(gap, closing_speed, obstacle_lat, steer) -> np.ndarray:
     return np.where(active, r, 0.0).astype(np.float32)
 
 
-def brake_reward(gap, ttc, accel) -> np.ndarray:
-    """Braking reward ``[A]``: ``exp(-d/LAMBDA) / (TTC + EPS) * clip(-a/A0, 0, 1)``; 0 without a conflict."""
+def brake_reward(gap, ttc, accel, a0: float = A0) -> np.ndarray:
+    """Braking reward ``[A]``: ``exp(-d/LAMBDA) / (TTC + EPS) * clip(-a/a0, 0, 1)``; 0 without a conflict.
+
+    ``a0`` (default ``A0`` = 4 m/s^2) is the deceleration at which the term saturates: with it below the hardest
+    legal brake (5 m/s^2), every brake from ``a0`` on earns the same, and the comfort term then ranks the hardest
+    below the gentler one.
+
+    Examples:
+        >>> [round(float(r), 3) for r in brake_reward([10.0, 10.0], [1.0, 1.0], [-4.0, -5.0])]
+        [0.334, 0.334]
+        >>> [round(float(r), 3) for r in brake_reward([10.0, 10.0], [1.0, 1.0], [-4.0, -5.0], a0=5.0)]
+        [0.268, 0.334]
+    """
     ttc = np.asarray(ttc, dtype=np.float64)
     active = np.isfinite(ttc) & (ttc <= TTC_HORIZON)
     ttc_safe = np.where(active, ttc, 1.0)
     gap = np.where(np.isfinite(gap), gap, D_MAX)
-    r = np.exp(-np.maximum(gap, 0.0) / LAMBDA) / (ttc_safe + EPS) * _clip(-np.asarray(accel) / A0, 0.0, 1.0)
+    if not a0 > 0:
+        raise ValueError(f"the braking term's saturation deceleration must be > 0 m/s^2, got a0={a0!r}")
+    r = np.exp(-np.maximum(gap, 0.0) / LAMBDA) / (ttc_safe + EPS) * _clip(-np.asarray(accel) / a0, 0.0, 1.0)
     return np.where(active, r, 0.0).astype(np.float32)
 
 
 def safety_reward(task, kind: str, *, gap, closing_speed=None, obstacle_lat=None, steer=None, ttc=None,
-                  accel=None, brake_gap=None) -> np.ndarray:
+                  accel=None, brake_gap=None, brake_a0: float = A0) -> np.ndarray:
     """Safety reward ``[A]`` = task reward + ``W_AVOID * R_avoid`` (kind ``"avoid"``), ``W_BRAKE * R_brake``
     (``"brake"``) or both (``"avoid+brake"``, beyond the paper: pays braking at the lead in LVEB).
 
     ``gap`` is the obstacle gap of the kind's own conflict; with ``"avoid+brake"`` it is the avoidance conflict's and
-    ``brake_gap`` the braking conflict's (the smallest-TTC participant's).
+    ``brake_gap`` the braking conflict's (the smallest-TTC participant's). ``brake_a0``: :func:`brake_reward`'s
+    ``a0``.
     """
     if kind not in SAFETY_KINDS:
         raise ValueError(f"unknown safety reward kind {kind!r}; expected one of {SAFETY_KINDS}")
     if kind == "avoid":
         extra = W_AVOID * avoid_reward(gap, closing_speed, obstacle_lat, steer)
     elif kind == "brake":
-        extra = W_BRAKE * brake_reward(gap, ttc, accel)
+        extra = W_BRAKE * brake_reward(gap, ttc, accel, brake_a0)
     else:
         extra = (W_AVOID * avoid_reward(gap, closing_speed, obstacle_lat, steer)
-                 + W_BRAKE * brake_reward(gap if brake_gap is None else brake_gap, ttc, accel))
+                 + W_BRAKE * brake_reward(gap if brake_gap is None else brake_gap, ttc, accel, brake_a0))
     return (np.asarray(task, dtype=np.float32) + extra).astype(np.float32)
