@@ -8,7 +8,8 @@ gamma, lambda), and reports over the alive AV-steps at or above the alpha schedu
 warning) and, for contrast, below it:
 
 * how often each action class was sampled there (hard brake -5, brake -4, mild brake -1..-3, hold, accelerate,
-  steer) and the mean *raw* safety and task advantage of each class (the signal each head's surrogate gets);
+  steer), how often it is each head's arg-max (what the head does when it alone acts greedily), and the mean *raw*
+  safety and task advantage of each class (the signal each head's surrogate gets);
 * the mean probability each head gives the hard brake and any brake, each head's entropy, and alpha;
 * the share of the rollout's steps at high risk, and the share the risk-prioritised sampler puts in a minibatch
   (``p_t = max_i risk_t,i`` floored, ``kappa``): what the safety head sees per update before the IS weights.
@@ -60,7 +61,8 @@ def main() -> None:
     kappa, floor = float(scfg.sampler.kappa), float(scfg.sampler.floor)
 
     rows: dict[str, list] = {k: [] for k in ("risk", "alpha", "action", "adv_s", "adv_t", "p_task_hb", "p_safe_hb",
-                                             "p_task_brake", "p_safe_brake", "ent_task", "ent_safe")}
+                                             "p_task_brake", "p_safe_brake", "ent_task", "ent_safe",
+                                             "argmax_task", "argmax_safe")}
     step_priority, step_high = [], []
     brake = torch.zeros(23, dtype=torch.bool)
     brake[6:11] = True
@@ -81,7 +83,8 @@ def main() -> None:
                     "adv_t": tr.get(loss.tensor_keys.advantage).squeeze(-1),
                     "p_task_hb": pt[..., 10], "p_safe_hb": ps[..., 10],
                     "p_task_brake": (pt * brake).sum(-1), "p_safe_brake": (ps * brake).sum(-1),
-                    "ent_task": ent(pt), "ent_safe": ent(ps)}
+                    "ent_task": ent(pt), "ent_safe": ent(ps),
+                    "argmax_task": pt.argmax(-1), "argmax_safe": ps.argmax(-1)}
             for name, v in vals.items():
                 rows[name].append(v[alive])
             r = torch.where(alive, risk, torch.zeros_like(risk)).amax(-1)
@@ -98,7 +101,10 @@ def main() -> None:
         classes = {}
         for cls, ids in CLASSES.items():
             m = sel & torch.isin(data["action"], torch.tensor(ids))
-            classes[cls] = {"sampled_share": round(float(m.sum()) / max(int(sel.sum()), 1), 4),
+            ids_t, n = torch.tensor(ids), max(int(sel.sum()), 1)
+            classes[cls] = {"sampled_share": round(float(m.sum()) / n, 4),
+                            "task_argmax_share": round(float((sel & torch.isin(data["argmax_task"], ids_t)).sum()) / n, 4),
+                            "safe_argmax_share": round(float((sel & torch.isin(data["argmax_safe"], ids_t)).sum()) / n, 4),
                             "adv_safe": round(float(data["adv_s"][m].mean()), 4) if m.any() else None,
                             "adv_task": round(float(data["adv_t"][m].mean()), 4) if m.any() else None}
         out["by_action"] = classes
