@@ -12,7 +12,7 @@ front with its estimated hours from the wall times measured so far (per recipe a
 finish. ``--jobs`` runs that many at a time (2 on the 2-core machine).
 
 Plan files are JSON: ``[{"arm": "tkl05", "recipe": "drs_ppo", "overrides": ["optim.target_kl=0.05"],
-"seeds": [0, 1, 2]}, ...]``; or give one arm on the command line (``--arm``, ``--recipe``, ``--seeds``, overrides
+"seeds": [0, 1, 2]}, ...]`` (optional ``"label"``: the arm's column in ``--table1``, e.g. ``"DRS-PPO"``); or give one arm on the command line (``--arm``, ``--recipe``, ``--seeds``, overrides
 after ``--``).
 
 Examples:
@@ -20,6 +20,7 @@ Examples:
     python benchmarks/sweep.py --root /tmp/sweep --plan plan.json --jobs 2
     python benchmarks/sweep.py --root /tmp/sweep --plan plan.json --dry-run   # the plan and its estimate only
     python benchmarks/sweep.py --root /tmp/sweep --table                      # the results, one line per arm
+    python benchmarks/sweep.py --root /tmp/sweep --table1                     # Table I's shape, 95 % CIs over seeds
 """
 
 from __future__ import annotations
@@ -70,7 +71,8 @@ def load_plan(args) -> list[dict]:
     runs = []
     for arm in arms:
         for seed in arm.get("seeds", [0]):
-            runs.append({"run": f"{arm['arm']}_s{seed}", "arm": arm["arm"], "recipe": arm.get("recipe", "drs_ppo"),
+            runs.append({"run": f"{arm['arm']}_s{seed}", "arm": arm["arm"], "label": arm.get("label", arm["arm"]),
+                         "recipe": arm.get("recipe", "drs_ppo"),
                          "seed": int(seed), "overrides": list(arm.get("overrides", [])),
                          "scenario": next((o.split("=", 1)[1] for o in arm.get("overrides", [])
                                            if o.startswith("env.scenario=")), "")})
@@ -178,6 +180,21 @@ def table(rows: list[dict], root: Path | None = None) -> str:
     return "\n".join(lines)
 
 
+def table1(rows: list[dict]) -> str:
+    """Table I's shape (``recipes/evaluate.py``'s markdown table): one row per (scenario, metric), one column per
+    arm label (an arm's ``label``, else its name), each cell the mean and 95 % CI over the arm's seeds."""
+    from drs_torchrl.evaluation import aggregate_seeds, markdown_table
+
+    grouped: dict[str, dict[str, list[dict]]] = {}
+    for row in rows:
+        if "error" not in row:
+            grouped.setdefault(row.get("scenario") or "lveb", {}).setdefault(row.get("label") or row["arm"], []).append(row)
+    metrics = ("cr", "cr_av", "as", "arrived")
+    results = {sc: {label: aggregate_seeds(runs, metrics=metrics) for label, runs in algos.items()}
+               for sc, algos in grouped.items()}
+    return markdown_table(results, metrics=metrics, decimals=1)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--root", required=True, type=Path)
@@ -195,13 +212,16 @@ def main() -> None:
     p.add_argument("--default-run-s", type=float, default=240.0, help="estimate for a budget never timed yet")
     p.add_argument("--dry-run", action="store_true")
     p.add_argument("--table", action="store_true", help="print the results as a markdown table and exit")
+    p.add_argument("--table1", action="store_true", help="print Table I's shape (mean and 95 %% CI over seeds per "
+                                                        "scenario and arm label) and exit")
     p.add_argument("overrides", nargs="*")
     args = p.parse_args()
 
     root = args.root.resolve()
     results = root / "results.jsonl"
-    if args.table:
-        print(table(list(read_results(results).values()), root))
+    if args.table or args.table1:
+        rows = list(read_results(results).values())
+        print(table1(rows) if args.table1 else table(rows, root))
         return
     root.mkdir(parents=True, exist_ok=True)
     tree, sha = frozen_tree(root, args.commit)

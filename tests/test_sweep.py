@@ -52,3 +52,5 @@ def test_a_sweep_records_its_runs_and_never_redoes_one(tmp_path):
 
     table = sweep(root, "--table")
     assert "| tiny |" in table and "| tiny_s0 | 2 |" in table
+    assert "| Scenario | Metric | tiny |" in sweep(root, "--table1") and f"| LVEB | CR | {row['cr']:.1f} |" in sweep(
+        root, "--table1")
