@@ -144,12 +144,14 @@ def trust_stats(history: Path) -> dict[str, float]:
         return {}
     rows = [json.loads(line) for line in history.read_text().splitlines()]
     half = rows[len(rows) // 2:]
+    dual = "loss/kl_approx_task" in rows[-1]  # DRS-PPO's per-head diagnostics, else one policy's (CPPO)
     get = lambda r, k: r.get(f"loss/{k}", float("nan"))  # noqa: E731
-    return {"iterations": len(rows),
-            "kl_max": max(max(get(r, "kl_approx_task"), get(r, "kl_approx_safe")) for r in half),
-            "entropy_task_end": get(rows[-1], "entropy_task"),
+    kl = (lambda r: max(get(r, "kl_approx_task"), get(r, "kl_approx_safe"))) if dual else (
+        lambda r: get(r, "kl_approx"))
+    return {"iterations": len(rows), "kl_max": max(kl(r) for r in half),
+            "entropy_task_end": get(rows[-1], "entropy_task" if dual else "entropy"),
             "grad_norm_max": max(get(r, "grad_norm_max") for r in half),
-            "safety_ball": sum(get(r, "proj_active_safe") for r in half) / len(half)}
+            "safety_ball": sum(get(r, "proj_active_safe") for r in half) / len(half) if dual else float("nan")}
 
 
 def table(rows: list[dict], root: Path | None = None) -> str:
@@ -170,13 +172,14 @@ def table(rows: list[dict], root: Path | None = None) -> str:
         lines.append(f"| {arm} | `{' '.join(runs[0]['overrides']) or '(defaults)'}` | {seeds} | {per_seed} | "
                      f"{mean('cr'):.1f} | {mean('cr_av'):.1f} | {mean('as'):.2f} | {mean('arrived'):.1f} |")
     if root is not None:
-        lines += ["", "| run | iterations | max KL per iteration, 2nd half | task entropy at the end | max grad norm, "
+        lines += ["", "| run | iterations | max KL per iteration, 2nd half | task (CPPO: policy) entropy at the end | max grad norm, "
                   "2nd half | safety ball active, 2nd half |", "|---|---|---|---|---|---|"]
         for row in sorted(rows, key=lambda r: (r["arm"], r["seed"])):
             t = trust_stats(root / "runs" / row["run"] / "history.jsonl")
             if t:
                 lines.append(f"| {row['run']} | {t['iterations']} | {t['kl_max']:.3g} | {t['entropy_task_end']:.3f} | "
-                             f"{t['grad_norm_max']:.3g} | {100 * t['safety_ball']:.0f} % |")
+                             f"{t['grad_norm_max']:.3g} | "
+                             + ("-" if t["safety_ball"] != t["safety_ball"] else f"{100 * t['safety_ball']:.0f} %") + " |")
     return "\n".join(lines)
 
 
