@@ -25,6 +25,7 @@ nav:
   - Reliability: reliability.md
   - Results:
       - Results: results.md
+      - "Issue 31: levers and the trust region": results/issue31/issue31_log.md
       - "Issue 27: many worlds, 3 seeds": results/issue27/issue27_learning.md
       - "Issue 24: log": results/issue24/issue24_log.md
       - "Issue 16: gates": results/issue16/issue16_gates.md
