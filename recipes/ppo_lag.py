@@ -38,7 +38,7 @@ def train(cfg: DictConfig, run) -> None:
 
     from drs_torchrl.contract import Keys
     from drs_torchrl.training import TrainingStats, decision_dt, make_env_factory, optimise_epochs, scale_rewards_
-    from drs_torchrl.training.updates import make_optimizer, scheduled_lr
+    from drs_torchrl.training.updates import make_optimizer, set_scheduled_lr
 
     env_factory = make_env_factory(cfg, cfg.algorithm, training=True)
     actor, modules = run.algorithm.build_policy(cfg)  # task actor, critic, cost critic
@@ -62,8 +62,7 @@ def train(cfg: DictConfig, run) -> None:
         log["train/lagrange_multiplier"] = float(loss.update_multiplier(batch))
         buffer.empty()
         buffer.extend(batch.reshape(-1))
-        for group in optim.param_groups:  # cfg.optim.lr_schedule (constant by default)
-            group["lr"] = scheduled_lr(cfg, it / run.n_iters)
+        log["loss/lr"] = set_scheduled_lr(cfg, optim, it / run.n_iters)  # cfg.optim.lr_schedule (constant by default)
         losses = optimise_epochs(loss, buffer, optim, epochs=cfg.optim.epochs, max_grad_norm=cfg.optim.max_grad_norm,
                                  max_bad_steps=cfg.optim.max_bad_steps, target_kl=cfg.optim.target_kl)
         collector.update_policy_weights_()

@@ -36,7 +36,7 @@ from drs_torchrl.training.builders import cfg_get, cfg_kwargs
 from drs_torchrl.training.stats import optimise_epochs
 from drs_torchrl.training.targets import scale_rewards_
 
-__all__ = ["PPOUpdate", "DualPPOUpdate", "build_projection", "make_optimizer", "scheduled_lr"]
+__all__ = ["PPOUpdate", "DualPPOUpdate", "build_projection", "make_optimizer", "scheduled_lr", "set_scheduled_lr"]
 
 
 def make_optimizer(cfg: Any, loss: torch.nn.Module) -> torch.optim.Adam:
@@ -83,6 +83,15 @@ def scheduled_lr(cfg: Any, progress: float) -> float:
     if schedule == "linear":
         return lr * (1.0 - min(max(float(progress), 0.0), 1.0))
     raise ValueError(f"optim.lr_schedule={schedule!r} is invalid: it must be 'constant' or 'linear'.")
+
+
+def set_scheduled_lr(cfg: Any, optim: torch.optim.Optimizer, progress: float) -> float:
+    """Sets every parameter group of ``optim`` to :func:`scheduled_lr` and returns it (the PPO recipes, before each
+    iteration's update)."""
+    lr = scheduled_lr(cfg, progress)
+    for group in optim.param_groups:
+        group["lr"] = lr
+    return lr
 
 
 def build_projection(cfg: Any, modules: dict):
@@ -162,9 +171,7 @@ class PPOUpdate:
         """Updates on ``batch``; ``progress`` (the share of the run's iterations done before it) sets the learning
         rate of ``optim.lr_schedule`` (:func:`scheduled_lr`), logged as ``loss/lr``."""
         cfg = self.cfg
-        lr = scheduled_lr(cfg, progress)
-        for group in self.optim.param_groups:
-            group["lr"] = lr
+        lr = set_scheduled_lr(cfg, self.optim, progress)
         scale_rewards_(batch, float(cfg_get(cfg, "loss.reward_scale", 1.0)))
         with torch.no_grad():
             self.advantages(batch)  # on the whole rollout, before minibatching
