@@ -24,7 +24,8 @@ TINY = [
     "collector.num_workers=1", "collector.num_worlds=1",
     "checkpoint.interval=1", "progress=false", "logger.backend=csv",
 ]
-PPO_TINY = ["optim.epochs=1", "optim.minibatch_size=40"]
+# the resume tests extend the budget (2 iterations, then resume to 4), which re-times a linear lr schedule: constant
+PPO_TINY = ["optim.epochs=1", "optim.minibatch_size=40", "optim.lr_schedule=constant"]
 
 
 def run(script, run_dir, *overrides, check=True):
@@ -190,7 +191,7 @@ def test_evaluate_reference_rows_alone_on_several_scenarios(tmp_path):
 def test_other_algorithm_and_corrupt_checkpoints_are_refused(trained, tmp_path):
     _, runs = trained
     cppo_ckpt = runs["cppo"][0] / "checkpoints" / "last.pt"
-    proc = run("drs_ppo.py", tmp_path / "a", *TINY, f"resume={cppo_ckpt}", check=False)
+    proc = run("drs_ppo.py", tmp_path / "a", *TINY, *PPO_TINY, f"resume={cppo_ckpt}", check=False)
     assert proc.returncode != 0
     assert "was written by algorithm 'cppo', not 'drs_ppo'" in proc.stderr and str(cppo_ckpt) in proc.stderr
     bad = tmp_path / "bad.pt"  # a truncated copy of the real checkpoint (in process: same code path as resume=)
@@ -264,7 +265,8 @@ def test_drs_ppo_with_worlds_in_one_sumo_trains_and_resumes_exactly(tmp_path, mo
     monkeypatch.setenv("DRS_TORCHRL_TILE_CACHE", str(tmp_path / "tiles"))  # not the user's cache
     common = ["env.horizon=40", "collector.num_worlds=2", "collector.num_workers=1", "collector.frames_per_batch=16",
               "checkpoint.interval=2",
-              "optim.epochs=1", "optim.minibatch_size=16", "eval.episodes=0", "progress=false", "logger.backend=csv"]
+              "optim.epochs=1", "optim.minibatch_size=16", "optim.lr_schedule=constant", "eval.episodes=0",
+              "progress=false", "logger.backend=csv"]
     full, half, resumed = tmp_path / "full", tmp_path / "half", tmp_path / "resumed"
     run("drs_ppo.py", full, *common, "collector.total_frames=64")
     rows = [r for r in history(full) if "iteration" in r]

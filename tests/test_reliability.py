@@ -853,7 +853,8 @@ def test_a_read_only_run_folder_is_named_before_anything_runs(tmp_path, sub):
 
 # ---------------------------------------------------------------------------------------------- recipes (subprocess)
 TINY = ["env.horizon=40", "collector.frames_per_batch=80", "collector.num_worlds=1", "eval.episodes=0", "progress=false",
-        "logger.backend=none", "optim.epochs=1", "optim.minibatch_size=40", "checkpoint.interval=100"]
+        "logger.backend=none", "optim.epochs=1", "optim.minibatch_size=40", "checkpoint.interval=100",
+        "optim.lr_schedule=constant"]  # the resumes below extend the budget, which re-times a linear schedule
 
 
 def _recipe(run_dir, *overrides, **kw):

@@ -18,8 +18,8 @@ optim:
   lr: 1.5e-3
   fused: true           # torch's fused Adam kernel (one call for all parameters); false = the per-tensor loop
   epochs: 10
-  minibatch_size: 64
+  minibatch_size: 256   # with lr_schedule linear: long runs stay in PPO's trust region (issue 31; 64 before)
   max_grad_norm: 1.0
   max_bad_steps: 3       # non-finite optimiser steps in a row (skipped, logged) before the run stops with an error
   target_kl: null        # KL early stop (SB3's target_kl): the epochs end at the first minibatch whose approximate KL > 1.5 x this
-  lr_schedule: constant  # constant | linear (optim.lr decayed linearly to 0 over the run)
+  lr_schedule: linear    # constant | linear (optim.lr decayed to 0 over the run; docs/results/issue31)

@@ -25,6 +25,7 @@ optim:
   lr: 7.5e-4
   epochs: 3
   minibatch_size: 64
+  lr_schedule: constant         # the paper keeps its learning rate
 model:
   ego_skip: 0                   # the plain GCN
 projection:                     # DRS-PPO only (ignored by the other recipes)

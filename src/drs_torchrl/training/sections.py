@@ -248,14 +248,14 @@ class PPOOptimConfig:
     lr: float = 1.5e-3
     fused: bool = True
     epochs: int = 10
-    minibatch_size: int = 64
+    minibatch_size: int = 256
     max_grad_norm: float = 1.0
     max_bad_steps: int = 3
     #: KL early stop (Stable-Baselines3's ``target_kl``): the iteration's update ends before the first minibatch
     #: whose approximate KL from the collecting policy exceeds 1.5 x this; null = all ``epochs``
     target_kl: Optional[float] = None
     #: constant (optim.lr throughout) | linear (from optim.lr down to 0 over the run, as SB3's PPO schedule)
-    lr_schedule: str = "constant"
+    lr_schedule: str = "linear"
 
     def __post_init__(self) -> None:
         _check_optim(self)

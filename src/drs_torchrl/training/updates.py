@@ -68,8 +68,9 @@ def make_optimizer(cfg: Any, loss: torch.nn.Module) -> torch.optim.Adam:
 
 
 def scheduled_lr(cfg: Any, progress: float) -> float:
-    """The learning rate of an iteration under ``optim.lr_schedule``: ``optim.lr`` throughout (``constant``, the
-    default) or decayed linearly from it to 0 over the run (``linear``, as Stable-Baselines3's PPO schedules it),
+    """The learning rate of an iteration under ``optim.lr_schedule``: ``optim.lr`` throughout (``constant``; also
+    for a plain config without the key) or decayed linearly from it to 0 over the run (``linear``, the recipes'
+    default, as Stable-Baselines3's PPO schedules it),
     ``progress`` being the share of the run's iterations done before this one.
 
     Examples:
