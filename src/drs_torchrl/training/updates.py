@@ -4,7 +4,7 @@ sampler, the projection, the optimiser settings).
 
 * :class:`PPOUpdate` (CPPO, PPO-Lagrangian): rewards x ``loss.reward_scale`` -> GAE (the loss's value estimator) ->
   uniform minibatches without replacement -> ``optim.epochs`` of guarded Adam steps (ended early by
-  ``optim.target_kl`` when set, on the loss's ``kl_keys``: ``("kl_approx",)`` unless the loss names others).
+  ``optim.target_kl`` when set, on the loss's ``kl_keys``, else ``optimise_epochs``'s default).
 * :class:`DualPPOUpdate` (DRS-PPO): rewards x ``loss.reward_scale`` -> both GAEs -> risk-prioritised minibatches with
   IS weights (``cfg.sampler``) -> guarded Adam steps, each followed by the parameter-norm projection
   (``cfg.projection``).
@@ -180,7 +180,7 @@ class PPOUpdate:
                                max_grad_norm=float(cfg_get(cfg, "optim.max_grad_norm")), after_step=self.after_step(),
                                max_bad_steps=int(cfg_get(cfg, "optim.max_bad_steps", 3)),
                                target_kl=cfg_get(cfg, "optim.target_kl"),
-                               kl_keys=getattr(self.loss, "kl_keys", ("kl_approx",)))
+                               **({"kl_keys": self.loss.kl_keys} if hasattr(self.loss, "kl_keys") else {}))
         return {**logs, "loss/lr": lr}
 
 
